@@ -3,11 +3,12 @@
 #   make setup   install what is missing (apt packages, .venv, the project, npm packages); idempotent
 #   make test    setup, ruff check, pytest (no tests collected is a failure)
 #   make run     setup, then the demo (`troupe demo`)
-#   make bench   setup, then every benchmarks/*.py script (each prints a table)
+#   make bench   setup, then the benchmark suite (benchmarks/suite.py: docs/BENCHMARKS.md)
 #   make clean   remove caches, build outputs and the venv
 #
 # Variables: PYTHON (interpreter that makes the venv), PYTEST_ARGS (e.g. "-m 'not slow'"),
-# DEMO_ARGS; PYTEST and RUFF name the tools (tests of this Makefile replace them).
+# DEMO_ARGS, BENCH_ARGS (e.g. "--quick" or "--only scaling"); PYTEST and RUFF name the tools
+# (tests of this Makefile replace them).
 
 SHELL := bash
 .SHELLFLAGS := -eu -o pipefail -c
@@ -29,6 +30,7 @@ APT_PACKAGES := libusb-1.0-0 libgl1 libgomp1 libegl1 docker-compose chromium fon
 LINT_PATHS := $(wildcard api server worker client tests benchmarks)
 PYTEST_ARGS ?=
 DEMO_ARGS ?=
+BENCH_ARGS ?=
 PYTEST ?= $(VENV)/bin/pytest
 RUFF ?= $(VENV)/bin/ruff
 
@@ -100,17 +102,7 @@ run: setup
 	$(VENV)/bin/troupe demo $(DEMO_ARGS)
 
 bench: setup
-	@shopt -s nullglob
-	scripts=()
-	for f in benchmarks/*.py; do [[ "$$(basename "$$f")" == _* ]] || scripts+=("$$f"); done
-	if [ "$${#scripts[@]}" -eq 0 ]; then
-	  echo "bench: no benchmark scripts under benchmarks/ yet"
-	  exit 0
-	fi
-	for script in "$${scripts[@]}"; do
-	  echo "== $$script"
-	  $(VENV_PY) "$$script"
-	done
+	$(VENV_PY) benchmarks/suite.py $(BENCH_ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache build dist *.egg-info

@@ -31,12 +31,14 @@ CALIBRATION_NOT_FOUND = "Calibration not found"
 TEMPLATE_NOT_FOUND = "Template not found"
 RESULT_NOT_FOUND = "Result not found"
 
-# Uploads: sizes (413) and archives (400).
+# Uploads: sizes (413), archives and multipart bodies of bare files (400).
 UPLOAD_TOO_LARGE = "Upload too large"
 ARCHIVE_TOO_LARGE = "Archive too large when unpacked"
 BAD_ARCHIVE = "Not a valid zip archive"
 UNSAFE_ARCHIVE = "Unsafe archive entries"
 EMPTY_UPLOAD = "Empty upload"
+BAD_MULTIPART = "Not a valid multipart/form-data body"
+BAD_FILE_NAMES = "Uploaded file names that are not bundle paths"
 INCOMPLETE_UPLOAD = "Upload ended before Content-Length bytes arrived"
 
 # Content that arrived whole but cannot be used (422).

@@ -1,4 +1,6 @@
-"""Sequences: uploaded bundles (``POST /v1/sequences``, the body a zip of a bundle folder).
+"""Sequences: uploaded bundles (``POST /v1/sequences``, the body a zip of a bundle folder, or
+its files as the parts of a multipart/form-data body, each part's field name its path:
+``<cam>.mp4``, ``<cam>/<frame>.png``, ``calibration.json``, ...; see server/bare_files.py).
 
 Bundle layout (DESIGN.md): ``cameras/<cam>/<frame>.png`` (or ``cameras/<cam>.mp4``),
 optional ``calibration.json``, ``backgrounds/``, ``masks/``, ``templates/``.
@@ -30,8 +32,8 @@ class SequencePublic(BaseModel):
     has_backgrounds: bool = False
     has_masks: bool = False
     templates: list[str] = Field(default_factory=list, description="Persons with a template.")
-    size_bytes: int = Field(ge=0, description="Bytes uploaded (the zip).")
-    unpacked_bytes: int = Field(ge=0, description="Bytes after unpacking.")
+    size_bytes: int = Field(ge=0, description="Bytes uploaded (the zip or multipart body).")
+    unpacked_bytes: int = Field(ge=0, description="Bytes of the files after unpacking.")
 
 
 class SequencesPublic(BaseModel):

@@ -55,7 +55,8 @@ def synth(
     motion: Annotated[
         str,
         typer.Option(
-            help="walk, dance, hug, push, wrestle, arms_crossing, salsa; default: hug, or walk for one person"
+            help="walk, dance, hug, push, wrestle, arms_crossing, salsa, crossing (1-3 persons); "
+            "default: hug, or walk for one person"
         ),
     ] = "",
     fps: Annotated[float, typer.Option(min=1.0, help="Frame rate, frames per second.")] = 25.0,
@@ -129,15 +130,28 @@ def track(
     no_refinement: Annotated[
         bool, typer.Option(help="Skip surface refinement (Sec. 4.2).")
     ] = False,
+    profile: Annotated[
+        str,
+        typer.Option(
+            help="Settings profile: 'default', or 'paper' (the paper's parameters at full "
+            "resolution, no speed shortcuts; worker/tracking/profiles.py)."
+        ),
+    ] = "default",
 ) -> None:
     """Track the persons of a bundle in-process (paper Algorithm 1 per person)."""
     import sys
 
     from worker.bundle import BundleError
+    from worker.tracking.profiles import ProfileError
+    from worker.tracking.profiles import profile as settings_profile
     from worker.tracking.run import TrackError, track_bundle
-    from worker.tracking.settings import SurfaceRefinementSettings, TrackingSettings
+    from worker.tracking.settings import SurfaceRefinementSettings
 
-    settings = TrackingSettings()
+    try:
+        chosen = settings_profile(profile)
+    except ProfileError as exc:
+        _fail(str(exc))
+    settings = chosen.tracking
     if no_refinement:
         settings = settings.model_copy(
             update={"refinement": SurfaceRefinementSettings(enabled=False)}
@@ -156,7 +170,13 @@ def track(
 
     try:
         doc = track_bundle(
-            bundle, out, persons=persons, settings=settings, frames=frames, on_frame=on_frame
+            bundle,
+            out,
+            persons=persons,
+            settings=settings,
+            frames=frames,
+            on_frame=on_frame,
+            segmentation=chosen.segmentation,
         )
     except (TrackError, BundleError) as exc:
         _fail(str(exc))
@@ -173,7 +193,11 @@ def evaluate(
     bundle: Annotated[Path, typer.Argument(help="Synthetic bundle with ground_truth/.")],
     tracks_dir: Annotated[Path, typer.Argument(help="Folder holding tracks.json.")],
 ) -> None:
-    """Compare tracks with ground truth; write report.json and PNG plots next to tracks.json."""
+    """Compare tracks with ground truth; write report.json and PNG plots next to tracks.json.
+
+    report.json: joint and vertex errors (overall and per person), lost frames, and from the
+    tracker's label maps (DIR/labels/) the labelling accuracy over foreground pixels (overall
+    and per camera, paper Sec. 6.2.2) and the identity swaps (worker/tracking/evaluate.py)."""
     from worker.tracking.evaluate import EvaluationError
     from worker.tracking.evaluate import evaluate as run_eval
 
@@ -188,6 +212,23 @@ def evaluate(
     )
     if report["vertex_error_mm"]:
         typer.echo(f"vertex error mm: mean {report['vertex_error_mm']['mean']:.1f}")
+    for pid, p in report["persons"].items():
+        typer.echo(f"  {pid}: joint error mm mean {p['joint_error_mm']['mean']:.1f}")
+    acc = report.get("label_accuracy")
+    if acc:
+        worst = acc["worst_camera"]
+        typer.echo(
+            f"label accuracy: {100 * acc['overall']:.2f} % overall, "
+            f"{100 * acc['mean_camera']:.2f} % camera mean"
+            + (f", worst {worst['camera']} {100 * worst['accuracy']:.2f} %" if worst else "")
+        )
+        swaps = report["identity_swaps"]
+        typer.echo(
+            f"identity swaps: {swaps['count']} views in {len(swaps['frames'])} frames"
+            + (f" (frames {swaps['frames'][:10]})" if swaps["frames"] else "")
+        )
+    else:
+        typer.echo("label accuracy: no labels/ next to tracks.json")
     typer.echo(f"wrote {tracks_dir / 'report.json'}")
 
 

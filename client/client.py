@@ -16,7 +16,8 @@ Exceptions (every one the client raises derives from TroupeError)::
         ├── Unprocessable     422  (the content is invalid: bundle, calibration, template)
         └── ServerError       5xx
 
-Timeouts come from :class:`Timeouts` (safe defaults: no call hangs forever); the transport is
+Timeouts come from :class:`Timeouts` (safe defaults: no call hangs forever; an upload's read
+timeout grows with its size, or is set with ``Timeouts(upload_read=...)``); the transport is
 injectable (``transport=``) for tests and proxies. The client imports ``api`` only.
 """
 
@@ -141,18 +142,49 @@ def error_for(response: httpx.Response) -> ApiError:
 
 
 # ---------------------------------------------------------------------- config
+GIB = 1024**3
+
+UPLOAD_READ_S_PER_GIB = 30.0
+"""Seconds added to the read timeout of an upload per GiB sent: the server answers only once
+the upload is validated (every frame decoded), which took 13-23 s for a 2 GB bundle on the
+development machine (README, benchmarks), so about 3x that margin."""
+
+
 @dataclass(frozen=True)
 class Timeouts:
     """Seconds: connect, read (each wait for bytes), write (each send), pool (a free
-    connection). Uploads and downloads are streamed, so these bound stalls, not totals."""
+    connection). Uploads and downloads are streamed, so these bound stalls, not totals.
+
+    An upload's read timeout is the wait for the answer after the last byte, while the server
+    unpacks and validates; it grows with the upload: ``read + upload_read_per_gib`` seconds per
+    GiB, or ``upload_read`` seconds exactly when that is set (``troupe upload
+    --upload-timeout``, TROUPE_UPLOAD_TIMEOUT_S).
+    """
 
     connect: float = 5.0
     read: float = 60.0
     write: float = 60.0
     pool: float = 5.0
+    upload_read_per_gib: float = UPLOAD_READ_S_PER_GIB
+    upload_read: float | None = None
 
     def httpx(self) -> httpx.Timeout:
         return httpx.Timeout(connect=self.connect, read=self.read, write=self.write, pool=self.pool)
+
+    def upload_read_s(self, nbytes: int) -> float:
+        """Read timeout of an upload of ``nbytes`` bytes, seconds."""
+        if self.upload_read is not None:
+            return self.upload_read
+        return self.read + self.upload_read_per_gib * nbytes / GIB
+
+    def for_upload(self, nbytes: int) -> httpx.Timeout:
+        """The timeouts of an upload of ``nbytes`` bytes (read: :meth:`upload_read_s`)."""
+        return httpx.Timeout(
+            connect=self.connect,
+            read=self.upload_read_s(nbytes),
+            write=self.write,
+            pool=self.pool,
+        )
 
 
 def _file_chunks(path: Path, on_bytes: Callable[[int], None] | None) -> Iterator[bytes]:
@@ -179,6 +211,89 @@ def zip_bundle(folder: Path, dest: Path) -> Path:
     return dest
 
 
+BARE_VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")
+BARE_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+BARE_TOP_FILES = ("calibration.json", "initial_poses.json")
+"""What a list of files is sent as (the client imports only ``api``, so these repeat
+worker.bundle's suffixes): a video per camera, a still frame, a top-level bundle file."""
+
+
+def is_bundle_folder(folder: Path) -> bool:
+    """Whether ``folder`` is a bundle (it has ``cameras/``): it is sent zipped. Any other
+    folder is sent as bare files (:func:`bare_files`)."""
+    return (Path(folder) / "cameras").is_dir()
+
+
+def bare_files(paths: Path | str | list[Path | str]) -> dict[str, Path]:
+    """{field name (the file's path in the bundle): file} of a bare upload (no zip).
+
+    A folder: every file in it (hidden ones left out) under its relative path, e.g.
+    ``cam0.mp4``, ``cam0/000000.png``, ``calibration.json``. A list of files: a video as
+    its name (``cam0.mp4``), ``calibration.json`` / ``initial_poses.json`` as named, a .glb
+    as ``templates/<name>``, an image as ``<its folder>/<name>`` (``cam0/000000.png``).
+    The server's naming rule (server/bare_files.py) decides what is accepted.
+    """
+    if isinstance(paths, (str, Path)):
+        folder = Path(paths)
+        return {
+            p.relative_to(folder).as_posix(): p
+            for p in sorted(folder.rglob("*"))
+            if p.is_file() and not any(x.startswith(".") for x in p.relative_to(folder).parts)
+        }
+    fields: dict[str, Path] = {}
+    for item in paths:
+        path = Path(item)
+        suffix = path.suffix.lower()
+        if path.name in BARE_TOP_FILES or suffix in BARE_VIDEO_SUFFIXES:
+            field = path.name
+        elif suffix in (".glb", ".gltf"):
+            field = f"templates/{path.name}"
+        elif suffix in BARE_IMAGE_SUFFIXES:
+            field = f"{path.parent.name}/{path.name}"
+        else:
+            raise TroupeError(f"{path}: not a video, an image, a template or calibration.json")
+        if field in fields:
+            raise TroupeError(f"{path} and {fields[field]} would both be sent as {field}")
+        fields[field] = path
+    return fields
+
+
+class _LazyFile:
+    """A file for httpx's multipart encoder that is opened only while it is read (so a bare
+    upload of thousands of frames holds one descriptor), counting the bytes read."""
+
+    def __init__(self, path: Path, on_bytes: Callable[[int], None] | None) -> None:
+        self.path, self.on_bytes = path, on_bytes
+        self.size = path.stat().st_size
+        self._pos = 0
+        self._handle = None
+
+    def tell(self) -> int:
+        return self._pos
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        base = {os.SEEK_SET: 0, os.SEEK_CUR: self._pos, os.SEEK_END: self.size}[whence]
+        self._pos = base + offset
+        if self._handle is not None:
+            self._handle.seek(self._pos)
+        return self._pos
+
+    def read(self, n: int = -1) -> bytes:
+        if self._handle is None:
+            if self._pos >= self.size:
+                return b""
+            self._handle = open(self.path, "rb")  # noqa: SIM115 - closed at the end below
+            self._handle.seek(self._pos)
+        chunk = self._handle.read(n)
+        self._pos += len(chunk)
+        if chunk and self.on_bytes is not None:
+            self.on_bytes(len(chunk))
+        if not chunk or self._pos >= self.size:
+            self._handle.close()
+            self._handle = None
+        return chunk
+
+
 # ---------------------------------------------------------------------- the client
 class TroupeClient:
     """A session with one Troupe server.
@@ -197,6 +312,7 @@ class TroupeClient:
         transport: httpx.BaseTransport | None = None,
     ) -> None:
         self.base_url = (base_url or os.environ.get("TROUPE_URL") or DEFAULT_URL).rstrip("/")
+        self.timeouts = timeouts
         key = api_key if api_key is not None else os.environ.get("TROUPE_API_KEY")
         headers = {API_KEY_HEADER: key} if key else {}
         self._http = httpx.Client(
@@ -250,14 +366,24 @@ class TroupeClient:
 
     def upload_sequence(
         self,
-        path: Path | str,
+        path: Path | str | list[Path | str],
         *,
         name: str | None = None,
         calibration_id: str | None = None,
         on_bytes: Callable[[int], None] | None = None,
     ) -> SequencePublic:
-        """POST a bundle: a .zip as it is, a folder zipped first (to a temporary file).
-        ``on_bytes(n)`` is called per chunk sent (progress bars)."""
+        """POST a sequence: a .zip as it is; a bundle folder (one with ``cameras/``) zipped
+        first (to a temporary file); any other folder or file, or a list of files, as bare
+        files in a multipart body (:func:`bare_files`: per-camera videos ``<cam>.mp4``,
+        per-frame images ``<cam>/<frame>.png``, ``calibration.json``). ``on_bytes(n)`` is
+        called per chunk sent (progress bars). The read timeout grows with the size
+        (:meth:`Timeouts.for_upload`)."""
+        if isinstance(path, (list, tuple)):
+            return self._upload_bare(list(path), name, calibration_id, on_bytes)
+        if Path(path).is_dir() and not is_bundle_folder(path):
+            return self._upload_bare(path, name, calibration_id, on_bytes)
+        if Path(path).is_file() and Path(path).suffix.lower() != ".zip":
+            return self._upload_bare([path], name, calibration_id, on_bytes)
         path = Path(path)
         with tempfile.TemporaryDirectory() as tmp:
             if path.is_dir():
@@ -265,27 +391,57 @@ class TroupeClient:
             params = {"name": name or path.stem}
             if calibration_id:
                 params["calibration_id"] = calibration_id
+            size = path.stat().st_size
             response = self._send(
                 "POST",
                 self._v1("/sequences"),
                 params=params,
                 content=_file_chunks(path, on_bytes),
-                headers={"Content-Type": "application/zip",
-                         "Content-Length": str(path.stat().st_size)},
-            )  # fmt: skip
+                headers={"Content-Type": "application/zip", "Content-Length": str(size)},
+                timeout=self.timeouts.for_upload(size),
+            )
+        return SequencePublic.model_validate(response.json())
+
+    def _upload_bare(
+        self,
+        paths: Path | str | list[Path | str],
+        name: str | None,
+        calibration_id: str | None,
+        on_bytes: Callable[[int], None] | None,
+    ) -> SequencePublic:
+        fields = bare_files(paths if isinstance(paths, (list, tuple)) else Path(paths))
+        if not fields:
+            raise TroupeError(f"{paths}: no files to upload")
+        default_name = Path(paths).name if isinstance(paths, (str, Path)) else "sequence"
+        params = {"name": name or default_name}
+        if calibration_id:
+            params["calibration_id"] = calibration_id
+        files = [
+            (field, (path.name, _LazyFile(path, on_bytes), "application/octet-stream"))
+            for field, path in fields.items()
+        ]
+        size = sum(f[1][1].size for f in files)
+        response = self._send(
+            "POST",
+            self._v1("/sequences"),
+            params=params,
+            files=files,
+            timeout=self.timeouts.for_upload(size),
+        )
         return SequencePublic.model_validate(response.json())
 
     def upload_template(self, path: Path | str, *, name: str | None = None) -> TemplatePublic:
         """POST a rigged .glb."""
         path = Path(path)
+        size = path.stat().st_size
         response = self._send(
             "POST",
             self._v1("/templates"),
             params={"name": name or path.stem},
             content=_file_chunks(path, None),
-            headers={"Content-Type": "model/gltf-binary",
-                     "Content-Length": str(path.stat().st_size)},
-        )  # fmt: skip
+            headers={"Content-Type": "model/gltf-binary", "Content-Length": str(size)},
+            timeout=self.timeouts.for_upload(size),
+        )
         return TemplatePublic.model_validate(response.json())
 
     # ------------------------------------------------------------------ listing

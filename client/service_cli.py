@@ -15,7 +15,7 @@ from typing import Annotated
 
 import typer
 
-from client.client import DEFAULT_URL, TroupeClient, TroupeError
+from client.client import DEFAULT_URL, Timeouts, TroupeClient, TroupeError
 
 UrlOpt = Annotated[str, typer.Option("--url", envvar="TROUPE_URL", help="Server URL.")]
 KeyOpt = Annotated[str | None, typer.Option("--api-key", envvar="TROUPE_API_KEY", help="API key.")]
@@ -113,7 +113,14 @@ def keys_revoke(
 
 # ---------------------------------------------------------------------- client side
 def upload(
-    path: Annotated[Path, typer.Argument(help="Bundle folder or .zip; or a calibration file.")],
+    paths: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Bundle folder or .zip; a folder of per-camera videos (<cam>.mp4) or images "
+            "(<cam>/<frame>.png); several such files (sent as bare files); or, with "
+            "--calibration, a calibration file."
+        ),
+    ],
     calibration: Annotated[
         bool, typer.Option("--calibration", help="PATH is a calibration, not a bundle.")
     ] = False,
@@ -121,19 +128,35 @@ def upload(
         str | None, typer.Option(help="Validate the bundle against this calibration.")
     ] = None,
     name: Annotated[str | None, typer.Option(help="Name of the sequence.")] = None,
+    upload_timeout: Annotated[
+        float | None,
+        typer.Option(
+            envvar="TROUPE_UPLOAD_TIMEOUT_S",
+            min=1.0,
+            help="Seconds to wait for the server's answer once the upload is sent (it "
+            "validates first); default 60 s plus 30 s per GiB.",
+        ),
+    ] = None,
     url: UrlOpt = DEFAULT_URL,
     api_key: KeyOpt = None,
 ) -> None:
-    """Upload a sequence bundle (or, with --calibration, a calibration); prints its id."""
+    """Upload a sequence (or, with --calibration, a calibration); prints its id. A bundle
+    folder is zipped on the fly; other folders and lists of files go as bare files."""
     from rich.console import Console
     from rich.progress import BarColumn, DownloadColumn, Progress, TransferSpeedColumn
 
-    if not path.exists():
-        _fail(f"{path}: no such file or folder")
+    for path in paths:
+        if not path.exists():
+            _fail(f"{path}: no such file or folder")
+    if len(paths) > 1 and any(p.is_dir() for p in paths):
+        _fail("give one folder, or several files")
+    timeouts = Timeouts(upload_read=upload_timeout)
     try:
-        with _client(url, api_key) as client:
+        with TroupeClient(url, api_key, timeouts=timeouts) as client:
             if calibration:
-                cal = client.upload_calibration(path)
+                if len(paths) != 1:
+                    _fail("--calibration takes one file or folder")
+                cal = client.upload_calibration(paths[0])
                 typer.echo(cal.id)
                 return
             with Progress(
@@ -142,7 +165,7 @@ def upload(
             ) as bar:  # fmt: skip
                 task = bar.add_task("upload", total=None)
                 seq = client.upload_sequence(
-                    path,
+                    paths[0] if len(paths) == 1 else list(paths),
                     name=name,
                     calibration_id=calibration_id,
                     on_bytes=lambda n: bar.advance(task, n),

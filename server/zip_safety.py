@@ -65,8 +65,10 @@ class Unpacked:
     files: list[str] = field(default_factory=list)
 
 
-def _name_problem(info: zipfile.ZipInfo) -> str | None:
-    name = info.filename
+def path_problem(name: str) -> str | None:
+    """Why the relative POSIX path ``name`` (an archive entry, an uploaded file's field name)
+    could escape its folder, or None: NUL bytes, backslashes, absolute paths, drive letters,
+    ``..`` components."""
     if "\x00" in name:
         return f"{name!r}: NUL byte in the name"
     if "\\" in name:
@@ -75,6 +77,14 @@ def _name_problem(info: zipfile.ZipInfo) -> str | None:
         return f"{name}: absolute path"
     if ".." in PurePosixPath(name).parts:
         return f"{name}: path leaves the archive folder ('..')"
+    return None
+
+
+def _name_problem(info: zipfile.ZipInfo) -> str | None:
+    problem = path_problem(info.filename)
+    if problem is not None:
+        return problem
+    name = info.filename
     mode = info.external_attr >> 16
     if stat.S_ISLNK(mode):
         return f"{name}: symbolic link"

@@ -20,6 +20,8 @@ from typer.testing import CliRunner
 
 from api import errors
 from client.client import (
+    GIB,
+    UPLOAD_READ_S_PER_GIB,
     ApiError,
     BadRequest,
     Conflict,
@@ -95,6 +97,58 @@ def test_transport_error_and_timeouts() -> None:
             c.health()
     assert f"127.0.0.1:{port}" in str(info.value)
     assert Timeouts().httpx().connect == Timeouts.connect
+
+
+def test_upload_read_timeout_grows_with_the_upload(tmp_path: Path) -> None:
+    """The wait for the answer after an upload (the server validates first: 13-23 s for
+    2 GB) grows with the bytes sent, or is the fixed ``upload_read``."""
+    default = Timeouts()
+    assert default.upload_read_s(0) == default.read
+    assert default.upload_read_s(2 * GIB) == default.read + 2 * UPLOAD_READ_S_PER_GIB
+    assert Timeouts(upload_read=900.0).upload_read_s(8 * GIB) == 900.0
+    assert default.for_upload(4 * GIB).read == default.read + 4 * UPLOAD_READ_S_PER_GIB
+    seen: list[tuple[str, dict]] = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        request.read()
+        seen.append((request.headers.get("content-type", ""), request.extensions["timeout"]))
+        return httpx.Response(422, json={"detail": errors.INVALID_BUNDLE, "problems": []})
+
+    folder = make_bundle(tmp_path / "b", frames=1)
+    archive = zip_folder(folder, tmp_path / "b.zip")
+    frame = folder / "cameras" / "cam00" / "000000.png"
+    fixed = Timeouts(upload_read=1234.0)
+    with TroupeClient("http://troupe.test", "k", transport=httpx.MockTransport(handler)) as c:
+        with pytest.raises(Unprocessable):
+            c.upload_sequence(archive)
+        with pytest.raises(Unprocessable):
+            c.upload_sequence([frame])
+        with pytest.raises(Unprocessable):  # other requests keep the plain read timeout
+            c.job("job_0123456789abcdef")
+    with (
+        TroupeClient(
+            "http://troupe.test", "k", timeouts=fixed, transport=httpx.MockTransport(handler)
+        ) as c,
+        pytest.raises(Unprocessable),
+    ):
+        c.upload_sequence(archive)
+    size = archive.stat().st_size
+    assert seen[0][0] == "application/zip"
+    assert seen[0][1]["read"] == pytest.approx(default.upload_read_s(size))
+    assert seen[1][0].startswith("multipart/form-data; boundary=")
+    assert seen[1][1]["read"] == pytest.approx(default.upload_read_s(frame.stat().st_size))
+    assert seen[2][1]["read"] == default.read
+    assert seen[3][1]["read"] == 1234.0
+
+
+def test_cli_upload_timeout_option(live_api, api_key: str, cli, tmp_path: Path) -> None:
+    folder = make_bundle(tmp_path / "b", frames=1)
+    env = {"TROUPE_URL": live_api.url, "TROUPE_API_KEY": api_key, "TROUPE_UPLOAD_TIMEOUT_S": "0"}
+    refused = CliRunner().invoke(cli, ["upload", str(folder)], env=env)
+    assert refused.exit_code == 2 and "upload-timeout" in refused.output
+    env["TROUPE_UPLOAD_TIMEOUT_S"] = "600"
+    uploaded = CliRunner().invoke(cli, ["upload", str(folder)], env=env)
+    assert uploaded.exit_code == 0, uploaded.output
 
 
 def test_cancel_conflict_and_download(live_api, client: TroupeClient, tmp_path: Path) -> None:

@@ -221,7 +221,7 @@ def test_unknown_and_impossible_requests(skeletons):
         make_motion("hug", skeletons[:1], 5, 10.0, 0)
     with pytest.raises(MotionError, match="1 to 4"):
         make_motion("walk", skeletons + skeletons[:1], 5, 10.0, 0)
-    assert set(PROCEDURAL) | {"salsa"} == set(MOTIONS)
+    assert set(PROCEDURAL) | {"salsa", "crossing"} == set(MOTIONS)  # crossing: own test file
 
 
 @pytest.mark.parametrize("name", PROCEDURAL)

@@ -16,6 +16,8 @@ from worker.tracking.run import track_bundle
 #: Mean joint error on this tiny bundle (200 px views; 400 px give ~3 mm), millimetres.
 SMALL_BUNDLE_JOINT_ERROR_MM = 20.0
 EVAL_SELF_TOL_MM = 1e-6
+#: Fraction of the true silhouette pixels the tracker's silhouette covers (masks given).
+SMALL_BUNDLE_LABEL_ACCURACY = 0.95
 
 
 @pytest.fixture(scope="module")
@@ -45,6 +47,10 @@ def test_track_then_eval(walk_bundle, tmp_path):
     on_disk = json.loads((tmp_path / "report.json").read_text())
     assert set(on_disk["joint_error_mm"]) == {"mean", "std", "p95", "max"}
     assert "vertex_error_mm" in on_disk and "mean" in on_disk["vertex_error_mm"]
+    # troupe track writes the person maps; one person: accuracy = silhouette coverage.
+    assert (tmp_path / "labels" / "cam00" / "000003.png").is_file()
+    assert on_disk["label_accuracy"]["overall"] > SMALL_BUNDLE_LABEL_ACCURACY
+    assert on_disk["identity_swaps"]["count"] == 0
 
 
 def test_eval_of_ground_truth_is_zero(walk_bundle, tmp_path):

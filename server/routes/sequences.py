@@ -1,5 +1,5 @@
-"""``/v1/sequences``: upload a zipped bundle (streamed, size-limited, unpacked safely,
-validated), list, get, delete."""
+"""``/v1/sequences``: upload a bundle, zipped or as bare files in a multipart body
+(streamed, size-limited, unpacked safely, validated), list, get, delete."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from fastapi.concurrency import run_in_threadpool
 from api.calibrations import CalibrationPublic
 from api.errors import CALIBRATION_NOT_FOUND, RESOURCE_IN_USE, SEQUENCE_NOT_FOUND
 from api.sequences import SequencePublic, SequencesPublic
+from server.bare_files import NAMING_RULE, is_multipart, unpack_multipart
 from server.deps import JobsDep, OwnerDep, ResourcesDep, ServicesDep, SettingsDep
 from server.errors import ApiProblem, error_responses
 from server.storage import new_id, utcnow
@@ -26,9 +27,19 @@ KIND = "sequences"
 BODY_DOC = {
     "requestBody": {
         "required": True,
-        "description": "A zip of a bundle folder (DESIGN.md layout): cameras/<cam>/<frame>.png "
-        "or cameras/<cam>.mp4, optional calibration.json, backgrounds/, masks/, templates/.",
-        "content": {"application/zip": {"schema": {"type": "string", "format": "binary"}}},
+        "description": "Either a zip of a bundle folder (DESIGN.md layout): cameras/<cam>/"
+        "<frame>.png or cameras/<cam>.mp4, optional calibration.json, backgrounds/, masks/, "
+        "templates/; or the bundle's files one by one as multipart/form-data, each part's "
+        f"field name being the file's path ({NAMING_RULE}; the part's filename is ignored).",
+        "content": {
+            "application/zip": {"schema": {"type": "string", "format": "binary"}},
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "additionalProperties": {"type": "string", "format": "binary"},
+                }
+            },
+        },
     }
 }
 
@@ -50,8 +61,11 @@ async def create_sequence(
         None, description="Validate against this calibration (image sizes, camera names)."
     ),
 ) -> SequencePublic:
-    """Upload a bundle. Every camera must have the same frames, every image must decode and,
-    against the bundle's or the named calibration, have the calibrated size."""
+    """Upload a bundle: a zip, or bare files (per-camera videos, per-frame images) as
+    multipart/form-data parts named by their path. Either way the body is streamed to the
+    data store under the same size limit and the bundle validated the same way: every camera
+    must have the same frames, every image and video frame must decode and, against the
+    bundle's or the named calibration, have the calibrated size."""
     resources = services.resources
     calibration = None
     if calibration_id is not None:
@@ -59,17 +73,23 @@ async def create_sequence(
             raise ApiProblem(404, CALIBRATION_NOT_FOUND)
         calibration = read_calibration(services.layout.calibration_file(calibration_id))
     check_declared_length(request, settings.max_upload_bytes)
+    content_type = request.headers.get("content-type")
+    limits = ZipLimits(
+        settings.max_unzipped_bytes, settings.max_zip_entries, settings.max_compression_ratio
+    )
     with resources.staging() as staging:
-        archive = staging / "upload.zip"
-        size = await receive_body(request, archive, settings.max_upload_bytes)
-        limits = ZipLimits(
-            settings.max_unzipped_bytes, settings.max_zip_entries, settings.max_compression_ratio
-        )
+        body = staging / "upload.body"
+        size = await receive_body(request, body, settings.max_upload_bytes)
         try:
-            unpacked = await run_in_threadpool(safe_extract, archive, staging / "unpacked", limits)
+            if is_multipart(content_type):
+                unpacked = await run_in_threadpool(
+                    unpack_multipart, body, content_type or "", staging / "unpacked", limits
+                )
+            else:
+                unpacked = await run_in_threadpool(safe_extract, body, staging / "unpacked", limits)
         except ArchiveError as exc:
             raise ApiProblem(exc.status, exc.detail, exc.problems) from None
-        archive.unlink()
+        body.unlink()
         root = bundle_root(staging / "unpacked")
         bundle = await run_in_threadpool(
             validate_bundle, root, calibration, settings.upload_check_images

@@ -828,6 +828,7 @@ def template_from_rig(
                 dtype=np.float64,
             ).reshape(-1, 2)
         tip = extras.get("tip")
+        reference_angles = extras.get("reference_angles")
         joints.append(
             Joint(
                 name=rig.joint_names[r],
@@ -837,6 +838,9 @@ def template_from_rig(
                 axes=axes,
                 limits=limits,
                 tip=None if tip is None else np.asarray(tip, dtype=np.float64),
+                reference_angles=None
+                if reference_angles is None
+                else np.asarray(reference_angles, dtype=np.float64).reshape(-1),
             )
         )
     skeleton = Skeleton(joints)
@@ -1011,9 +1015,12 @@ def rig_pose_to_theta(template: BodyTemplate, joint_globals: np.ndarray) -> np.n
         j = sk.joints[i]
         O = sk.orientations[i]
         R_rel = R_fk[j.parent].T @ rotation_part(T[i, :3, :3])
-        angles = angles_for_axes(O.T @ R_rel @ O, j.axes)
-        theta[sk.dof_slices[i]] = angles
-        R_fk[i] = R_fk[j.parent] @ O @ _axis_rotations(angles, j.axes) @ O.T
+        # A joint with reference angles a0 moves by L(a0)^-1 L(a0 + theta) (worker.body.skeleton).
+        a0 = np.zeros(j.n_dof) if j.reference_angles is None else np.asarray(j.reference_angles)
+        L0 = _axis_rotations(a0, j.axes)
+        angles = angles_for_axes(L0 @ O.T @ R_rel @ O, j.axes)
+        theta[sk.dof_slices[i]] = angles - a0
+        R_fk[i] = R_fk[j.parent] @ O @ L0.T @ _axis_rotations(angles, j.axes) @ O.T
     return theta
 
 

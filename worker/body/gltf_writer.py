@@ -195,6 +195,9 @@ def template_gltf(template: BodyTemplate, *, color=None) -> pygltflib.GLTF2:
             "axes": np.asarray(joint.axes, dtype=np.float64).reshape(-1, 3).tolist(),
             "limits": _limit_list(joint.limits),
             "tip": None if joint.tip is None else [float(v) for v in joint.tip],
+            "reference_angles": None
+            if joint.reference_angles is None
+            else [float(v) for v in joint.reference_angles],
         }
         gltf.nodes.append(
             pygltflib.Node(

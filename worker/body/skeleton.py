@@ -16,6 +16,10 @@ transform that carries reference-pose world points rigidly attached to bone m to
 world position,
 
     T_m(Theta) = exp(theta_0 xi_0) * prod_{j in chain(m), root to m} prod_k exp(theta_jk xi_jk).
+
+A joint with ``reference_angles`` theta^0_j (a skeleton re-referenced to a posed frame) uses
+``L_j(theta^0_j)^-1 L_j(theta^0_j + theta_j)`` instead of ``L_j(theta_j) = prod_k exp(theta_jk
+xi_jk)``: the same motions and joint limits as the rest skeleton it came from (see Joint).
 """
 
 from __future__ import annotations
@@ -44,8 +48,17 @@ class Joint:
     position: (3,) float64, metres, world frame.
     orientation: (3, 3) float64, world rotation of the joint frame.
     axes: (n, 3) float64 unit rotation axes in the joint frame, n in 0..3.
-    limits: (n, 2) float64 radians (low, high), or None for no limits.
+    limits: (n, 2) float64 radians (low, high), or None for no limits. They bound the
+        *composed* angles ``reference_angles + theta`` (the angles of the original rest
+        parametrisation), so a re-referenced joint keeps its anatomical range.
     tip: (3,) float64 metres, end of the bone for a joint without children (bone heat), or None.
+    reference_angles: (n,) float64 radians or None (zeros): the joint's angles theta^0 in the
+        parametrisation its axes and limits were defined in, at this skeleton's reference pose.
+        Set by re-referencing a template to a posed frame (``worker.body.template.rereference``):
+        the joint's local motion is then ``L(theta^0)^-1 L(theta^0 + theta)`` with
+        ``L(a) = prod_k exp(a_k xi_k)``, which is the identity at theta = 0 and spans exactly the
+        rest skeleton's joint motions (for a 2-DoF joint a plain ``L(theta)`` about the moved
+        axes would not), while the limits stay the rest-pose limits on the composed angles.
     """
 
     name: str
@@ -55,6 +68,7 @@ class Joint:
     axes: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     limits: np.ndarray | None = None
     tip: np.ndarray | None = None
+    reference_angles: np.ndarray | None = None
 
     @property
     def n_dof(self) -> int:
@@ -90,6 +104,11 @@ class Skeleton:
                     f"joint {j.name!r}: limits shape {np.shape(j.limits)},"
                     f" expected ({len(axes)}, 2)"
                 )
+            if j.reference_angles is not None and np.shape(j.reference_angles) != (len(axes),):
+                raise SkeletonError(
+                    f"joint {j.name!r}: reference_angles shape {np.shape(j.reference_angles)},"
+                    f" expected ({len(axes)},)"
+                )
         self.joints = joints
         self.names = names
         self.index = {n: i for i, n in enumerate(names)}
@@ -109,13 +128,32 @@ class Skeleton:
         self.dof_joint = np.array(dof_joint, dtype=np.int64)  # (D - 6,)
         self.dof_axes = np.array(dof_axis, dtype=np.float64).reshape(-1, 3)  # (D - 6, 3)
         self.dof_twists = revolute_twist(self.dof_axes, self.positions[self.dof_joint])
+        # Reference angles theta^0 (D - 6,) and per joint L(theta^0)^-1 (J, 4, 4), see Joint.
+        angle0 = np.zeros(self.n_dof)
+        for i, j in enumerate(joints):
+            if j.reference_angles is not None and j.n_dof:
+                angle0[self.dof_slices[i]] = np.asarray(j.reference_angles, dtype=np.float64)
+        self.reference_angles = angle0[ROOT_DOF:].copy()
+        local0 = exp_twist(self.reference_angles[:, None] * self.dof_twists)
+        self._offset_inverse = np.repeat(np.eye(4)[None], len(joints), axis=0)
+        self._has_offset = np.zeros(len(joints), dtype=bool)
+        dof = 0
+        for i, j in enumerate(joints):
+            L0 = np.eye(4)
+            for _ in range(j.n_dof):
+                L0 = L0 @ local0[dof]
+                dof += 1
+            if np.any(angle0[self.dof_slices[i]]):
+                self._has_offset[i] = True
+                self._offset_inverse[i] = np.linalg.inv(L0)
         low = np.full(self.n_dof, -np.inf)
         high = np.full(self.n_dof, np.inf)
         for i, j in enumerate(joints):
             if j.limits is not None and j.n_dof:
                 low[self.dof_slices[i]] = np.asarray(j.limits)[:, 0]
                 high[self.dof_slices[i]] = np.asarray(j.limits)[:, 1]
-        self.lower_limits, self.upper_limits = low, high
+        # Limits bound reference_angles + theta: as bounds on theta they are shifted per DoF.
+        self.lower_limits, self.upper_limits = low - angle0, high - angle0
         self.children: list[list[int]] = [[] for _ in joints]
         for i, p in enumerate(self.parents[1:], start=1):
             self.children[p].append(i)
@@ -175,13 +213,16 @@ class Skeleton:
         theta = self._check_theta(theta)
         batch = theta.reshape(-1, self.n_dof)
         n = batch.shape[0]
-        # exp(theta_k xi_k) for all rotational DoF at once: (N, D-6, 4, 4).
-        local = exp_twist(batch[:, ROOT_DOF:, None] * self.dof_twists[None])
+        # exp((theta^0_k + theta_k) xi_k) for all rotational DoF at once: (N, D-6, 4, 4).
+        angles = batch[:, ROOT_DOF:] + self.reference_angles
+        local = exp_twist(angles[:, :, None] * self.dof_twists[None])
         out = np.empty((n, self.n_joints, 4, 4))
         out[:, 0] = exp_twist(batch[:, :ROOT_DOF])
         dof = 0
         for i, j in enumerate(self.joints):
             T = out[:, j.parent] if i > 0 else out[:, 0]
+            if self._has_offset[i]:
+                T = T @ self._offset_inverse[i]
             for _ in range(j.n_dof):
                 T = T @ local[:, dof]
                 dof += 1
@@ -205,12 +246,14 @@ class Skeleton:
         T = self.forward_kinematics(theta)
         # The DoF k of joint j acts after the parent's transform and the joint's earlier DoF;
         # the axis and point of DoF k are moved by those. Compute by partial products.
-        local = exp_twist(theta[ROOT_DOF:, None] * self.dof_twists)
+        local = exp_twist((theta[ROOT_DOF:] + self.reference_angles)[:, None] * self.dof_twists)
         axes = np.empty_like(self.dof_axes)
         points = np.empty_like(self.dof_axes)
         dof = 0
         for i, j in enumerate(self.joints):
             P = T[j.parent] if i > 0 else exp_twist(theta[:ROOT_DOF])
+            if self._has_offset[i]:
+                P = P @ self._offset_inverse[i]
             for _ in range(j.n_dof):
                 axes[dof] = P[:3, :3] @ self.dof_axes[dof]
                 points[dof] = P[:3, :3] @ self.positions[i] + P[:3, 3]

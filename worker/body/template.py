@@ -105,25 +105,31 @@ def rereference(template: BodyTemplate, theta: np.ndarray, name: str | None = No
 
     Used to write templates "posed at frame 0" (DESIGN.md bundle layout). Joint positions,
     orientations and tips are carried by T_m(theta); the DoF axes keep their joint-frame
-    coordinates. Joint limits are dropped: they were relative to the old reference pose.
-    Surface: the skinned mesh (DQS) at ``theta``; bind data is dropped.
+    coordinates. Each joint's angles at ``theta`` (added to any it already had) become its
+    ``reference_angles``, so the new skeleton moves exactly like the old one,
+    T'_m(theta') = T_m(theta^0 + theta') T_m(theta^0)^-1 for the joints (the root twist composes
+    on the left), and the joint limits stay those of the old parametrisation, evaluated on the
+    composed angles (Joint, worker.body.skeleton). Surface: the skinned mesh (DQS) at
+    ``theta``; bind data is dropped.
     """
     from dataclasses import replace
 
-    from worker.body.skeleton import Skeleton
+    from worker.body.skeleton import ROOT_DOF, Skeleton
 
     skel = template.skeleton
     T = skel.forward_kinematics(theta)
+    theta_joints = np.asarray(theta, dtype=np.float64)[ROOT_DOF:]
     joints = []
     for j, joint in enumerate(skel.joints):
         R, p = T[j, :3, :3], T[j, :3, 3]
+        sl = slice(skel.dof_slices[j].start - ROOT_DOF, skel.dof_slices[j].stop - ROOT_DOF)
         joints.append(
             replace(
                 joint,
                 position=R @ joint.position + p,
                 orientation=R @ joint.orientation,
-                limits=None,
                 tip=None if joint.tip is None else R @ joint.tip + p,
+                reference_angles=theta_joints[sl] + skel.reference_angles[sl],
             )
         )
     return BodyTemplate(

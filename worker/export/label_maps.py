@@ -65,6 +65,24 @@ def write_label_maps(
     return written
 
 
+def write_raw_label_maps(
+    results_dir: str | Path, frame: str, person_maps: Mapping[str, np.ndarray]
+) -> list[Path]:
+    """Write one frame's raw person maps {camera: (H, W) uint8, 0 background, k person k}
+    as ``results_dir/labels/<cam>/<frame>.png`` (what read_label_images reads back)."""
+    written = []
+    for cam, person in person_maps.items():
+        person = np.asarray(person)
+        if person.ndim != 2 or person.dtype != np.uint8:
+            raise LabelMapError(f"{cam}: expected an (H, W) uint8 person map, got {person.shape}")
+        path = Path(results_dir) / RAW_LABELS_DIR / cam / f"{frame}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if not cv2.imwrite(str(path), person):
+            raise LabelMapError(f"could not write {path}")
+        written.append(path)
+    return written
+
+
 def read_label_images(folder: str | Path) -> dict[str, dict[str, np.ndarray]]:
     """{camera: {frame id: (H, W) uint8}} from a folder laid out ``<cam>/<frame>.png`` of raw
     person maps (e.g. a bundle's ground_truth/labels)."""

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import cv2
@@ -243,41 +244,93 @@ def fit_appearance(
     labels: LabelSpace,
     settings: AppearanceSettings | None = None,
     seed: int = 0,
+    executor: Executor | None = None,
 ) -> AppearanceModel:
     """Fit H_k^j to the labelled pixels of ``views`` (e.g. every view of the first and of the
     previous frame), eroded by ``fit_erosion_px`` (mixed colours at the edges; a region that
     erosion empties is used whole). Parts with fewer than ``min_samples`` pixels use the
-    person's whole-body mixture."""
+    person's whole-body mixture. executor: where the EM fits run (e.g. the view pool of
+    ``segment.view_pool``); the samples are drawn here either way, so the model is the same."""
     with single_threaded_blas():
         return _fit_appearance(
-            views, labels, AppearanceSettings() if settings is None else settings, seed
+            views, labels, AppearanceSettings() if settings is None else settings, seed, executor
         )
 
 
+def _region_samples(
+    image: np.ndarray, regions: np.ndarray, n_regions: int, radius: int, min_samples: int
+) -> list[np.ndarray | None]:
+    """Colours of every region of a label image, eroded (``_eroded`` of each region's mask).
+
+    image: (h, w, 3) uint8. regions: (h, w) int16 region id per pixel, -1 for none.
+    Returns per region id 0..n_regions-1 its (N, 3) colours in row-major pixel order: those
+    of its eroded mask when that keeps at least ``min_samples`` pixels (at least 1 when
+    min_samples is 0), else of the whole mask; None for a region without pixels.
+
+    A pixel lies in the eroded mask of region r iff the minimum and the maximum of the
+    region ids over the structuring element both equal r (one erosion and one dilation of
+    the label image for all regions; the image border counts as inside, as for cv2.erode).
+    """
+    if radius > 0:
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+        low = cv2.erode(regions, kernel)
+        high = cv2.dilate(regions, kernel)
+        core = (low == regions) & (high == regions) & (regions >= 0)
+    else:
+        core = regions >= 0
+    inside = regions >= 0
+    ids = regions[inside].astype(np.int64)
+    n_mask = np.bincount(ids, minlength=n_regions)
+    n_core = np.bincount(regions[core].astype(np.int64), minlength=n_regions)
+    use_core = n_core >= max(min_samples, 1)
+    take = np.where(use_core[np.maximum(regions, 0)], core, inside)
+    chosen = regions[take].astype(np.int64)
+    colors = image[take]
+    order = np.argsort(chosen, kind="stable")
+    counts = np.bincount(chosen, minlength=n_regions)
+    groups = np.split(colors[order], np.cumsum(counts)[:-1])
+    return [groups[r] if n_mask[r] else None for r in range(n_regions)]
+
+
 def _fit_appearance(
-    views: Sequence[LabelledView], labels: LabelSpace, settings: AppearanceSettings, seed: int
+    views: Sequence[LabelledView],
+    labels: LabelSpace,
+    settings: AppearanceSettings,
+    seed: int,
+    executor: Executor | None,
 ) -> AppearanceModel:
     rng = np.random.default_rng(seed)
     part_samples: list[list[np.ndarray]] = [[] for _ in range(labels.n_labels)]
     body_samples: list[list[np.ndarray]] = [[] for _ in range(labels.n_persons)]
+    radius = settings.fit_erosion_px
+    slot = np.full(256, -1, dtype=np.int16)  # person id -> person position
+    slot[labels.person_ids] = np.arange(labels.n_persons)
     for view in views:
-        image = np.asarray(view.image)
-        for k, pid in enumerate(labels.person_ids):
-            own = np.asarray(view.persons) == pid
-            if not own.any():
-                continue
-            core = _eroded(own, settings.fit_erosion_px)
-            body_samples[k].append(image[core if core.any() else own])
-            parts = np.asarray(view.parts)
-            first = int(labels.offsets[k])
-            for j in range(int(labels.offsets[k + 1]) - first):
-                mask = own & (parts == j)
-                if not mask.any():
-                    continue
-                core = _eroded(mask, settings.fit_erosion_px)
-                use = core if core.sum() >= settings.min_samples else mask
-                part_samples[first + j].append(image[use])
-    bodies = []
+        persons = np.asarray(view.persons)
+        ys, xs = np.nonzero(persons)
+        if ys.size == 0:
+            continue
+        # The labelled pixels' box, grown so that erosion sees the same neighbourhoods.
+        y0, y1 = max(int(ys.min()) - radius - 1, 0), int(ys.max()) + radius + 2
+        x0, x1 = max(int(xs.min()) - radius - 1, 0), int(xs.max()) + radius + 2
+        image = np.asarray(view.image)[y0:y1, x0:x1]
+        who = slot[persons[y0:y1, x0:x1]]  # person position, -1 background / other ids
+        # Bodies: a region that erosion empties is used whole ("core.any()").
+        for k, colors in enumerate(_region_samples(image, who, labels.n_persons, radius, 1)):
+            if colors is not None:
+                body_samples[k].append(colors)
+        parts = np.asarray(view.parts)[y0:y1, x0:x1].astype(np.int64)
+        n_parts = np.diff(labels.offsets)[np.maximum(who, 0)]
+        valid = (who >= 0) & (parts >= 0) & (parts < n_parts)
+        label = np.where(valid, labels.offsets[:-1][np.maximum(who, 0)] + parts, -1)
+        found = _region_samples(
+            image, label.astype(np.int16), labels.n_labels, radius, settings.min_samples
+        )
+        for b, colors in enumerate(found):
+            if colors is not None:
+                part_samples[b].append(colors)
+    # Draw every pool first (in the order of the generator), then fit (possibly elsewhere).
+    body_pools = []
     for k in range(labels.n_persons):
         pool = _draw(body_samples[k], settings.max_samples, rng)
         if pool.shape[0] < settings.min_samples:
@@ -285,15 +338,29 @@ def _fit_appearance(
                 f"person {int(labels.person_ids[k])}: {pool.shape[0]} labelled pixels, "
                 f"need at least {settings.min_samples} to fit an appearance model"
             )
-        bodies.append(fit_mixture(pool, settings.body_components, settings, seed + 1000 + k))
-    parts = []
-    fallback = np.zeros(labels.n_labels, dtype=bool)
+        body_pools.append(pool)
+    part_pools = [_draw(part_samples[b], settings.max_samples, rng) for b in range(labels.n_labels)]
+    fallback = np.array([p.shape[0] < settings.min_samples for p in part_pools], dtype=bool)
+    jobs = [
+        (pool, settings.body_components, settings, seed + 1000 + k)
+        for k, pool in enumerate(body_pools)
+    ] + [
+        (pool, settings.components, settings, seed + b)
+        for b, pool in enumerate(part_pools)
+        if not fallback[b]
+    ]
+    if executor is None:
+        fitted = [fit_mixture(*job) for job in jobs]
+    else:
+        fitted = list(executor.map(_fit_star, jobs))
+    bodies = fitted[: labels.n_persons]
+    rest = iter(fitted[labels.n_persons :])
     person_of = labels.label_person_index
-    for b in range(labels.n_labels):
-        pool = _draw(part_samples[b], settings.max_samples, rng)
-        if pool.shape[0] < settings.min_samples:
-            parts.append(bodies[person_of[b]])
-            fallback[b] = True
-        else:
-            parts.append(fit_mixture(pool, settings.components, settings, seed + b))
+    parts = [bodies[person_of[b]] if fallback[b] else next(rest) for b in range(labels.n_labels)]
     return AppearanceModel(labels, tuple(parts), tuple(bodies), fallback)
+
+
+def _fit_star(job: tuple) -> GaussianMixture:
+    """``fit_mixture(*job)`` in a worker process, with one BLAS thread."""
+    with single_threaded_blas():
+        return fit_mixture(*job)

@@ -17,7 +17,7 @@ import numpy as np
 from worker.cameras import Camera
 from worker.segmentation.appearance import LabelledView, fit_appearance, part_map
 from worker.segmentation.labels import LabelSpace
-from worker.segmentation.segment import segment_frame
+from worker.segmentation.segment import segment_frame, view_pool
 from worker.segmentation.settings import SegmentationSettings
 from worker.segmentation.shape_prior import compute_shape_prior
 from worker.segmentation.state import PersonState
@@ -57,7 +57,10 @@ class FrameSegmenter:
 
     cameras: the calibrated views. settings: SegmentationSettings. seed: the shape prior's
     pose samples are drawn from a generator seeded by (seed, frame index), so a resumed run
-    draws the same samples.
+    draws the same samples. processes: worker processes segmenting the views of a frame in
+    parallel (``segment.view_pool``, started once and kept across frames; the larger of this
+    and ``settings.processes``); 1: in-process. The labels do not depend on it. ``close()``
+    (or a ``with`` block) stops the pool.
     """
 
     def __init__(
@@ -65,11 +68,26 @@ class FrameSegmenter:
         cameras: Sequence[Camera],
         settings: SegmentationSettings | None = None,
         seed: int = 0,
+        processes: int = 1,
     ):
         self.cameras = list(cameras)
         self.settings = settings or SegmentationSettings()
         self.seed = seed
         self.first_views: list[LabelledView] | None = None
+        n = max(int(processes), self.settings.processes)
+        self._pool = view_pool(min(n, len(self.cameras))) if n > 1 else None
+
+    def close(self) -> None:
+        """Stop the view pool, if any (idempotent)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> FrameSegmenter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def _labelled(self, images, labels, persons) -> list[LabelledView]:
         return [
@@ -97,12 +115,26 @@ class FrameSegmenter:
         if self.first_views is None:
             raise RuntimeError("FrameSegmenter.start (frame 0) must run before segment")
         views = self.first_views + self._labelled(previous_images, previous_labels, persons)
-        appearance = fit_appearance(views, LabelSpace.of(list(persons)), self.settings.appearance)
+        appearance = fit_appearance(
+            views, LabelSpace.of(list(persons)), self.settings.appearance, executor=self._pool
+        )
         rng = np.random.default_rng([self.seed, frame_index])
         prior = compute_shape_prior(
-            self.cameras, foregrounds, list(persons), self.settings.prior, rng=rng
+            self.cameras,
+            foregrounds,
+            list(persons),
+            self.settings.prior,
+            rng=rng,
+            executor=self._pool,
         )
         seg = segment_frame(
-            self.cameras, images, foregrounds, list(persons), appearance, self.settings, prior=prior
+            self.cameras,
+            images,
+            foregrounds,
+            list(persons),
+            appearance,
+            self.settings,
+            prior=prior,
+            executor=self._pool,
         )
         return [seg.labels(cam.name) for cam in self.cameras]

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 
 import cv2
@@ -279,17 +280,20 @@ def compute_shape_prior(
     persons: Sequence[PersonState],
     settings: ShapePriorSettings | None = None,
     rng: np.random.Generator | None = None,
+    executor: Executor | None = None,
 ) -> ShapePrior:
     """The shape prior eq. (22) of every view (module doc).
 
     cameras: the views. foregrounds: per view (H, W) bool unlabelled silhouette F_c of frame
     t+1. persons: every person at frame t. rng: source of the pose samples (default: seeded
-    by ``settings.seed``).
+    by ``settings.seed``). executor: a process pool (e.g. ``segment.view_pool``) that renders
+    the samples in as many contiguous runs as it has workers; the samples are drawn here, so
+    the prior is the same with or without it.
     """
     settings = ShapePriorSettings() if settings is None else settings
     rng = np.random.default_rng(settings.seed) if rng is None else rng
     with single_threaded_blas():
-        return _compute_shape_prior(list(cameras), foregrounds, persons, settings, rng)
+        return _compute_shape_prior(list(cameras), foregrounds, persons, settings, rng, executor)
 
 
 def _compute_shape_prior(
@@ -298,6 +302,7 @@ def _compute_shape_prior(
     persons: Sequence[PersonState],
     settings: ShapePriorSettings,
     rng: np.random.Generator,
+    executor: Executor | None = None,
 ) -> ShapePrior:
     t_start = time.perf_counter()
     cameras = list(cameras)
@@ -332,35 +337,31 @@ def _compute_shape_prior(
     t0 = time.perf_counter()
     active_cams = [cameras[c] for c in active]
     active_rois = [rois[c] for c in active]
-    renderer = SceneRenderer(previous)
-    grids = [
-        renderer.ray_cache.get(cam, scale, roi)
-        for cam, roi in zip(active_cams, active_rois, strict=True)
-    ]
     fractions = []
-    for c, grid in zip(active, grids, strict=True):
+    for cam, c in zip(active_cams, active, strict=True):
         x0, y0, x1, y1 = rois[c]
         crop = foregrounds[c][y0:y1, x0:x1].astype(np.float32)
-        h, w = grid.shape
+        h, w = cam.pixel_grid(scale, rois[c]).shape[:2]
         fractions.append(cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA))
-    maps = [np.empty((n,) + g.shape, dtype=np.int16) for g in grids]
-    energies = np.zeros(n)
-    for s in range(n):
-        meshes = [m.with_vertices(v[s]) for m, v in zip(previous, samples, strict=True)]
-        renderer.update(meshes)
-        layers = renderer.render_many(
-            active_cams, scale=scale, rois=active_rois, back_faces=settings.back_face_swap
-        )
-        for v, lay in enumerate(layers):
-            lab = combined_labels(lay, part_offset, settings.back_face_swap)
-            maps[v][s] = lab
-            energies[s] += view_energy(
-                lab,
-                fractions[v],
-                label_person_index,
-                labels.n_persons,
-                settings.part_area_weighting,
-            )
+    job = _SampleRenders(
+        previous,
+        active_cams,
+        active_rois,
+        scale,
+        fractions,
+        part_offset,
+        label_person_index,
+        labels.n_persons,
+        settings,
+    )
+    chunks = _chunks(n, 1 if executor is None else executor_size(executor))
+    parts = [[v[a:b] for v in samples] for a, b in chunks]
+    if executor is None or len(chunks) == 1:
+        done = [job(p) for p in parts]
+    else:
+        done = list(executor.map(job, parts))
+    maps = [np.concatenate([d[0][v] for d in done]) for v in range(len(active))]
+    energies = np.concatenate([d[1] for d in done])
     energies /= scale**2  # grid pixels -> full-resolution pixels
     timings["render"] = time.perf_counter() - t0
 
@@ -381,6 +382,69 @@ def _compute_shape_prior(
     timings["depth"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     return ShapePrior(labels, views, energies, weights, beta, timings)
+
+
+def executor_size(executor: Executor) -> int:
+    """Workers of a process or thread pool (1 for an executor that does not say)."""
+    return int(getattr(executor, "_max_workers", 1) or 1)
+
+
+def _chunks(n: int, parts: int) -> list[tuple[int, int]]:
+    """[start, stop) of ``parts`` contiguous, near-equal, non-empty slices of range(n)."""
+    edges = np.linspace(0, n, min(max(parts, 1), n) + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+@dataclass(eq=False)
+class _SampleRenders:
+    """Renders a run of pose samples into every active view (the render loop of eq. (19)-(20));
+    picklable, so that runs of samples go to worker processes (``compute_shape_prior``'s
+    executor). Each sample is rendered and scored on its own, so the maps and energies do not
+    depend on how the samples are split.
+
+    previous: the persons' proxy RenderMeshes (faces, parts); cameras, rois, scale: the grid;
+    fractions: per view (h, w) float32 foreground fraction of each grid cell.
+    Calling it with per person (m, V'_k, 3) sample vertices returns (per view (m, h, w) int16
+    label maps B_c, (m,) float64 energies sum_c sum_i d'_ci in grid pixels).
+    """
+
+    previous: list[RenderMesh]
+    cameras: list[Camera]
+    rois: list[tuple[int, int, int, int]]
+    scale: float
+    fractions: list[np.ndarray]
+    part_offset: np.ndarray
+    label_person_index: np.ndarray
+    n_persons: int
+    settings: ShapePriorSettings
+
+    def __call__(self, samples: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+        with single_threaded_blas():
+            return self._render(samples)
+
+    def _render(self, samples: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+        settings = self.settings
+        m = samples[0].shape[0]
+        renderer = SceneRenderer(self.previous)
+        maps = [np.empty((m,) + f.shape, dtype=np.int16) for f in self.fractions]
+        energies = np.zeros(m)
+        for s in range(m):
+            meshes = [p.with_vertices(v[s]) for p, v in zip(self.previous, samples, strict=True)]
+            renderer.update(meshes)
+            layers = renderer.render_many(
+                self.cameras, scale=self.scale, rois=self.rois, back_faces=settings.back_face_swap
+            )
+            for v, lay in enumerate(layers):
+                lab = combined_labels(lay, self.part_offset, settings.back_face_swap)
+                maps[v][s] = lab
+                energies[s] += view_energy(
+                    lab,
+                    self.fractions[v],
+                    self.label_person_index,
+                    self.n_persons,
+                    settings.part_area_weighting,
+                )
+        return maps, energies
 
 
 def accumulate(maps: np.ndarray, weights: np.ndarray, n_labels: int) -> np.ndarray:

@@ -13,6 +13,9 @@ Motions (all deterministic by seed; feet on the floor, within the joint limits):
   beat, hip sway, arm waves; amplitudes and rates differ per person.
 * ``hug``, ``push``, ``wrestle``, ``arms_crossing``: close-contact scripts for persons 0 and 1
   (:mod:`worker.synth.motions_contact`).
+* ``crossing``: one to three persons walk to and fro on straight lines that cross near the
+  centre, at different speeds and headings, passing in front of and behind each other in the
+  views; torso centres stay apart (:mod:`worker.synth.motions_crossing`).
 * ``salsa``: the CMU salsa pair (subjects 60 lead and 61 follow, trial 10) retargeted from
   BVH (:mod:`worker.synth.retarget`) for persons 0 and 1. With one person, that person
   dances the leader's part alone (subject 60), centred on the origin.
@@ -33,6 +36,7 @@ from worker.body.skeleton import Skeleton
 from worker.synth import motions_contact
 from worker.synth.bvh import read_bvh
 from worker.synth.motions_body import realise
+from worker.synth.motions_crossing import crossing
 from worker.synth.motions_gait import (
     WALK_SPEED_M_S,
     circle_path,
@@ -43,8 +47,17 @@ from worker.synth.motions_gait import (
 from worker.synth.motions_pose import lowest_foot_height, translate_root, turn_about_origin
 from worker.synth.retarget import retarget_bvh_group
 
-#: Names accepted by ``troupe synth --motion``.
-MOTIONS: tuple[str, ...] = ("walk", "dance", "hug", "push", "wrestle", "arms_crossing", "salsa")
+#: Names accepted by ``troupe synth --motion`` (new ones go last: the index seeds the rng).
+MOTIONS: tuple[str, ...] = (
+    "walk",
+    "dance",
+    "hug",
+    "push",
+    "wrestle",
+    "arms_crossing",
+    "salsa",
+    "crossing",
+)
 #: Motions scripted for exactly two main persons (others walk past).
 PAIR_MOTIONS = ("hug", "push", "wrestle", "arms_crossing", "salsa")
 #: Pair motions that one person can perform alone (the salsa leader's part).
@@ -188,6 +201,8 @@ def make_motion(
         return _walk(skeletons, n, fps, seed)
     if name == "dance":
         return _dance(skeletons, n, fps, seed)
+    if name == "crossing":
+        return crossing(skeletons, n, fps, _rng(name, seed, 0))
     if name == "salsa":
         pair = _salsa(skeletons[:2], n, fps, seed)  # the leader alone when k == 1
     else:

@@ -1,20 +1,44 @@
-"""`troupe eval BUNDLE DIR`: compare tracks.json (+ surfaces.npz) with a synthetic bundle's
-ground truth and write report.json and PNG plots.
+"""`troupe eval BUNDLE DIR`: compare tracks.json (+ surfaces.npz, + the label maps) with a
+synthetic bundle's ground truth and write report.json and PNG plots.
 
 report.json has ``joint_error_mm`` (mean, std, p95, max over all persons, frames, joints),
 ``vertex_error_mm`` (mean), ``lost_frames`` (frames where a person's mean joint error exceeds
 LOST_FRAME_MM), ``frames``, and ``persons.<id>.joint_error_mm`` / ``per_joint_mm`` /
 ``per_frame_mm``.
+
+Segmentation (paper Sec. 6.2.2), from the tracker's person maps ``DIR/labels/<cam>/<frame>.png``
+(0 background, k + 1 the k-th person of tracks.json; ``troupe track`` and the jobs write them)
+against ``BUNDLE/ground_truth/labels/<cam>/<frame>.png`` (k = person p<k>), with the measures of
+:mod:`worker.segmentation.evaluate`:
+
+* ``label_accuracy``: fraction of the true foreground pixels (ground truth > 0) labelled with
+  their true person: ``overall`` (all views' pixels pooled), ``mean_camera``, ``per_camera``,
+  ``worst_camera`` and ``per_frame`` (camera -> accuracy per frame). With one person it is
+  computed the same way and then measures how much of the true silhouette the tracker's
+  silhouette covers. null when DIR has no labels/ (tracks from elsewhere).
+* ``identity_swaps``: ``count`` of views (frame, camera) whose best overlap assignment of true
+  to predicted persons is not the identity, ``frames`` (indices with at least one), and
+  ``views`` (frame index, frame id, camera, assignment true person -> predicted person). 0 with
+  one person by construction; null without labels/.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from api.tracks import TracksDocument
+from worker.export.label_maps import RAW_LABELS_DIR
+from worker.segmentation.evaluate import (
+    SWAP_MIN_PIXELS,
+    AccuracyReport,
+    identity_swaps,
+    label_counts,
+)
 
 #: A frame is lost when a person's mean joint error is above this, millimetres.
 LOST_FRAME_MM = 60.0
@@ -34,6 +58,94 @@ def _stats(errors_mm: np.ndarray) -> dict[str, float]:
         "p95": float(np.percentile(e, 95)),
         "max": float(e.max()),
     }
+
+
+def _read_labels(path: Path) -> np.ndarray:
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None or image.ndim != 2:
+        raise EvaluationError(f"{path}: missing or not a single-channel label image")
+    return image
+
+
+def _label_lookup(tracked: list[str], gt_persons: list[str]) -> np.ndarray:
+    """(256,) uint8: the tracker's label (k + 1 = tracked[k]) -> the ground truth's label of
+    that person (its place in the ground truth + 1); unknown labels -> 255 (never true)."""
+    lut = np.full(256, 255, np.uint8)
+    lut[0] = 0
+    for k, pid in enumerate(tracked):
+        lut[k + 1] = gt_persons.index(pid) + 1
+    return lut
+
+
+def label_evaluation(
+    bundle_path: str | Path,
+    tracks_dir: str | Path,
+    frames: list[tuple[int, str]],
+    tracked: list[str],
+    gt_persons: list[str],
+    min_pixels: int = SWAP_MIN_PIXELS,
+) -> tuple[dict | None, dict | None]:
+    """(label_accuracy, identity_swaps) entries of report.json (module doc), or (None, None)
+    when tracks_dir has no labels/.
+
+    frames: (index, frame id) of the tracked frames. tracked: the person ids in tracks.json
+    order (label k + 1 is tracked[k]). gt_persons: the ground truth's person ids in order.
+    The pixels of ground-truth persons that were not tracked count as mislabelled.
+    """
+    pred_root = Path(tracks_dir) / RAW_LABELS_DIR
+    gt_root = Path(bundle_path) / "ground_truth" / "labels"
+    if not pred_root.is_dir():
+        return None, None
+    if not gt_root.is_dir():
+        raise EvaluationError(f"{bundle_path}: no ground_truth/labels/ to score labels/ against")
+    cameras = sorted(p.name for p in gt_root.iterdir() if p.is_dir())
+    lut = _label_lookup(tracked, gt_persons)
+    correct = dict.fromkeys(cameras, 0)
+    scored = dict.fromkeys(cameras, 0)
+    per_frame: dict[str, list[float]] = {cam: [] for cam in cameras}
+    swaps = []
+    for index, frame_id in frames:
+        views = {}
+        for cam in cameras:
+            gt = _read_labels(gt_root / cam / f"{frame_id}.png")
+            pred = lut[_read_labels(pred_root / cam / f"{frame_id}.png")]
+            c, n = label_counts(pred, gt)  # Sec. 6.2.2: over the true foreground
+            correct[cam] += c
+            scored[cam] += n
+            per_frame[cam].append(c / n if n else 1.0)
+            views[cam] = (pred, gt, None)
+        swaps += [dataclasses.replace(s, frame=index) for s in identity_swaps([views], min_pixels)]
+    per_camera = {cam: correct[cam] / scored[cam] if scored[cam] else 1.0 for cam in cameras}
+    acc = AccuracyReport(per_camera, correct, scored)
+    worst = acc.worst_camera if per_camera else None
+    accuracy = acc.to_dict() | {
+        "worst_camera": None if worst is None else {"camera": worst[0], "accuracy": worst[1]},
+        "pixels_scored": int(sum(scored.values())),
+        "per_frame": per_frame,
+    }
+    frame_ids = dict(frames)
+    swap_entry = {
+        "count": len(swaps),
+        "frames": sorted({s.frame for s in swaps}),
+        "views": [
+            {
+                "frame": s.frame,
+                "frame_id": frame_ids[s.frame],
+                "camera": s.camera,
+                "assignment": {
+                    gt_persons[t - 1]: _person_of(p, gt_persons) for t, p in s.assignment.items()
+                },
+            }
+            for s in swaps
+        ],
+        "min_pixels": min_pixels,
+    }
+    return accuracy, swap_entry
+
+
+def _person_of(label: int, gt_persons: list[str]) -> str | None:
+    """Ground-truth label -> person id (None for a label no person has)."""
+    return gt_persons[label - 1] if 1 <= label <= len(gt_persons) else None
 
 
 def evaluate(bundle_path: str | Path, tracks_dir: str | Path, *, plots: bool = True) -> dict:
@@ -99,6 +211,13 @@ def evaluate(bundle_path: str | Path, tracks_dir: str | Path, *, plots: bool = T
         "lost_frame_threshold_mm": LOST_FRAME_MM,
         "persons": persons,
     }
+    report["label_accuracy"], report["identity_swaps"] = label_evaluation(
+        bundle_path,
+        tracks_dir,
+        [(f.index, f.frame) for f in doc.frames],
+        list(doc.persons),
+        list(gt["persons"]),
+    )
     (tracks_dir / "report.json").write_text(json.dumps(report, indent=2))
     if plots:
         _plots(report, tracks_dir)
@@ -133,3 +252,15 @@ def _plots(report: dict, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out / "error_per_joint.png")
     plt.close(fig)
+    if report.get("label_accuracy"):
+        fig, ax = plt.subplots(figsize=(8, 3.2), dpi=100)
+        for cam, acc in report["label_accuracy"]["per_frame"].items():
+            ax.plot(100.0 * np.asarray(acc), label=cam, lw=1)
+        for f in report["identity_swaps"]["frames"]:
+            ax.axvline(f, color="red", lw=0.8, ls=":")
+        ax.set_xlabel("frame")
+        ax.set_ylabel("label accuracy (%)")
+        ax.legend(fontsize=7, ncol=4)
+        fig.tight_layout()
+        fig.savefig(out / "label_accuracy_over_time.png")
+        plt.close(fig)

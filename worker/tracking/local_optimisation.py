@@ -101,7 +101,10 @@ class LocalResult:
         regulariser included, contour rows across the contour), metres^2, at the start of each
         iteration and at the end.
     correspondences: the correspondences at the final pose: contour ones recomputed there,
-        plus the texture inliers at the final pose (for eq. (5) and for diagnostics).
+        plus the texture inliers at the final pose (for diagnostics).
+    detection: the contour correspondences of eq. (5) at the final pose: every model outline
+        vertex matched to its closest compatible image contour point within
+        ``GlobalOptimisationSettings.misalignment_search_px`` (misalignment.py).
     vertices: (V, 3) float64, metres, the surface posed at ``theta`` (DQS).
     iterations: Gauss-Newton iterations whose step was accepted.
     texture_inliers: texture correspondences within ``texture_outlier_px`` at the final pose.
@@ -116,6 +119,7 @@ class LocalResult:
     iterations: int
     texture_inliers: int = 0
     notes: list[str] = field(default_factory=list)
+    detection: Correspondences | None = None
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -298,7 +302,7 @@ class _Problem:
     def pose(self, theta: np.ndarray) -> np.ndarray:
         return self.template.pose(theta, method=self.settings.skinning, vertices=self.surface)
 
-    def contours(self, vertices: np.ndarray) -> Correspondences:
+    def contours(self, vertices: np.ndarray, search_px: float | None = None) -> Correspondences:
         if self.renderer is None:
             self.renderer = SceneRenderer([RenderMesh(vertices, self.template.faces, 1)])
         local = self.settings.local
@@ -306,7 +310,7 @@ class _Problem:
             vertices,
             self.generator,
             self.observations,
-            search_px=local.contour_search_px,
+            search_px=local.contour_search_px if search_px is None else search_px,
             max_per_view=local.max_contour_points_per_view,
             renderer=self.renderer,
             tree_cache=self.tree_cache,
@@ -533,6 +537,7 @@ def local_optimisation(
     alpha = local.alpha_after if accepted else local.alpha_first
     objectives.append(_objective(problem, state, final_inliers, alpha, beta))
     corr = Correspondences.concatenate([state.contour, problem.texture.select(final_inliers)])
+    detection = problem.contours(state.vertices, settings.global_.misalignment_search_px)
     return LocalResult(
         theta=state.theta,
         energies=energies,
@@ -542,6 +547,7 @@ def local_optimisation(
         iterations=accepted,
         texture_inliers=int(final_inliers.sum()),
         notes=notes,
+        detection=detection,
     )
 
 

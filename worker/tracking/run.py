@@ -18,7 +18,10 @@ import numpy as np
 
 from api.tracks import FrameTracks, PersonFrame, PersonInfo, TracksDocument
 from worker.bundle import Bundle, load_bundle
+from worker.export.label_maps import write_raw_label_maps
 from worker.npz_io import write_npz
+from worker.segmentation.settings import SegmentationSettings
+from worker.tracking.person_process import PersonProcesses
 from worker.tracking.settings import TrackingSettings
 from worker.tracking.tracker import FrameEstimate, PersonTracker
 
@@ -64,6 +67,7 @@ class SequenceTracker:
         bundle: Bundle,
         persons: Sequence[str] | None = None,
         settings: TrackingSettings | None = None,
+        segmentation: SegmentationSettings | None = None,
     ):
         from worker.body.gltf_template import load_template
 
@@ -80,15 +84,66 @@ class SequenceTracker:
         self.cameras = list(bundle.calibration.cameras)
         self.names = [c.name for c in self.cameras]
         self.templates = {pid: load_template(bundle.templates[pid], name=pid) for pid in self.ids}
-        self.trackers = {
-            pid: PersonTracker(t, self.cameras, self.settings, person_id=k + 1)
-            for k, (pid, t) in enumerate(self.templates.items())
-        }
+        # Algorithm 2: with several persons and processes > 1, every person's Algorithm 1 runs
+        # in a worker process (person_process.py) and the views are segmented in a pool.
+        parallel = self.settings.processes > 1 and len(self.ids) > 1
+        self._persons: PersonProcesses | None = None
+        if parallel:
+            self._persons = PersonProcesses(
+                {pid: (t, bundle.templates[pid]) for pid, t in self.templates.items()},
+                {pid: k + 1 for k, pid in enumerate(self.ids)},
+                self.cameras,
+                self.settings,
+                self.settings.processes,
+            )
+            self.trackers = self._persons.trackers
+        else:
+            self.trackers = {
+                pid: PersonTracker(t, self.cameras, self.settings, person_id=k + 1)
+                for k, (pid, t) in enumerate(self.templates.items())
+            }
         self._silhouettes: dict[str, list[np.ndarray]] = {}
         from worker.segmentation.for_tracking import FrameSegmenter
 
-        self.segmenter = FrameSegmenter(self.cameras, seed=self.settings.seed)
+        try:
+            self.segmenter = FrameSegmenter(
+                self.cameras,
+                segmentation,
+                seed=self.settings.seed,
+                processes=self.settings.processes if parallel else 1,
+            )
+        except BaseException:
+            self.close()
+            raise
         self._previous: tuple[list[np.ndarray], list[np.ndarray]] | None = None
+
+    def close(self) -> None:
+        """Stop the worker processes (person trackers, view pool), if any; idempotent. The
+        tracker cannot process frames afterwards."""
+        if self._persons is not None:
+            self._persons.close()
+        segmenter = getattr(self, "segmenter", None)
+        if segmenter is not None:
+            segmenter.close()
+
+    def __enter__(self) -> SequenceTracker:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _each(self, method: str, args_of: Callable[[str], tuple], **kwargs) -> dict:
+        """``tracker.<method>(*args_of(pid), **kwargs)`` for every person: one after the other
+        in-process, or sent to all worker processes at once and then collected."""
+        if self._persons is None:
+            return {
+                pid: getattr(tr, method)(*args_of(pid), **kwargs)
+                for pid, tr in self.trackers.items()
+            }
+        pending = {
+            pid: tr.submit(method, *args_of(pid), **kwargs) for pid, tr in self.trackers.items()
+        }
+        return {pid: call.result() for pid, call in pending.items()}
 
     def person_silhouettes(
         self, i: int, images: list[np.ndarray] | None = None
@@ -152,22 +207,22 @@ class SequenceTracker:
         self._set_others()
         sils = self.person_silhouettes(i, images)
         estimates: dict[str, FrameEstimate] = {}
-        for pid, tr in self.trackers.items():
-            if i == 0:
-                tr.start(images, sils[pid][0])
+        if i == 0:
+            self._each("start", lambda pid: (images, sils[pid][0]))
+            for pid, tr in self.trackers.items():
                 estimates[pid] = FrameEstimate(
                     theta=tr.theta.copy(),
                     vertices=tr.vertices.copy(),
                     joints=tr.template.skeleton.joint_positions(tr.theta),
                     limb_energies_mm2=np.full(tr.template.skeleton.n_joints, np.nan),
                 )
-            else:
-                estimates[pid] = tr.step(images, *sils[pid], remember=False)
+        else:
+            estimates = self._each("step", lambda pid: (images, *sils[pid]), remember=False)
+        for pid in self.trackers:
             self._silhouettes[pid] = sils[pid][0]
         if i > 0:  # what frame i shows, with every person at frame i (as a resume sees it)
             self._set_others()
-            for tr in self.trackers.values():
-                tr.remember_pending()
+            self._each("remember_pending", lambda pid: ())
         return FrameTracks(
             index=i,
             frame=self.bundle.frames[i],
@@ -190,11 +245,23 @@ class SequenceTracker:
             seconds=est.seconds,
         )
 
+    def label_maps(self) -> dict[str, np.ndarray]:
+        """The last processed frame's person maps {camera: (H, W) uint8}, 0 background, k + 1
+        person k (of ``self.ids``), composed from the persons' silhouettes (first wins)."""
+        out = {}
+        for c, cam in enumerate(self.names):
+            lab = np.zeros(self._silhouettes[self.ids[0]][c].shape, np.uint8)
+            for k, pid in enumerate(self.ids):
+                lab[self._silhouettes[pid][c] & (lab == 0)] = k + 1
+            out[cam] = lab
+        return out
+
     def checkpoint(self) -> dict[str, np.ndarray]:
         """State after the last processed frame: arrays keyed ``<pid>/<name>``."""
         out = {}
-        for pid, tr in self.trackers.items():
-            for name, arr in tr.state_arrays().items():
+        states = self._each("state_arrays", lambda pid: ())
+        for pid in self.trackers:
+            for name, arr in states[pid].items():
                 out[f"{pid}/{name}"] = arr
             sil = np.stack(self._silhouettes[pid])
             out[f"{pid}/silhouettes"] = np.packbits(sil, axis=-1)
@@ -206,13 +273,16 @@ class SequenceTracker:
         images = self._images(i)
         for pid, tr in self.trackers.items():  # everyone's surface first: others' renders
             tr.vertices = np.asarray(arrays[f"{pid}/vertices"], dtype=np.float64)
-        for pid, tr in self.trackers.items():
+        states = {}
+        for pid in self.trackers:
             width = int(arrays[f"{pid}/silhouette_width"])
             sils = np.unpackbits(arrays[f"{pid}/silhouettes"], axis=-1)[..., :width].astype(bool)
-            state = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(f"{pid}/")}
-            self._set_others()
-            tr.load_state(state, images, list(sils))
+            states[pid] = {
+                k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(f"{pid}/")
+            }
             self._silhouettes[pid] = list(sils)
+        self._set_others()
+        self._each("load_state", lambda pid: (states[pid], images, self._silhouettes[pid]))
         if len(self.ids) > 1:
             self._resume_segmentation(i, images)
 
@@ -276,22 +346,27 @@ def track_bundle(
     settings: TrackingSettings | None = None,
     frames: int | None = None,
     on_frame: Callable[[TrackProgress], None] | None = None,
+    segmentation: SegmentationSettings | None = None,
 ) -> TracksDocument:
-    """Track the persons of a bundle; write ``out/tracks.json`` and ``out/surfaces.npz``."""
-    seq = SequenceTracker(load_bundle(bundle_path), persons, settings)
-    n_frames = seq.bundle.n_frames if frames is None else min(frames, seq.bundle.n_frames)
-    surfaces = {
-        pid: np.zeros((n_frames, t.n_vertices, 3), np.float32) for pid, t in seq.templates.items()
-    }
-    doc_frames = []
-    for i in range(n_frames):
-        t0 = time.perf_counter()
-        frame, estimates = seq.process(i)
-        for pid, est in estimates.items():
-            surfaces[pid][i] = est.vertices
-        doc_frames.append(frame)
-        if on_frame is not None:
-            on_frame(TrackProgress(i, n_frames, time.perf_counter() - t0, estimates))
+    """Track the persons of a bundle; write ``out/tracks.json``, ``out/surfaces.npz`` and the
+    person maps ``out/labels/<cam>/<frame>.png`` (0 background, k person k).
+    ``segmentation``: settings of the multi-person segmentation (None: the defaults)."""
+    with SequenceTracker(load_bundle(bundle_path), persons, settings, segmentation) as seq:
+        n_frames = seq.bundle.n_frames if frames is None else min(frames, seq.bundle.n_frames)
+        surfaces = {
+            pid: np.zeros((n_frames, t.n_vertices, 3), np.float32)
+            for pid, t in seq.templates.items()
+        }
+        doc_frames = []
+        for i in range(n_frames):
+            t0 = time.perf_counter()
+            frame, estimates = seq.process(i)
+            for pid, est in estimates.items():
+                surfaces[pid][i] = est.vertices
+            doc_frames.append(frame)
+            write_raw_label_maps(out, seq.bundle.frames[i], seq.label_maps())
+            if on_frame is not None:
+                on_frame(TrackProgress(i, n_frames, time.perf_counter() - t0, estimates))
     doc = seq.document(doc_frames)
     write_tracks(Path(out), doc, surfaces)
     return doc

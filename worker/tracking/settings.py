@@ -44,6 +44,14 @@ class GlobalOptimisationSettings(BaseModel):
     misalignment_threshold_mm2: float = Field(
         400.0, gt=0, description="E_bar of eq. (5), mm^2 (20 mm RMSE)"
     )
+    misalignment_search_px: float = Field(
+        1000.0,
+        gt=0,
+        description="search radius of the closest-point contour correspondences of eq. (5), "
+        "pixels: the paper's closest point, so that a limb far from the image contour keeps its "
+        "correspondences (and its large error) instead of losing them to the local "
+        "optimisation's contour_search_px",
+    )
     iterations: int = Field(15, ge=1, description="annealing iterations")
     particles_per_dof: int = Field(20, ge=1, description="particles = this * h")
     max_particles: int = Field(300, ge=1, description="upper bound on the particle count")
@@ -126,3 +134,10 @@ class TrackingSettings(BaseModel):
         "global only (every frame, on the whole space; ablation of Fig. 10)",
     )
     seed: int = Field(0, description="random seed of the particle optimiser")
+    processes: int = Field(
+        1,
+        ge=1,
+        description="worker processes of a multi-person job: persons tracked in parallel "
+        "(round-robin over the processes) and views segmented in parallel; 1: all in-process "
+        "(the results are the same)",
+    )

@@ -325,7 +325,8 @@ def paired_half_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     pos = np.minimum(pos, keys.size - 1)
     has_twin = (keys[pos] == reverse) & np.isin(forward, single) & np.isin(reverse, single)
     order = np.argsort(forward)
-    twin = order[np.searchsorted(forward[order], reverse)]
+    # clipped: a border half-edge's reverse may sort past every key (has_twin is False there)
+    twin = order[np.minimum(np.searchsorted(forward[order], reverse), src.size - 1)]
     first = np.flatnonzero(has_twin & (np.arange(src.size) < twin))
     pairs = np.stack([first, twin[first]], axis=1)
     solos = np.flatnonzero(~has_twin)

@@ -211,9 +211,8 @@ class PersonTracker:
             )
             theta = local.theta
             lap("local")
-            mis = detect_misalignment(
-                self.template, local.vertices, local.correspondences, obs, s.global_
-            )
+            detection = local.correspondences if local.detection is None else local.detection
+            mis = detect_misalignment(self.template, local.vertices, detection, obs, s.global_)
             energies = mis.energies_mm2
             dofs = mis.dof if (mis.any and s.pipeline == "local+global") else np.zeros(0, int)
         else:

@@ -1,0 +1,264 @@
+"""`persons: auto`: persons, templates and first poses from the frames and the calibration.
+
+``initialise_bundle`` runs, on frame 0 of a bundle:
+
+1. foreground masks: the bundle's ``masks/`` when it has them, else background subtraction
+   against its plates or a temporal median (``background.foreground_masks``);
+2. person finding (``find_persons``: visual hull, clustering on the floor), K given or found;
+3. template sizing per person (``sizing.size_template``);
+4. first poses (``first_pose``), one person after the other: the foreground is split between
+   the persons' meshes (``split``; persons not yet posed stand in as their templates in the
+   reference pose), then, once everyone is posed, every person is refined once more against
+   the split by the posed meshes (local + misaligned-limb global optimisation);
+5. writes ``out_dir/templates/<pid>.glb`` posed at frame 0 (the bundle convention of
+   DESIGN.md: tracking starts at Theta = 0 from them) and ``out_dir/initialisation.json``
+   (centres, heights, poses, energies), the latter last: it marks the initialisation done.
+
+Persons found are named p1, p2, ... in the finder's order (centre x, then y). Templates given
+for some persons (``fixed``: already posed at frame 0) take the candidates nearest to their
+pelvis; only the others are initialised, with the fixed persons' meshes as occluders.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from worker.body.template import BodyTemplate
+from worker.bundle import Bundle, load_bundle
+from worker.calibration import Calibration
+from worker.initialisation.first_pose import (
+    FirstPoseSettings,
+    initial_pose_search,
+    refine_pose,
+)
+from worker.tracking.observations import observe
+
+#: Name of the record written after the templates: its presence marks a finished initialisation.
+RECORD_NAME = "initialisation.json"
+#: Folder of the posed templates under ``out_dir``.
+TEMPLATES_DIR = "templates"
+
+
+class InitialisationError(ValueError):
+    """The bundle cannot be initialised as asked (no person found, bad count)."""
+
+
+@dataclass
+class PersonInit:
+    """What the initialisation found for one person: ground position (2,) m, stature m, the
+    template (reference pose), its first-frame pose theta (D,) and E_S there (eq. (7))."""
+
+    pid: str
+    centre_xy: np.ndarray
+    height_m: float
+    template: BodyTemplate
+    theta: np.ndarray
+    energy: float = float("nan")
+
+
+def _frame0_masks(bundle: Bundle) -> dict[str, np.ndarray]:
+    masks = {cam: bundle.mask(cam, 0) for cam in bundle.cameras}
+    if all(m is not None for m in masks.values()):
+        return masks
+    from worker.initialisation.background import foreground_masks
+
+    return foreground_masks(bundle, 0)
+
+
+def _size(candidate, cameras, masks, name: str) -> BodyTemplate:
+    try:
+        from worker.initialisation.sizing import size_template
+    except ImportError:  # FALLBACK (until sizing.py lands): stature only, average girth
+        from worker.body.human_template import BodyShape, human_template
+
+        return human_template(BodyShape(height_m=float(candidate.height_m)), name=name)
+    return size_template(candidate, cameras, masks, name=name)[1]
+
+
+def _mesh(person: PersonInit, person_id: int, theta: np.ndarray | None = None):
+    from worker.initialisation.split import proxy_mesh
+
+    return proxy_mesh(person.template, person.centre_xy, person_id, theta)
+
+
+def _match_fixed(candidates, fixed: Mapping[str, BodyTemplate]) -> dict[str, int]:
+    """Candidate index taken by each fixed template: nearest pelvis on the floor (Hungarian)."""
+    from scipy.optimize import linear_sum_assignment
+
+    if not fixed:
+        return {}
+    names = list(fixed)
+    cost = np.array(
+        [
+            [np.linalg.norm(c.centre_xy - fixed[n].skeleton.positions[0][:2]) for c in candidates]
+            for n in names
+        ]
+    )
+    rows, cols = linear_sum_assignment(cost)
+    return {names[r]: int(c) for r, c in zip(rows, cols, strict=True)}
+
+
+def initialise_persons(
+    bundle: Bundle,
+    *,
+    persons: str | int = "auto",
+    fixed: Mapping[str, BodyTemplate] | None = None,
+    settings: FirstPoseSettings | None = None,
+    seed: int = 0,
+) -> list[PersonInit]:
+    """Steps 1-4 of the module docstring on frame 0 of ``bundle``.
+
+    persons: "auto" (count found) or the total number of persons (fixed ones included).
+    fixed: person name -> template posed at frame 0, for persons that have one.
+    Returns the initialised (not fixed) persons, named p1, p2, ... skipping fixed names.
+    """
+    from worker.initialisation.find_persons import find_persons
+
+    fixed = dict(fixed or {})
+    if persons != "auto" and (not isinstance(persons, int) or persons < max(1, len(fixed))):
+        raise InitialisationError(
+            f"persons: expected 'auto' or a count >= {max(1, len(fixed))}, got {persons!r}"
+        )
+    cameras = list(bundle.calibration.cameras)
+    mask_map = _frame0_masks(bundle)
+    masks = [np.asarray(mask_map[c.name], dtype=bool) for c in cameras]
+    count = None if persons == "auto" else int(persons)
+    candidates = find_persons(cameras, mask_map, count=count)
+    taken = set(_match_fixed(candidates, fixed).values())
+    names = (f"p{k}" for k in range(1, 100) if f"p{k}" not in fixed)
+    todo = [
+        PersonInit(
+            pid=(pid := next(names)),
+            centre_xy=np.asarray(c.centre_xy, dtype=np.float64),
+            height_m=float(c.height_m),
+            template=_size(c, cameras, mask_map, pid),
+            theta=np.zeros(0),
+        )
+        for i, c in enumerate(candidates)
+        if i not in taken
+    ]
+    if not todo and not fixed:
+        raise InitialisationError("no person found in frame 0")
+    images = [bundle.image(c.name, 0) for c in cameras]
+    fixed_meshes = [
+        _mesh_fixed(t, 200 + k) for k, t in enumerate(fixed.values())
+    ]  # ids only tell meshes apart
+    settings = FirstPoseSettings() if settings is None else settings
+
+    from threadpoolctl import threadpool_limits
+
+    from worker.initialisation.split import person_views
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        for k, person in enumerate(todo):  # sequential search, others posed or proxies
+            others = fixed_meshes + [
+                _mesh(o, 1 + j, o.theta if o.theta.size else None)
+                for j, o in enumerate(todo)
+                if j != k
+            ]
+            sils, occ = person_views(person.template, cameras, masks, person.centre_xy, others)
+            result = initial_pose_search(
+                person.template,
+                cameras,
+                images,
+                sils,
+                person.centre_xy,
+                occluded=occ,
+                settings=settings,
+                seed=seed + k,
+            )
+            person.theta, person.energy = result.theta, result.energy
+        if len(todo) + len(fixed) > 1:  # once more, everyone posed
+            rng = np.random.default_rng([seed, 1])
+            for k, person in enumerate(todo):
+                others = fixed_meshes + [
+                    _mesh(o, 1 + j, o.theta) for j, o in enumerate(todo) if j != k
+                ]
+                sils, occ = person_views(
+                    person.template, cameras, masks, person.centre_xy, others, theta=person.theta
+                )
+                obs = [
+                    observe(c, s, img, o)
+                    for c, s, img, o in zip(cameras, sils, images, occ, strict=True)
+                ]
+                person.theta = refine_pose(person.template, person.theta, obs, settings, rng)
+    return todo
+
+
+def _mesh_fixed(template: BodyTemplate, person_id: int):
+    from worker.render import RenderMesh
+
+    return RenderMesh(
+        template.vertices, template.faces, person_id, template.face_parts.astype(np.int16)
+    )
+
+
+def write_initialisation(out_dir: Path, found: list[PersonInit]) -> dict[str, Path]:
+    """Step 5: posed templates, then the record. Returns pid -> template path."""
+    from worker.body.gltf_writer import template_glb_bytes
+    from worker.body.template import rereference
+    from worker.queue.checkpoints import write_atomic
+
+    out_dir = Path(out_dir)
+    paths = {}
+    for p in found:
+        path = out_dir / TEMPLATES_DIR / f"{p.pid}.glb"
+        write_atomic(path, template_glb_bytes(rereference(p.template, p.theta, name=p.pid)))
+        paths[p.pid] = path
+    record = {
+        "persons": {
+            p.pid: {
+                "template": f"{TEMPLATES_DIR}/{p.pid}.glb",
+                "centre_xy_m": [float(x) for x in p.centre_xy],
+                "height_m": p.height_m,
+                "shape": p.template.metadata.get("shape"),
+                "theta": [float(x) for x in p.theta],
+                "silhouette_energy": p.energy,
+            }
+            for p in found
+        }
+    }
+    write_atomic(out_dir / RECORD_NAME, json.dumps(record, indent=2).encode())
+    return paths
+
+
+def load_initialisation(out_dir: Path) -> dict[str, Path] | None:
+    """pid -> template path of a finished initialisation in ``out_dir``, or None."""
+    record = Path(out_dir) / RECORD_NAME
+    if not record.is_file():
+        return None
+    persons = json.loads(record.read_text())["persons"]
+    return {pid: Path(out_dir) / p["template"] for pid, p in persons.items()}
+
+
+def initialise_bundle(
+    bundle_dir: str | Path,
+    *,
+    persons: str | int = "auto",
+    out_dir: str | Path,
+    calibration: Calibration | None = None,
+    fixed: Mapping[str, Path] | None = None,
+    settings: FirstPoseSettings | None = None,
+    seed: int = 0,
+) -> dict[str, Path]:
+    """Find, size and pose the persons of frame 0 and write their templates (module
+    docstring). An ``out_dir`` that already holds a finished initialisation is reused as it
+    is (a resumed job does not redo it). fixed: person name -> uploaded template path (posed
+    at frame 0). Returns pid -> template path of the initialised persons."""
+    out_dir = Path(out_dir)
+    done = load_initialisation(out_dir)
+    if done is not None:
+        return done
+    from worker.body.gltf_template import load_template
+
+    bundle = load_bundle(bundle_dir, calibration, check_images="first")
+    fixed_templates = {n: load_template(p, name=n) for n, p in (fixed or {}).items()}
+    found = initialise_persons(
+        bundle, persons=persons, fixed=fixed_templates, settings=settings, seed=seed
+    )
+    return write_initialisation(out_dir, found)

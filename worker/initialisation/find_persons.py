@@ -1,0 +1,191 @@
+"""Split the visual hull into persons by clustering on the ground plane.
+
+1. Carve the visual hull of the foreground masks (``visual_hull.carve``) and drop its
+   26-connected components smaller than ``MIN_COMPONENT_M3`` (ghost volumes where silhouettes
+   of different persons intersect in space, mask noise).
+2. Project the voxels of the trunk band (heights ``TRUNK_BAND_M``: hips to chest of
+   1.4-2.1 m persons, below the shoulders, where two hugging persons still have two separate
+   trunks) onto the floor, one sample per voxel column weighted by its voxel count, and keep
+   the "core" columns filled over at least ``CORE_FRACTION`` of the band: trunks are, arms
+   (thin, slanted in an A-pose or swinging) are not.
+3. K persons: k-means (scikit-learn, k-means++ with ``KMEANS_INIT`` restarts, fixed seed) on
+   those floor points. With K unknown, K is the smallest count (1..``MAX_PERSONS``) whose
+   k-means clusters all fit one person: every cluster's radius (the ``RADIUS_QUANTILE``
+   quantile of its core columns' distances to the centre) is at most ``MAX_TRUNK_RADIUS_M``
+   (measured on the synthetic bundles: one person 0.12-0.16 m, a hugging pair taken as one
+   0.25-0.26 m); and never less than the number of separate floor blobs of the band.
+4. A person's centre is his k-means centre (the weighted mean of his core columns: the
+   trunk axis, close to the pelvis); every hull voxel goes to the nearest centre on the
+   floor; a person's height is the top of his voxels.
+
+Candidates are sorted by centre x, then y (world metres), so the order is stable for a scene
+and does not depend on the clustering's random start.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from sklearn.cluster import KMeans
+
+from worker.cameras import Camera
+from worker.initialisation.visual_hull import DEFAULT_VOXEL_M, VisualHull, carve
+
+#: Most persons the estimate considers (``count=None``).
+MAX_PERSONS = 4
+#: Hull components smaller than this are dropped, cubic metres (a person is ~0.06 m^3).
+MIN_COMPONENT_M3 = 0.004
+#: Height band (floor = 0) whose voxels are clustered, metres.
+TRUNK_BAND_M = (0.75, 1.30)
+#: A column is "core" (trunk) when it holds voxels over this fraction of the band height.
+CORE_FRACTION = 0.5
+#: A cluster fits one person when this quantile of its floor distances is <= the radius, m.
+RADIUS_QUANTILE = 0.9
+MAX_TRUNK_RADIUS_M = 0.2
+#: k-means restarts (k-means++ seeding) and its fixed random state.
+KMEANS_INIT = 8
+KMEANS_SEED = 0
+
+
+class FindPersonsError(ValueError):
+    """No person in the hull, or a bad requested count."""
+
+
+@dataclass
+class PersonCandidate:
+    """One person found in the visual hull.
+
+    centre_xy: (2,) float64, floor position of the trunk axis, metres.
+    height_m: top of the person's hull voxels above the floor, metres.
+    points: (M, 3) float64, the person's hull voxel centres, world metres.
+    voxel_m: voxel edge of ``points``, metres.
+    """
+
+    centre_xy: np.ndarray
+    height_m: float
+    points: np.ndarray
+    voxel_m: float = DEFAULT_VOXEL_M
+
+
+def drop_small_components(hull: VisualHull, min_volume_m3: float = MIN_COMPONENT_M3) -> VisualHull:
+    """The hull without its 26-connected components smaller than ``min_volume_m3``."""
+    if len(hull.points) == 0:
+        return hull
+    idx = hull.indices - hull.indices.min(axis=0)
+    grid = np.zeros(idx.max(axis=0) + 1, dtype=bool)
+    grid[tuple(idx.T)] = True
+    labels, n = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
+    lab = labels[tuple(idx.T)]
+    sizes = np.bincount(lab, minlength=n + 1) * hull.voxel_m**3
+    keep = sizes[lab] >= min_volume_m3
+    return VisualHull(
+        points=hull.points[keep],
+        voxel_m=hull.voxel_m,
+        origin=hull.origin,
+        indices=hull.indices[keep],
+        bounds=hull.bounds,
+    )
+
+
+def _band_columns(hull: VisualHull) -> tuple[np.ndarray, np.ndarray, int]:
+    """Floor points (C, 2) m of the core voxel columns in the trunk band (all its columns when
+    none is core), their voxel counts (C,), and the number of 8-connected floor blobs that
+    all the band's columns form."""
+    z = hull.points[:, 2]
+    band = (z >= TRUNK_BAND_M[0]) & (z <= TRUNK_BAND_M[1])
+    if not np.any(band):
+        return np.zeros((0, 2)), np.zeros(0), 0
+    cols, counts = np.unique(hull.indices[band, :2], axis=0, return_counts=True)
+    rel = cols - cols.min(axis=0)
+    image = np.zeros(rel.max(axis=0) + 1, dtype=bool)
+    image[tuple(rel.T)] = True
+    _, blobs = ndimage.label(image, structure=np.ones((3, 3), dtype=bool))
+    core = counts >= CORE_FRACTION * (TRUNK_BAND_M[1] - TRUNK_BAND_M[0]) / hull.voxel_m
+    if np.any(core):
+        cols, counts = cols[core], counts[core]
+    xy = hull.origin[:2] + (cols + 0.5) * hull.voxel_m
+    return xy, counts.astype(np.float64), int(blobs)
+
+
+def _kmeans(xy: np.ndarray, weights: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """k-means centres (k, 2) and labels (C,) of weighted floor points."""
+    model = KMeans(n_clusters=k, n_init=KMEANS_INIT, random_state=KMEANS_SEED)
+    labels = model.fit_predict(xy, sample_weight=weights)
+    return model.cluster_centers_, labels
+
+
+def _fits_persons(xy: np.ndarray, centres: np.ndarray, labels: np.ndarray) -> bool:
+    for j in range(len(centres)):
+        d = np.linalg.norm(xy[labels == j] - centres[j], axis=1)
+        if d.size == 0 or np.quantile(d, RADIUS_QUANTILE) > MAX_TRUNK_RADIUS_M:
+            return False
+    return True
+
+
+def estimate_count(xy: np.ndarray, weights: np.ndarray, blobs: int) -> int:
+    """Number of persons (1..MAX_PERSONS) on the trunk-band floor points (module docstring)."""
+    most = min(MAX_PERSONS, len(xy))
+    start = max(1, min(blobs, most))
+    for k in range(start, most + 1):
+        centres, labels = _kmeans(xy, weights, k)
+        if _fits_persons(xy, centres, labels):
+            return k
+    return most
+
+
+def split_hull(hull: VisualHull, count: int | None = None) -> list[PersonCandidate]:
+    """Persons in a (cleaned) hull: steps 2-4 of the module docstring."""
+    xy, weights, blobs = _band_columns(hull)
+    if len(xy) == 0:
+        raise FindPersonsError(
+            f"no foreground voxel between {TRUNK_BAND_M[0]} and {TRUNK_BAND_M[1]} m above the "
+            "floor: no person found (check the masks and that the calibration's floor is z = 0)"
+        )
+    if count is None:
+        count = estimate_count(xy, weights, blobs)
+    elif not 1 <= int(count) <= len(xy):
+        raise FindPersonsError(f"count: expected 1..{len(xy)} (trunk voxel columns), got {count}")
+    centres, _ = _kmeans(xy, weights, int(count))
+    d = np.linalg.norm(hull.points[:, None, :2] - centres[None, :, :], axis=2)
+    owner = np.argmin(d, axis=1)
+    persons = []
+    for j in range(len(centres)):
+        pts = hull.points[owner == j]
+        persons.append(
+            PersonCandidate(
+                centre_xy=np.asarray(centres[j], dtype=np.float64),
+                height_m=float(pts[:, 2].max() + 0.5 * hull.voxel_m),
+                points=pts,
+                voxel_m=hull.voxel_m,
+            )
+        )
+    persons.sort(key=lambda p: (float(p.centre_xy[0]), float(p.centre_xy[1])))
+    return persons
+
+
+def find_persons(
+    cameras: Iterable[Camera] | Mapping[str, Camera],
+    masks: Mapping[str, np.ndarray],
+    *,
+    count: int | None = None,
+    voxel_m: float = DEFAULT_VOXEL_M,
+    bounds: np.ndarray | None = None,
+    max_misses: int = 0,
+) -> list[PersonCandidate]:
+    """Persons standing in the scene, from the foreground masks of one frame.
+
+    cameras: Calibration, Camera sequence or name -> Camera (z up, floor z = 0, metres).
+    masks: camera name -> (H, W) bool foreground.
+    count: the number of persons when known; None estimates it (1..MAX_PERSONS).
+    voxel_m, bounds, max_misses: passed to ``visual_hull.carve``.
+    Returns the candidates sorted by centre x, then y. Raises FindPersonsError when the hull
+    holds no person.
+    """
+    hull = carve(cameras, masks, voxel_m=voxel_m, bounds=bounds, max_misses=max_misses)
+    hull = drop_small_components(hull)
+    if len(hull.points) == 0:
+        raise FindPersonsError("the visual hull is empty: no person found in the masks")
+    return split_hull(hull, count)

@@ -1,0 +1,116 @@
+"""Named settings profiles of a tracking run: ``profile("default")`` and ``profile("paper")``.
+
+A profile is the pair (TrackingSettings, SegmentationSettings) that ``troupe track --profile``
+and the benchmark suite (benchmarks/suite.py) run with.
+
+``default`` is the settings classes' own defaults. ``paper`` is the paper's parameters (Liu et
+al. TPAMI 2013) at full resolution everywhere, with every speed shortcut of the default that a
+setting controls switched off. The shortcuts the default takes relative to the paper:
+
+Tracking (worker/tracking/settings.py)
+
+* ``global.render_scale`` 0.25 -> 1.0: the silhouette renders of E_S, eq. (7), at a quarter of
+  the image resolution; the paper renders at full resolution.
+* ``local.max_contour_points_per_view`` 400 -> PAPER_ALL_CONTOUR_POINTS: contour
+  correspondences of eq. (3) subsampled evenly to 400 per view; the paper keeps all of them.
+
+Segmentation (worker/segmentation/settings.py)
+
+* ``prior.grid_px`` 64 -> PAPER_FULL_RESOLUTION_PX: the shape prior's pose samples, eq. (18)-(22),
+  rendered on a grid of 64 px along the model box's longer side; the paper renders them at
+  image resolution (the grid is capped at full resolution, so a larger value is full).
+* ``prior.proxy_faces`` 3000 -> 0: the samples render a decimated proxy of each body; 0 is the
+  full template mesh.
+* ``prior.roi_margin_px`` 12 -> PAPER_NO_CROP_MARGIN_PX: renders cropped to a region around
+  the previous models; a margin larger than any image is no crop.
+* ``prior.contour_depth_scale`` 0.5 -> 1.0: the per-person depth renders of Sec. 5.3 at half
+  resolution.
+* ``prior.weighting`` "ess" -> "paper": eq. (21) weights exp(-beta E_n) with beta picked for an
+  effective sample size (an accuracy choice, not a speed one) -> beta = 1 per pixel as written.
+* ``prior.n_samples`` is 300 in both (paper Sec. 6.2.2, Fig. 13).
+
+Parameters that already are the paper's in both profiles: 15 annealing iterations, 20 h
+particles up to 300 (Sec. 4.1.2), lambda = 80 of eq. (8), alpha = 2.0 / 0.1 of eq. (4),
+8 refinement iterations with alpha = 0.5 and lambda = 0.1 (Sec. 4.2), front-face-culled
+back-face swap (Sec. 5.2.2), contour relabelling (Sec. 5.3).
+
+Shortcuts no setting controls, so that both profiles take them (module constants of worker/**;
+listed so that a paper-profile number is read with them in mind):
+
+* worker/tracking/silhouette_energy.py ``DEFAULT_ENERGY_MESH_VERTICES`` = 1000: E_S renders a
+  decimated copy of the template; ``ROI_MARGIN_FRACTION`` = 0.25: E_S is evaluated in a region
+  of interest around the silhouette and the projected bodies.
+* worker/tracking/correspondences.py ``CONTOUR_RENDER_SIDE_PX`` = 192: the model contour of
+  Sec. 4.1.1 is found on a render of about 192 px along the body box's longer side.
+* the tracker reuses frame t's SIFT features (detected once per frame).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from worker.segmentation.settings import SegmentationSettings
+from worker.tracking.settings import TrackingSettings
+
+ProfileName = Literal["default", "paper"]
+#: The profiles ``profile`` knows, in the order they are reported.
+PROFILES: tuple[ProfileName, ...] = ("default", "paper")
+
+#: Shape-prior grid side of the paper profile, pixels: above any image side, so the grid is
+#: the image's full resolution (``compute_shape_prior`` caps its scale at 1).
+PAPER_FULL_RESOLUTION_PX = 100_000
+#: Render-ROI margin of the paper profile, pixels: larger than any image, i.e. no crop.
+PAPER_NO_CROP_MARGIN_PX = 100_000.0
+#: Contour correspondences per view of the paper profile: every one found.
+PAPER_ALL_CONTOUR_POINTS = 1_000_000
+
+
+class ProfileError(ValueError):
+    """An unknown profile name."""
+
+
+@dataclass(frozen=True)
+class Profile:
+    """The settings of one profile: tracker (Sec. 4) and multi-person segmentation (Sec. 5)."""
+
+    name: str
+    tracking: TrackingSettings
+    segmentation: SegmentationSettings
+
+
+def _paper() -> Profile:
+    default = TrackingSettings()
+    tracking = default.model_copy(
+        update={
+            "global_": default.global_.model_copy(update={"render_scale": 1.0}),
+            "local": default.local.model_copy(
+                update={"max_contour_points_per_view": PAPER_ALL_CONTOUR_POINTS}
+            ),
+        }
+    )
+    seg = SegmentationSettings()
+    segmentation = seg.model_copy(
+        update={
+            "prior": seg.prior.model_copy(
+                update={
+                    "n_samples": 300,
+                    "grid_px": PAPER_FULL_RESOLUTION_PX,
+                    "proxy_faces": 0,
+                    "roi_margin_px": PAPER_NO_CROP_MARGIN_PX,
+                    "contour_depth_scale": 1.0,
+                    "weighting": "paper",
+                }
+            )
+        }
+    )
+    return Profile("paper", tracking, segmentation)
+
+
+def profile(name: str) -> Profile:
+    """The named profile ("default" or "paper"); ProfileError for any other name."""
+    if name == "default":
+        return Profile("default", TrackingSettings(), SegmentationSettings())
+    if name == "paper":
+        return _paper()
+    raise ProfileError(f"unknown profile {name!r}; choose one of {list(PROFILES)}")
