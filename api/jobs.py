@@ -15,7 +15,7 @@ from datetime import datetime
 from enum import StrEnum
 from typing import Any
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, field_validator
 
 from api.progress import Progress
 
@@ -57,11 +57,26 @@ class JobCreate(BaseModel):
     persons: list[str] = Field(
         default_factory=list,
         max_length=MAX_PERSONS,
-        description="Template ids, or 'auto', one per person; empty: the bundle's templates/.",
+        description="Template ids, or 'auto', one per person; empty: the bundle's templates/. "
+        "'auto' alone (or the string \"auto\"): the persons are found, counted, sized and posed "
+        "from frame 0; a number N (or N entries, 'auto' for each person without a template): "
+        "N persons.",
     )
     options: dict[str, Any] = Field(
         default_factory=dict, description="Pipeline options (recorded with the job)."
     )
+
+    @field_validator("persons", mode="before")
+    @classmethod
+    def _persons_shorthand(cls, value: Any) -> Any:
+        """``"auto"`` -> ``["auto"]``; a count N -> N times ``"auto"``."""
+        if value == AUTO_PERSON:
+            return [AUTO_PERSON]
+        if isinstance(value, int) and not isinstance(value, bool):
+            if not 1 <= value <= MAX_PERSONS:
+                raise ValueError(f"persons: a count must be 1..{MAX_PERSONS}, got {value}")
+            return [AUTO_PERSON] * value
+        return value
 
 
 class JobPublic(BaseModel):

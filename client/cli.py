@@ -122,7 +122,11 @@ def track(
     bundle: Annotated[Path, typer.Argument(help="Bundle folder (templates posed at frame 0).")],
     out: Annotated[Path, typer.Option(help="Folder for tracks.json and surfaces.npz.")],
     persons: Annotated[
-        list[str] | None, typer.Option(help="Persons to track (default: every template).")
+        list[str] | None,
+        typer.Option(
+            help="Persons to track (default: every template); 'auto' finds, sizes and poses "
+            "the persons of frame 0 (issue 8), a number N does so for N persons."
+        ),
     ] = None,
     frames: Annotated[
         int | None, typer.Option(min=1, help="Track only the first N frames.")
@@ -168,11 +172,22 @@ def track(
         if bar is not None:
             bar.update(task, total=p.n_frames, completed=p.frame + 1)
 
+    templates = None
+    if persons and len(persons) == 1 and (persons[0] == "auto" or persons[0].isdigit()):
+        from worker.initialisation.auto import InitialisationError, initialise_bundle
+
+        try:
+            count = "auto" if persons[0] == "auto" else int(persons[0])
+            templates = initialise_bundle(bundle, persons=count, out_dir=out / "initialisation")
+        except (InitialisationError, BundleError, ValueError) as exc:
+            _fail(str(exc))
+        persons = None
     try:
         doc = track_bundle(
             bundle,
             out,
             persons=persons,
+            templates=templates,
             settings=settings,
             frames=frames,
             on_frame=on_frame,

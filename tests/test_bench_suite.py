@@ -67,3 +67,60 @@ def test_results_json_is_written(quick_report) -> None:
     assert set(data) == {"stages"}
     (runs,) = data["stages"].values()
     assert runs["local"] and all(s >= 0 for s in runs["local"])
+
+
+# ---------------------------------------------------------------------- the profiles
+def test_default_profile_is_the_settings_defaults() -> None:
+    from worker.segmentation.settings import SegmentationSettings
+    from worker.tracking.profiles import profile
+    from worker.tracking.settings import TrackingSettings
+
+    p = profile("default")
+    assert p.tracking == TrackingSettings()
+    assert p.segmentation == SegmentationSettings()
+
+
+def test_paper_profile_switches_every_settable_shortcut_off() -> None:
+    from worker.tracking.profiles import profile
+
+    p = profile("paper")
+    assert p.tracking.global_.render_scale == 1.0
+    assert p.tracking.local.max_contour_points_per_view >= 100_000
+    prior = p.segmentation.prior
+    assert prior.n_samples == 300
+    assert prior.grid_px >= 10_000  # above any image side: full resolution
+    assert prior.proxy_faces == 0  # the full meshes
+    assert prior.roi_margin_px >= 10_000  # no crop
+    assert prior.contour_depth_scale == 1.0
+    assert prior.weighting == "paper"
+    assert p.segmentation.appearance.max_samples >= 10**7  # every labelled pixel
+    assert p.segmentation.mrf.max_cycles >= 100  # until convergence
+    # the paper's own parameters are kept (Sec. 4.1.2, 4.2)
+    assert p.tracking.global_.iterations == 15 and p.tracking.global_.max_particles == 300
+    assert p.tracking.refinement.iterations == 8
+    # the settings survive the round trip through tracks.json
+    dumped = p.tracking.model_dump(by_alias=True, mode="json")
+    assert type(p.tracking).model_validate(dumped) == p.tracking
+
+
+def test_unknown_profile_is_refused() -> None:
+    from worker.tracking.profiles import ProfileError, profile
+
+    with pytest.raises(ProfileError, match="unknown profile 'fast'"):
+        profile("fast")
+
+
+# ---------------------------------------------------------------------- the log-log fit
+def test_power_fit_recovers_the_exponent() -> None:
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from suite.fit import FitError, power_fit
+
+    x = [4.0, 8.0, 12.0]
+    fit = power_fit(x, [0.3 * v**0.8 for v in x])
+    assert abs(fit.exponent - 0.8) < 1e-9 and abs(fit.coefficient - 0.3) < 1e-9
+    assert fit.at_most_linear
+    assert not power_fit([1, 2, 3], [1, 4.1, 9.2]).at_most_linear
+    with pytest.raises(FitError):
+        power_fit([1.0], [1.0])
+    with pytest.raises(FitError):
+        power_fit([1.0, 2.0], [0.0, 1.0])

@@ -100,11 +100,12 @@ def test_two_persons_resume_equals_uninterrupted(pair_bundle, tmp_path):
 
 
 def test_auto_persons_refused(bundle, tmp_path):
+    # persons "auto" runs now (tests/test_pipeline_auto.py); a count of 0 is refused.
     with pytest.raises(CaptureError, match="auto"):
         run_capture(
             tmp_path,
             bundle,
-            persons="auto",
+            persons=0,
             options={},
             start_frame=0,
             checkpoint_dir=tmp_path / "c",

@@ -81,3 +81,57 @@ def test_fit_appearance_needs_pixels_of_every_person():
     )
     with pytest.raises(SegmentationError, match="person 1: 0 labelled pixels"):
         fit_appearance([view], LabelSpace(np.array([1]), np.array([0, 1])))
+
+
+def _reference_region_samples(image, regions, n_regions, radius, min_samples):
+    """What ``_region_samples`` replaces: one cv2.erode per region mask."""
+    import cv2
+
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    out = []
+    for r in range(n_regions):
+        mask = regions == r
+        if not mask.any():
+            out.append(None)
+            continue
+        core = cv2.erode(mask.astype(np.uint8), kernel).astype(bool)
+        out.append(image[core if core.sum() >= max(min_samples, 1) else mask])
+    return out
+
+
+@pytest.mark.parametrize("radius, min_samples", [(1, 30), (2, 1), (0, 3)])
+def test_region_samples_equal_one_erosion_per_region(radius, min_samples):
+    """Blobs of 5 regions (some touching the border, one tiny) on a 60 x 50 label image."""
+    from worker.segmentation.appearance import _region_samples
+
+    rng = np.random.default_rng(7)
+    regions = np.full((60, 50), -1, dtype=np.int16)
+    regions[0:25, 0:20] = 0
+    regions[20:60, 10:30] = 1
+    regions[30:45, 30:50] = 2
+    regions[50:52, 40:42] = 3  # erosion empties it
+    regions[rng.random(regions.shape) < 0.05] = 4  # speckle
+    image = rng.integers(0, 256, (60, 50, 3), dtype=np.uint8)
+    got = _region_samples(image, regions, 6, radius, min_samples)
+    want = _reference_region_samples(image, regions, 6, radius, min_samples)
+    assert got[5] is None and want[5] is None
+    for a, b in zip(got[:5], want[:5], strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_fit_appearance_is_the_same_with_an_executor():
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 256, (30, 30, 3), dtype=np.uint8)
+    persons = np.zeros((30, 30), np.uint8)
+    persons[2:28, 2:15], persons[2:28, 15:28] = 1, 2
+    parts = np.where(np.arange(30)[:, None] < 15, 0, 1).astype(np.int16).repeat(30, 1)
+    view = LabelledView(image, persons, np.where(persons > 0, parts, -1).astype(np.int16))
+    labels = LabelSpace(np.array([1, 2]), np.array([0, 2, 4]))
+    serial = fit_appearance([view], labels)
+    with ThreadPoolExecutor(2) as pool:
+        pooled = fit_appearance([view], labels, executor=pool)
+    for a, b in zip(serial.parts + serial.bodies, pooled.parts + pooled.bodies, strict=True):
+        np.testing.assert_array_equal(a.means, b.means)
+        np.testing.assert_array_equal(a.covariances, b.covariances)

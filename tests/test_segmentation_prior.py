@@ -299,3 +299,20 @@ def test_label_space_layout():
     assert space.n_labels == 3
     np.testing.assert_array_equal(space.label_person, [1, 1, 2])
     np.testing.assert_array_equal(space.label_part, [0, 1, 0])
+
+
+def test_prior_is_the_same_when_its_samples_are_split_over_workers():
+    """compute_shape_prior(executor=...) renders runs of samples elsewhere: same prior."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    down, _, board = _arm_scene()
+    cam = _camera()
+    fg = _foreground(cam, [down, board])
+    settings = ShapePriorSettings(n_samples=7, grid_px=32, roi_margin_px=4)
+    serial = compute_shape_prior([cam], [fg], [down, board], settings)
+    with ThreadPoolExecutor(3) as pool:
+        pooled = compute_shape_prior([cam], [fg], [down, board], settings, executor=pool)
+    np.testing.assert_array_equal(serial.energies, pooled.energies)
+    np.testing.assert_array_equal(
+        serial.views["front"].probabilities, pooled.views["front"].probabilities
+    )

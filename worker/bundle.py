@@ -57,6 +57,13 @@ INITIAL_POSES_FILE = "initial_poses.json"
 CHECK_MODES = ("first", "all", "none")
 """``check_images`` values: decode the first frame of each camera, every frame, or none."""
 
+SIZE_MISMATCH_MODES = ("error", "crop")
+"""``size_mismatch`` values: refuse frames whose size differs from the calibration, or crop
+frames a little larger than calibrated (at most MAX_CROP_PX) to the calibrated size."""
+
+MAX_CROP_PX = 16
+"""Most pixels a frame may be wider or taller than calibrated for ``size_mismatch="crop"``."""
+
 MAX_EXAMPLES = 5
 """How many frame ids or files a problem message lists before giving only the count."""
 
@@ -74,13 +81,17 @@ decoding forward; further jumps, and jumps back, seek (``CAP_PROP_POS_FRAMES``).
 class BundleError(ValueError):
     """A bundle that cannot be used; ``problems`` lists every problem found, one per entry."""
 
-    def __init__(self, problems: list[str], root: Path | str | None = None) -> None:
+    def __init__(
+        self, problems: list[str], root: Path | str | None = None, hint: str | None = None
+    ) -> None:
         self.problems = list(problems)
         self.root = None if root is None else Path(root)
+        self.hint = hint
         where = f"bundle {self.root}" if self.root is not None else "bundle"
         count = len(self.problems)
         lines = "\n".join(f"  - {p}" for p in self.problems)
-        super().__init__(f"{where}: {count} problem{'s' if count != 1 else ''}:\n{lines}")
+        tail = f"\n{hint}" if hint else ""
+        super().__init__(f"{where}: {count} problem{'s' if count != 1 else ''}:\n{lines}{tail}")
 
 
 # ---------------------------------------------------------------------- decoding helpers
@@ -231,6 +242,9 @@ class Bundle:
     templates: person name -> path of ``templates/<person>.glb`` (or .gltf).
     has_ground_truth: whether ``ground_truth/`` exists (synthetic bundles).
     initial_poses: path of ``initial_poses.json`` or None.
+    crops: camera -> calibrated (width, height) its frames are cropped to (right and bottom
+        edges), for frames a few pixels larger than calibrated (``size_mismatch="crop"``).
+    warnings: what loading tolerated (the crops), one line each.
     """
 
     root: Path
@@ -240,6 +254,8 @@ class Bundle:
     templates: dict[str, Path] = field(default_factory=dict)
     has_ground_truth: bool = False
     initial_poses: Path | None = None
+    crops: dict[str, tuple[int, int]] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
     _sources: dict[str, _CameraFrames] = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -277,10 +293,15 @@ class Bundle:
         source = self._check(cam, frame_index)
         if source.video is not None:
             video = source.video
-            return self._decode(video.path, "video", lambda: video.frame(frame_index))
-        assert source.files is not None
-        path = source.files[self.frames[frame_index]]
-        return self._decode(path, "image", lambda: _read_image(path, "RGB"))
+            image = self._decode(video.path, "video", lambda: video.frame(frame_index))
+        else:
+            assert source.files is not None
+            path = source.files[self.frames[frame_index]]
+            image = self._decode(path, "image", lambda: _read_image(path, "RGB"))
+        if cam in self.crops:
+            width, height = self.crops[cam]
+            image = np.ascontiguousarray(image[:height, :width])
+        return image
 
     def mask_path(self, cam: str, frame_index: int) -> Path | None:
         """Path of ``masks/<cam>/<frame>.<ext>`` or None when that mask is absent."""
@@ -362,10 +383,14 @@ def _image_files(folder: Path, rel: str, problems: list[str]) -> dict[str, Path]
 class _Loader:
     """One validation pass over a bundle folder; ``problems`` collects what is wrong."""
 
-    def __init__(self, root: Path, check_images: str) -> None:
+    def __init__(self, root: Path, check_images: str, size_mismatch: str = "error") -> None:
         self.root = root
         self.check_images = check_images
+        self.size_mismatch = size_mismatch
         self.problems: list[str] = []
+        self.crops: dict[str, tuple[int, int]] = {}
+        self.warnings: list[str] = []
+        self.croppable = False  # a refused size mismatch that size_mismatch="crop" would take
 
     def rel(self, path: Path) -> str:
         return str(path.relative_to(self.root))
@@ -531,7 +556,19 @@ class _Loader:
                         self.problems.append(f"{label}: unreadable or corrupt image ({exc})")
                         continue
                 actual = (image.shape[1], image.shape[0])
+                small = all(
+                    0 <= a - e <= MAX_CROP_PX for a, e in zip(actual, expected, strict=True)
+                )
+                if actual != expected and small and self.size_mismatch == "crop":
+                    self.crops[cam] = expected
+                    self.warnings.append(
+                        f"{label}: image is {actual[0]} x {actual[1]} (W x H), the calibration of "
+                        f"camera {cam} says {expected[0]} x {expected[1]}: frames cropped to the "
+                        "calibrated size (right and bottom edges)"
+                    )
+                    break
                 if actual != expected:
+                    self.croppable = self.croppable or small
                     self.problems.append(
                         f"{label}: image is {actual[0]} x {actual[1]} (W x H) but the "
                         f"calibration of camera {cam} says {expected[0]} x {expected[1]}"
@@ -623,6 +660,7 @@ def load_bundle(
     calibration: Calibration | None = None,
     *,
     check_images: str = "first",
+    size_mismatch: str = "error",
 ) -> Bundle:
     """Validate the bundle folder ``path`` and return a Bundle that reads it lazily.
 
@@ -631,6 +669,11 @@ def load_bundle(
         and each background plate) and compares its size with the calibration; ``"all"``
         decodes every frame and mask (and counts video frames by decoding); ``"none"`` only
         lists files.
+    size_mismatch: ``"error"`` refuses frames whose size is not the calibrated size;
+        ``"crop"`` accepts frames at most MAX_CROP_PX wider / taller than calibrated and crops
+        them at the right and bottom (pixel coordinates and intrinsics unchanged; the
+        Bundle's ``crops`` and ``warnings`` say so). A refusal that "crop" would accept says
+        so in the error's ``hint``.
 
     Raises BundleError listing every problem found: no calibration, cameras without a
     calibration entry or calibrated cameras without frames, frame sets or video frame counts
@@ -639,6 +682,10 @@ def load_bundle(
     """
     if check_images not in CHECK_MODES:
         raise ValueError(f"check_images must be one of {CHECK_MODES}, got {check_images!r}")
+    if size_mismatch not in SIZE_MISMATCH_MODES:
+        raise ValueError(
+            f"size_mismatch must be one of {SIZE_MISMATCH_MODES}, got {size_mismatch!r}"
+        )
     root = Path(path).expanduser()
     if not root.exists():
         raise BundleError([f"{root}: no such folder"], root)
@@ -647,7 +694,7 @@ def load_bundle(
         raise BundleError([f"{root}: not a bundle folder{hint}"], root)
     root = root.resolve()
 
-    loader = _Loader(root, check_images)
+    loader = _Loader(root, check_images, size_mismatch)
     cal = loader.calibration(calibration)
     if not (root / "cameras").is_dir():
         loader.problems.append(
@@ -670,7 +717,13 @@ def load_bundle(
         for source in sources.values():
             if source.video is not None:
                 source.video.close()
-        raise BundleError(loader.problems, root)
+        hint = (
+            f"hint: frames at most {MAX_CROP_PX} px larger than calibrated can be used with "
+            "load_bundle(..., size_mismatch='crop'), which crops them to the calibrated size"
+            if loader.croppable
+            else None
+        )
+        raise BundleError(loader.problems, root, hint)
 
     initial = root / INITIAL_POSES_FILE
     return Bundle(
@@ -681,5 +734,7 @@ def load_bundle(
         templates=templates,
         has_ground_truth=(root / "ground_truth").is_dir(),
         initial_poses=initial if initial.is_file() else None,
+        crops=dict(loader.crops),
+        warnings=list(loader.warnings),
         _sources={c: sources[c] for c in cameras},
     )

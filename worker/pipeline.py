@@ -18,6 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from api.jobs import AUTO_PERSON
 from api.progress import FrameProgress, PersonProgress
 from api.tracks import FrameTracks
 from worker.bundle import load_bundle
@@ -29,10 +30,12 @@ from worker.tracking.settings import TrackingSettings
 PIPELINE_NAME = "capture"
 ARRAYS_DIR = "arrays"
 LABELS_DIR = "labels"
+INITIALISATION_DIR = "initialisation"
+"""Folder of the job (``persons: auto``) that holds the found templates, posed at frame 0."""
 
 
 class CaptureError(ValueError):
-    """The job cannot run as asked (e.g. automatic person finding is not available yet)."""
+    """The job cannot run as asked (e.g. no person found for ``persons: auto``)."""
 
 
 def _save_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -51,11 +54,54 @@ def _settings(options: dict) -> TrackingSettings:
     return TrackingSettings.model_validate(tracking)
 
 
+def _persons_request(persons: list[str] | str | int | None) -> tuple[str | int | None, list[str]]:
+    """(what to initialise: None, "auto" or a person count; the template paths given).
+
+    "auto", or a list that is just ["auto"]: persons counted and found; a count N, or a list
+    with "auto" entries: N = the list's length persons, templates for the non-"auto" ones."""
+    if persons is None or isinstance(persons, str | int):
+        return (None if persons is None or persons == "" else persons), []
+    paths = [p for p in persons if p != AUTO_PERSON]
+    if len(paths) == len(persons):
+        return None, paths
+    return ("auto" if len(persons) == 1 else len(persons)), paths
+
+
+def _initialise(
+    job_dir: Path,
+    bundle_dir: Path,
+    bundle,
+    request: str | int,
+    options: dict,
+    on_frame: Callable[[FrameProgress], None],
+) -> dict[str, Path]:
+    """Persons, templates and first poses from frame 0 (worker.initialisation.auto), once per
+    job: the templates go to ``job_dir/initialisation`` before frame 0 and a resumed job reuses
+    them. ``options["initialisation"]`` overrides FirstPoseSettings fields."""
+    from worker.initialisation.auto import InitialisationError, initialise_bundle
+    from worker.initialisation.first_pose import FirstPoseSettings
+
+    on_frame(FrameProgress(stage="initialising", frame=0, n_frames=bundle.n_frames))
+    settings = FirstPoseSettings.model_validate(options.get("initialisation") or {})
+    try:
+        return initialise_bundle(
+            bundle_dir,
+            persons=request,
+            out_dir=job_dir / INITIALISATION_DIR,
+            calibration=bundle.calibration,
+            fixed=dict(bundle.templates) or None,
+            settings=settings,
+            seed=_settings(options).seed,
+        )
+    except InitialisationError as exc:
+        raise CaptureError(str(exc)) from exc
+
+
 def run_capture(
     job_dir: Path,
     bundle_dir: Path,
     *,
-    persons: list[str] | str | None,
+    persons: list[str] | str | int | None,
     options: dict,
     start_frame: int,
     checkpoint_dir: Path,
@@ -64,21 +110,22 @@ def run_capture(
 ) -> dict:
     """Track frames ``start_frame..N-1`` of the bundle (see module docstring).
 
-    persons: None (the bundle's templates/), a list of template .glb paths, or "auto".
+    persons: None (the bundle's templates/), a list of template .glb paths and/or "auto"
+        entries, "auto" or a person count (see ``_persons_request``; persons found in frame 0
+        are initialised once, progress stage "initialising").
     options: job options; ``options["tracking"]`` overrides TrackingSettings fields.
     Returns result names under ``job_dir/results`` or {} when stopped early.
     """
     job_dir, bundle_dir, checkpoint_dir = Path(job_dir), Path(bundle_dir), Path(checkpoint_dir)
-    if persons == "auto" or (isinstance(persons, list) and "auto" in persons):
-        raise CaptureError(
-            "persons 'auto' (finding and sizing persons from the frames) is not available yet; "
-            "upload a template per person"
-        )
+    request, paths = _persons_request(persons)
     cal_path = job_dir / "calibration.json"
     calibration = read_calibration(cal_path) if cal_path.is_file() else None
     bundle = load_bundle(bundle_dir, calibration, check_images="none")
-    if persons:
-        bundle.templates = {Path(p).stem: Path(p) for p in persons}
+    if paths:
+        bundle.templates = {Path(p).stem: Path(p) for p in paths}
+    if request is not None:
+        bundle.templates = bundle.templates if paths else {}
+        bundle.templates |= _initialise(job_dir, bundle_dir, bundle, request, options, on_frame)
     seq = SequenceTracker(bundle, None, _settings(options))
     n = bundle.n_frames
     arrays_dir = checkpoint_dir / ARRAYS_DIR

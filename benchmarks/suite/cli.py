@@ -74,9 +74,51 @@ def main(argv: list[str] | None = None) -> int:
     sections, budget = [], []
     cpu_total = 0.0
     t0 = time.perf_counter()
+
+    def write(done: bool) -> Path:
+        total = time.perf_counter() - t0
+        rows = [*budget, ("total", f"{total:.0f}", f"{ctx.synth_s:.0f}", f"{cpu_total:.0f}")]
+        notes = [
+            f"Sections run: {', '.join(keys)}"
+            + (" (quick sizes: the numbers only show that the suite runs)" if args.quick else ""),
+            f"Budget: {BUDGET_S // 60} minutes for the whole suite on a quiet 2-core machine; "
+            f"this run took {total / 60:.1f} minutes",
+            f"Synthetic bundles (seed {config.SUITE_SEED}) are cached in {ctx.work}; a cached "
+            "bundle is not synthesised again (the same options give the same bytes)",
+        ]
+        if not done:
+            notes.append(
+                "PARTIAL REPORT: the run is still going or was stopped; sections not yet done: "
+                + ", ".join(k for k in keys if k not in {s.key for s in sections} | set(failed))
+            )
+        notes += [f"FAILED section {k}: {msg}" for k, msg in failed.items()]
+        report = write_report(
+            docs / REPORT_NAME,
+            sections,
+            machine=here,
+            command=shown,
+            started=started,
+            load=load,
+            budget_rows=rows,
+            notes=notes,
+        )
+        (docs / PLOTS_DIR).mkdir(parents=True, exist_ok=True)
+        (docs / PLOTS_DIR / "results.json").write_text(
+            json.dumps({s.key: s.data for s in sections}, indent=2, default=float)
+        )
+        return report
+
+    failed: dict[str, str] = {}
     for key in keys:
         print(f"[suite] section {key} ...", flush=True)
-        sec, synth_s, cpu_s = run_section(ctx, key)
+        try:
+            sec, synth_s, cpu_s = run_section(ctx, key)
+        except Exception as exc:  # a broken section must not lose the others' numbers
+            message = f"{type(exc).__name__}: {exc}".splitlines()
+            failed[key] = " ... ".join(dict.fromkeys([message[0], message[-1]]))
+            print(f"[suite] section {key} FAILED:\n{exc}", flush=True)
+            write(done=False)
+            continue
         sections.append(sec)
         cpu_total += cpu_s
         budget.append((key, f"{sec.seconds:.0f}", f"{synth_s:.0f}", f"{cpu_s:.0f}"))
@@ -85,29 +127,8 @@ def main(argv: list[str] | None = None) -> int:
             f"CPU {cpu_s:.0f} s)",
             flush=True,
         )
+        write(done=False)
+    report = write(done=True)
     total = time.perf_counter() - t0
-    budget.append(("total", f"{total:.0f}", f"{ctx.synth_s:.0f}", f"{cpu_total:.0f}"))
-    notes = [
-        f"Sections run: {', '.join(keys)}"
-        + (" (quick sizes: the numbers only show that the suite runs)" if args.quick else ""),
-        f"Budget: {BUDGET_S // 60} minutes for the whole suite on a quiet 2-core machine; "
-        f"this run took {total / 60:.1f} minutes",
-        f"Synthetic bundles (seed {config.SUITE_SEED}) are cached in {ctx.work}; a cached "
-        "bundle is not synthesised again (the same options give the same bytes)",
-    ]
-    report = write_report(
-        docs / REPORT_NAME,
-        sections,
-        machine=here,
-        command=shown,
-        started=started,
-        load=load,
-        budget_rows=budget,
-        notes=notes,
-    )
-    (docs / PLOTS_DIR).mkdir(parents=True, exist_ok=True)
-    (docs / PLOTS_DIR / "results.json").write_text(
-        json.dumps({s.key: s.data for s in sections}, indent=2, default=float)
-    )
-    print(f"[suite] total {total:.0f} s; wrote {report}", flush=True)
-    return 0
+    print(f"[suite] total {total:.0f} s (CPU {cpu_total:.0f} s); wrote {report}", flush=True)
+    return 1 if failed else 0

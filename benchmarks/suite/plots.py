@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import FormatStrFormatter, NullFormatter  # noqa: E402
 
 from .fit import PowerFit  # noqa: E402
 
@@ -67,6 +68,11 @@ def loglog(
                 color=line.get_color(),
                 label=f"fit: exponent {fit.exponent:.2f}",
             )
+    sizes = sorted({float(v) for x, _, _ in curves.values() for v in x})
+    ax.set_xticks(sizes, [f"{v:g}" for v in sizes])
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
+    ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
     ax.set_xlabel(xlabel)
     ax.set_ylabel("seconds per frame")
     ax.set_title(title, fontsize=10)

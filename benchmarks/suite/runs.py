@@ -1,28 +1,29 @@
 """Synthetic bundles named by their options and seed, and measured tracking runs on them.
 
 A bundle is synthesised once into the work folder under its name (the same options give the
-same bytes, so a cached bundle is the bundle). A tracking run drives
-``worker.tracking.run.SequenceTracker`` frame by frame, as the service pipeline does, and
-records per frame: wall seconds, each person's stage seconds (``FrameEstimate.stage_seconds``)
-and, with several persons, the label maps the persons were tracked on (from the tracker's
-checkpoint), which are scored against the ground truth (paper Sec. 6.2.2). Frame 0 is the
+same bytes, so a cached bundle is the bundle). A tracking run is
+``worker.tracking.run.track_bundle`` with a progress callback that records per frame: wall
+seconds and each person's stage seconds (``FrameEstimate.stage_seconds``); with several
+persons the person maps it writes (``out/labels``, the label maps the persons were tracked on)
+are scored against the ground truth (paper Sec. 6.2.2). Frame 0 is the
 given pose and is left out of every timing.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from worker.bundle import load_bundle
+from worker.export.label_maps import RAW_LABELS_DIR, read_label_images
 from worker.segmentation.evaluate import accuracy_report
 from worker.segmentation.settings import SegmentationSettings
 from worker.synth.bundle_writer import SynthOptions, synthesize
 from worker.tracking.evaluate import evaluate
-from worker.tracking.run import SequenceTracker, write_tracks
+from worker.tracking.run import TrackProgress, track_bundle
 from worker.tracking.settings import TrackingSettings
 
 #: Stage name of the per-frame time outside the persons' Algorithm 1 (with several persons
@@ -91,6 +92,7 @@ class TrackRun:
 
     frame_s: (F-1,) wall seconds per frame; stage_s: stage -> (F-1,) seconds summed over the
     persons (plus SEGMENTATION_STAGE); joint_error_mm: mean over persons, frames 1.., joints;
+    joint_error_p95_mm: 95th percentile of the per-person, per-frame mean joint errors;
     label_accuracy: pooled over cameras and frames 1.. (None with one person);
     per_person_mm: person -> mean joint error.
     """
@@ -106,7 +108,6 @@ class TrackRun:
     label_accuracy: float | None = None
     global_share: float = 0.0
     wall_s: float = 0.0
-    extra: dict = field(default_factory=dict)
 
     @property
     def median_s(self) -> float:
@@ -118,18 +119,6 @@ class TrackRun:
 
     def to_dict(self) -> dict:
         return asdict(self) | {"median_s": self.median_s, "mean_s": self.mean_s}
-
-
-def _labels_from_checkpoint(arrays: dict[str, np.ndarray], ids: list[str]) -> np.ndarray:
-    """(C, H, W) uint8 label maps (k = k-th person of ``ids``) from SequenceTracker.checkpoint."""
-    labels = None
-    for k, pid in enumerate(ids):
-        width = int(arrays[f"{pid}/silhouette_width"])
-        sil = np.unpackbits(arrays[f"{pid}/silhouettes"], axis=-1)[..., :width].astype(bool)
-        if labels is None:
-            labels = np.zeros(sil.shape, np.uint8)
-        labels[sil & (labels == 0)] = k + 1
-    return labels
 
 
 def _joint_errors(bundle: Path, tracks: Path) -> dict:
@@ -151,6 +140,32 @@ def _joint_errors(bundle: Path, tracks: Path) -> dict:
     }
 
 
+def _label_accuracy(bundle: Path, out: Path) -> float | None:
+    """Labelling accuracy (paper Sec. 6.2.2) of the person maps ``track_bundle`` wrote under
+    ``out/labels``, frames 1.. pooled over the cameras: the scored pixels are the mask's
+    foreground that has a true person (None when no maps were written)."""
+    if not (out / RAW_LABELS_DIR).is_dir():
+        return None
+    maps = read_label_images(out / RAW_LABELS_DIR)
+    b = load_bundle(bundle)
+    preds: dict[str, list[np.ndarray]] = {}
+    gts: dict[str, list[np.ndarray]] = {}
+    fgs: dict[str, list[np.ndarray]] = {}
+    for cam, frames in maps.items():
+        for i, frame in enumerate(b.frames):
+            if i == 0 or frame not in frames:
+                continue
+            gt = b.ground_truth_labels(cam, i)
+            mask = b.mask(cam, i)
+            preds.setdefault(cam, []).append(frames[frame])
+            gts.setdefault(cam, []).append(gt)
+            fgs.setdefault(cam, []).append(gt > 0 if mask is None else mask & (gt > 0))
+    if not preds:
+        return None
+    stack = lambda d: {k: np.stack(v) for k, v in d.items()}  # noqa: E731
+    return accuracy_report(stack(preds), stack(gts), stack(fgs)).overall
+
+
 def track_run(
     bundle: Path,
     out: Path,
@@ -160,52 +175,33 @@ def track_run(
     segmentation: SegmentationSettings | None = None,
     persons: list[str] | None = None,
 ) -> TrackRun:
-    """Track ``bundle`` (every frame) into ``out``; its measurements (see TrackRun)."""
-    t_start = time.perf_counter()
-    seq = SequenceTracker(load_bundle(bundle), persons, settings, segmentation)
-    n = seq.bundle.n_frames
-    surfaces = {pid: np.zeros((n, t.n_vertices, 3), np.float32) for pid, t in seq.templates.items()}
-    doc_frames, frame_s, global_ran = [], [], []
+    """Track ``bundle`` (every frame) into ``out`` with ``track_bundle``; its measurements
+    (see TrackRun)."""
+    frame_s: list[float] = []
+    global_ran: list[bool] = []
     stage_s: dict[str, list[float]] = {}
-    preds: dict[str, list[np.ndarray]] = {}
-    gts: dict[str, list[np.ndarray]] = {}
-    fgs: dict[str, list[np.ndarray]] = {}
-    for i in range(n):
-        t0 = time.perf_counter()
-        frame, estimates = seq.process(i)
-        dt = time.perf_counter() - t0
-        for pid, est in estimates.items():
-            surfaces[pid][i] = est.vertices
-        doc_frames.append(frame)
-        if i == 0:
-            continue
-        frame_s.append(dt)
+
+    def on_frame(p: TrackProgress) -> None:
+        if p.frame == 0:
+            return
+        frame_s.append(p.seconds)
         sums: dict[str, float] = {}
-        for est in estimates.values():
+        for est in p.persons.values():
             global_ran.append(est.global_ran)
             for stage, s in est.stage_seconds.items():
                 sums[stage] = sums.get(stage, 0.0) + s
-        sums[SEGMENTATION_STAGE] = max(dt - sum(e.seconds for e in estimates.values()), 0.0)
+        sums[SEGMENTATION_STAGE] = max(p.seconds - sum(e.seconds for e in p.persons.values()), 0.0)
         for stage, s in sums.items():
             stage_s.setdefault(stage, [0.0] * (len(frame_s) - 1)).append(s)
-        if len(seq.ids) > 1:
-            labels = _labels_from_checkpoint(seq.checkpoint(), seq.ids)
-            for c, cam in enumerate(seq.names):
-                gt = seq.bundle.ground_truth_labels(cam, i)
-                mask = seq.bundle.mask(cam, i)
-                scored = gt > 0 if mask is None else (mask > 0) & (gt > 0)
-                preds.setdefault(cam, []).append(labels[c])
-                gts.setdefault(cam, []).append(gt)
-                fgs.setdefault(cam, []).append(scored)
-    write_tracks(out, seq.document(doc_frames), surfaces)
+
+    t_start = time.perf_counter()
+    track_bundle(
+        bundle, out, persons=persons, settings=settings, segmentation=segmentation,
+        on_frame=on_frame,
+    )  # fmt: skip
+    wall = time.perf_counter() - t_start
     errors = _joint_errors(bundle, out)
-    accuracy = None
-    if preds:
-        accuracy = accuracy_report(
-            {k: np.stack(v) for k, v in preds.items()},
-            {k: np.stack(v) for k, v in gts.items()},
-            {k: np.stack(v) for k, v in fgs.items()},
-        ).overall
+    n_persons = len(persons) if persons else len(errors["per_person"])
     return TrackRun(
         bundle=bundle.name,
         label=label,
@@ -215,7 +211,7 @@ def track_run(
         joint_error_p95_mm=errors["p95"],
         lost_frames=errors["lost"],
         per_person_mm=errors["per_person"],
-        label_accuracy=accuracy,
+        label_accuracy=_label_accuracy(bundle, out) if n_persons > 1 else None,
         global_share=float(np.mean(global_ran)) if global_ran else 0.0,
-        wall_s=time.perf_counter() - t_start,
+        wall_s=wall,
     )

@@ -314,7 +314,7 @@ def profiles(ctx: Context) -> Section:
     d = runs["default"]
     sec.table(
         "Accuracy and seconds per frame of both profiles",
-        ("profile", "joint mm mean", "joint mm p95", "lost", "label accuracy %",
+        ("profile", "joint mm mean", "p95 of frame means mm", "lost", "label accuracy %",
          "s/frame (median)", "s/frame (mean)", "paper s / profile s"),
         [
             (name, _f(r.joint_error_mm), _f(r.joint_error_p95_mm), r.lost_frames,

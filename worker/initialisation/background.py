@@ -59,7 +59,9 @@ def temporal_median_background(
     Raises BackgroundError for an unknown camera or samples < 1.
     """
     if cam not in bundle.cameras:
-        raise BackgroundError(f"unknown camera {cam!r}; bundle cameras: {', '.join(bundle.cameras)}")
+        raise BackgroundError(
+            f"unknown camera {cam!r}; bundle cameras: {', '.join(bundle.cameras)}"
+        )
     key = (str(bundle.root), cam, int(samples), bundle.n_frames)
     with _cache_lock:
         cached = _cache.get(key)
@@ -73,7 +75,9 @@ def temporal_median_background(
     return median.copy()
 
 
-def background_plate(bundle: Bundle, cam: str, *, samples: int = DEFAULT_MEDIAN_SAMPLES) -> np.ndarray:
+def background_plate(
+    bundle: Bundle, cam: str, *, samples: int = DEFAULT_MEDIAN_SAMPLES
+) -> np.ndarray:
     """The bundle's ``backgrounds/<cam>.png`` when present, else the temporal median.
     (H, W, 3) uint8 RGB."""
     plate = bundle.background(cam)

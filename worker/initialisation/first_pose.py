@@ -184,20 +184,20 @@ def _energy(template, obs, theta_ref, settings: FirstPoseSettings):
     )
 
 
-def _search_settings(settings: FirstPoseSettings, iterations: int | None = None) -> TrackingSettings:
-    """The tracking settings of the whole-space search: gamma 0 (no prediction), the search's
-    particles, iterations, diffusion and render scale."""
-    g: GlobalOptimisationSettings = settings.tracking.global_
-    g = g.model_copy(
-        update={
-            "gamma": 0.0,
-            "iterations": iterations or settings.iterations,
-            "particles_per_dof": max(1, -(-settings.particles // 39)),
+def _search_settings(settings: FirstPoseSettings, *, whole_space: bool) -> TrackingSettings:
+    """Tracking settings of the first-frame optimisations: gamma 0 (no prediction) and the
+    search's render scale; for the whole-space search also its particles (N = ``particles``
+    for all D DoF), iterations and initial diffusion (the limb searches of ``refine_pose``
+    keep the tracker's particle counts and schedule)."""
+    update: dict = {"gamma": 0.0, "render_scale": settings.render_scale}
+    if whole_space:
+        update |= {
+            "iterations": settings.iterations,
+            "particles_per_dof": settings.particles,
             "max_particles": settings.particles,
             "diffusion_rad": settings.diffusion_rad,
-            "render_scale": settings.render_scale,
         }
-    )
+    g: GlobalOptimisationSettings = settings.tracking.global_.model_copy(update=update)
     return settings.tracking.model_copy(update={"global_": g})
 
 
@@ -215,7 +215,10 @@ def refine_pose(
     from worker.tracking.local_optimisation import local_optimisation
     from worker.tracking.misalignment import detect_misalignment
 
-    tracking = _search_settings(settings, iterations=settings.tracking.global_.iterations)
+    if settings.render_scale is None:
+        scale = resolved_render_scale([o.silhouette for o in obs], settings)
+        settings = settings.model_copy(update={"render_scale": scale})
+    tracking = _search_settings(settings, whole_space=False)
     for _ in range(settings.rounds):
         local = local_optimisation(
             template, theta, obs, theta_prediction=theta, texture=None, settings=tracking
@@ -255,9 +258,7 @@ def initial_pose_search(
         raise FirstPoseError(f"centre_xy: expected shape (2,), got {centre_xy.shape}")
     rng = np.random.default_rng(seed)
     obs = _observations(cameras, images, masks, occluded)
-    settings = settings.model_copy(
-        update={"render_scale": resolved_render_scale(masks, settings)}
-    )
+    settings = settings.model_copy(update={"render_scale": resolved_render_scale(masks, settings)})
     names, seeds = seed_poses(template, centre_xy, settings)
     scorer = _energy(template, obs, seeds[0], settings)
     seed_e = scorer(seeds)
@@ -272,7 +273,7 @@ def initial_pose_search(
         headings_used.add(i % n_head)
         if len(chosen) == settings.top_seeds:
             break
-    search = _search_settings(settings)
+    search = _search_settings(settings, whole_space=True)
     all_dofs = np.arange(template.skeleton.n_dof)
     candidates = []
     for i in chosen:

@@ -17,7 +17,6 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from worker.body.skeleton import ROOT_DOF
 from worker.body.template import BodyTemplate
 from worker.cameras import Camera
 from worker.render import RenderMesh, SceneRenderer
@@ -80,7 +79,9 @@ def proxy_mesh(
     if theta is None:
         theta = template.skeleton.zero_pose()
         theta[:3] = [*(np.asarray(centre_xy, float) - template.skeleton.positions[0][:2]), 0.0]
-    assert theta.shape[0] >= ROOT_DOF
+    theta = np.asarray(theta, dtype=np.float64)
+    if theta.shape != (template.skeleton.n_dof,):
+        raise SplitError(f"theta: expected shape ({template.skeleton.n_dof},), got {theta.shape}")
     return RenderMesh(
         template.pose(theta), template.faces, person_id, template.face_parts.astype(np.int16)
     )

@@ -216,9 +216,9 @@ def carve(
     levels = max(0, int(np.floor(np.log2(COARSEST_VOXEL_M / voxel_m))))
     coarse = voxel_m * 2**levels
     shape = np.ceil((box[1] - box[0]) / coarse).astype(np.int64)
-    grid = np.stack(
-        np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"), axis=-1
-    ).reshape(-1, 3)
+    grid = np.stack(np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"), axis=-1).reshape(
+        -1, 3
+    )
     distances = [
         cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         for _, m in pairs

@@ -10,6 +10,7 @@ covers it (front-most), else the nearest rendered person.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 
 import numpy as np
@@ -52,6 +53,16 @@ def labels_from_models(
     return out
 
 
+def _warm_up(index: int) -> int:
+    """A view-pool worker's first task: import what its later tasks need (the renderer for
+    the prior's samples, scikit-learn for the mixture fits)."""
+    import sklearn.mixture  # noqa: F401
+
+    import worker.render  # noqa: F401
+
+    return index
+
+
 class FrameSegmenter:
     """Segments the frames of one sequence, one after the other (see module docstring).
 
@@ -60,7 +71,9 @@ class FrameSegmenter:
     draws the same samples. processes: worker processes segmenting the views of a frame in
     parallel (``segment.view_pool``, started once and kept across frames; the larger of this
     and ``settings.processes``); 1: in-process. The labels do not depend on it. ``close()``
-    (or a ``with`` block) stops the pool.
+    (or a ``with`` block) stops the pool. ``timings``: wall seconds of the last ``segment``
+    ("appearance": part maps and mixture fits, "prior": the shape prior, "views": unary, MRF
+    and contours of all views, "total").
     """
 
     def __init__(
@@ -74,8 +87,12 @@ class FrameSegmenter:
         self.settings = settings or SegmentationSettings()
         self.seed = seed
         self.first_views: list[LabelledView] | None = None
+        self.timings: dict[str, float] = {}
         n = max(int(processes), self.settings.processes)
         self._pool = view_pool(min(n, len(self.cameras))) if n > 1 else None
+        if self._pool is not None:  # start the workers and their imports now, not at frame 1
+            for k in range(min(n, len(self.cameras))):
+                self._pool.submit(_warm_up, k)
 
     def close(self) -> None:
         """Stop the view pool, if any (idempotent)."""
@@ -114,10 +131,12 @@ class FrameSegmenter:
         the persons at the previous frame and that frame's images and labels."""
         if self.first_views is None:
             raise RuntimeError("FrameSegmenter.start (frame 0) must run before segment")
+        t0 = time.perf_counter()
         views = self.first_views + self._labelled(previous_images, previous_labels, persons)
         appearance = fit_appearance(
             views, LabelSpace.of(list(persons)), self.settings.appearance, executor=self._pool
         )
+        t1 = time.perf_counter()
         rng = np.random.default_rng([self.seed, frame_index])
         prior = compute_shape_prior(
             self.cameras,
@@ -137,4 +156,11 @@ class FrameSegmenter:
             prior=prior,
             executor=self._pool,
         )
+        t2 = time.perf_counter()
+        self.timings = {
+            "appearance": t1 - t0,
+            "prior": prior.timings["total"],
+            "views": seg.timings["segmentation"],
+            "total": t2 - t0,
+        }
         return [seg.labels(cam.name) for cam in self.cameras]

@@ -405,6 +405,7 @@ def contour_correspondences(
     max_per_view: int | None = None,
     renderer: SceneRenderer | None = None,
     tree_cache: dict | None = None,
+    outline: Sequence[np.ndarray] | None = None,
 ) -> Correspondences:
     """Contour correspondences of the posed surface in every view.
 
@@ -414,14 +415,16 @@ def contour_correspondences(
     max_per_view: keep at most this many per view, evenly spread over the outline vertices
         (in vertex order); None keeps all.
     renderer: SceneRenderer to reuse. tree_cache: dict kept by the caller across calls of the
-        same frame so that each view's contour KD-tree is built once.
+        same frame so that each view's contour KD-tree is built once. outline: the model outline
+    vertices of ``vertices`` per view (``outline_vertices``), when the caller has them already.
     Matches need compatible contour orientations (module docstring).
     Vertices projecting onto ``observation.occluded`` pixels are skipped (hidden by another
     person: their true contour is not seen).
     Returns a Correspondences table of kind CONTOUR.
     """
     cameras = [o.camera for o in observations]
-    outline = outline_vertices(vertices, generator, cameras, renderer)
+    if outline is None:
+        outline = outline_vertices(vertices, generator, cameras, renderer)
     normals3d = vertex_normals(vertices, generator.faces)
     parts = []
     for c, (obs, idx) in enumerate(zip(observations, outline, strict=True)):

@@ -73,6 +73,7 @@ from worker.tracking.correspondences import (
     Correspondences,
     TextureMatches,
     contour_correspondences,
+    outline_vertices,
 )
 from worker.tracking.observations import ViewObservation
 from worker.tracking.settings import TrackingSettings
@@ -268,6 +269,8 @@ class _Problem:
         self.generator = ContourGenerator(template.faces)
         self.renderer: SceneRenderer | None = None
         self.tree_cache: dict = {}
+        # outline vertices of the last surface asked for: (vertices, per-view indices)
+        self._outline: tuple[np.ndarray, list[np.ndarray]] | None = None
         tex = (
             Correspondences.empty() if texture is None else texture.select(texture.kind == TEXTURE)
         )
@@ -306,6 +309,12 @@ class _Problem:
         if self.renderer is None:
             self.renderer = SceneRenderer([RenderMesh(vertices, self.template.faces, 1)])
         local = self.settings.local
+        if self._outline is None or self._outline[0] is not vertices:
+            cameras = [o.camera for o in self.observations]
+            self._outline = (
+                vertices,
+                outline_vertices(vertices, self.generator, cameras, self.renderer),
+            )
         return contour_correspondences(
             vertices,
             self.generator,
@@ -314,6 +323,7 @@ class _Problem:
             max_per_view=local.max_contour_points_per_view,
             renderer=self.renderer,
             tree_cache=self.tree_cache,
+            outline=self._outline[1],
         )
 
     def texture_inliers(self, vertices: np.ndarray, threshold_px: float) -> np.ndarray:

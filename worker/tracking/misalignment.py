@@ -5,7 +5,13 @@ vertex has m_i = m (dominant bone, as in eq. (3)):
 
     E_m(Theta) = 1/Z sum_{i: m_i = m} |X_i(Theta) x D_i - M_i|^2,   Z = |{i: m_i = m}|,
 
-the mean squared point-to-ray distance, here in mm^2. A limb with E_m above E_bar
+the mean squared point-to-ray distance, here in mm^2. The correspondences are those of the
+paper, the closest (orientation-compatible) image contour point of every model outline vertex
+at the local optimum (LocalResult.detection), searched within
+``settings.global_.misalignment_search_px`` (1000 px, the whole image) rather than the local
+optimisation's ``contour_search_px`` (40 px): with the narrow radius a limb that the local
+optimisation lost keeps only its few vertices that still lie near some contour, and its E_m
+stays small exactly when it should be large. A limb with E_m above E_bar
 (``settings.global_.misalignment_threshold_mm2``, 400 mm^2 = 20 mm RMSE) is misaligned. The
 kinematic chain is then walked towards the root: when the joint of a labelled limb has fewer
 than three DoF (elbow, knee, wrist, ...), its parent limb is labelled too, and so on from the

@@ -27,6 +27,7 @@ parent as ``PersonProcessError`` with the worker's traceback; a worker that died
 
 from __future__ import annotations
 
+import time
 import traceback
 import weakref
 from collections import deque
@@ -157,7 +158,16 @@ def _shutdown(workers: list[_Worker]) -> None:
         except (BrokenPipeError, OSError):
             pass
     for w in workers:
-        w.process.join(JOIN_TIMEOUT_S)
+        # Read (and drop) answers still on their way: a worker blocked on a full pipe would
+        # not get to the exit message.
+        deadline = time.monotonic() + JOIN_TIMEOUT_S
+        while w.process.is_alive() and time.monotonic() < deadline:
+            try:
+                if w.conn.poll(0.05):
+                    w.conn.recv()
+            except (EOFError, OSError):
+                w.process.join(JOIN_TIMEOUT_S)
+                break
         if w.process.is_alive():
             w.process.terminate()
             w.process.join(JOIN_TIMEOUT_S)

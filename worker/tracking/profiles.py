@@ -27,6 +27,10 @@ Segmentation (worker/segmentation/settings.py)
   resolution.
 * ``prior.weighting`` "ess" -> "paper": eq. (21) weights exp(-beta E_n) with beta picked for an
   effective sample size (an accuracy choice, not a speed one) -> beta = 1 per pixel as written.
+* ``appearance.max_samples`` 1500 -> PAPER_ALL_PIXELS: each colour mixture of eq. (16) is
+  fitted to 1500 pixels drawn at random; the paper fits the labelled pixels.
+* ``mrf.max_cycles`` 8 -> PAPER_MRF_CYCLES: alpha-expansion stops after 8 cycles over the
+  labels at most; the paper runs it to convergence (it stops earlier when no move helps).
 * ``prior.n_samples`` is 300 in both (paper Sec. 6.2.2, Fig. 13).
 
 Parameters that already are the paper's in both profiles: 15 annealing iterations, 20 h
@@ -64,6 +68,10 @@ PAPER_FULL_RESOLUTION_PX = 100_000
 PAPER_NO_CROP_MARGIN_PX = 100_000.0
 #: Contour correspondences per view of the paper profile: every one found.
 PAPER_ALL_CONTOUR_POINTS = 1_000_000
+#: Pixels per colour mixture fit of the paper profile: more than any view has, i.e. all.
+PAPER_ALL_PIXELS = 100_000_000
+#: Alpha-expansion cycles of the paper profile at most: in effect until convergence.
+PAPER_MRF_CYCLES = 1000
 
 
 class ProfileError(ValueError):
@@ -92,6 +100,8 @@ def _paper() -> Profile:
     seg = SegmentationSettings()
     segmentation = seg.model_copy(
         update={
+            "appearance": seg.appearance.model_copy(update={"max_samples": PAPER_ALL_PIXELS}),
+            "mrf": seg.mrf.model_copy(update={"max_cycles": PAPER_MRF_CYCLES}),
             "prior": seg.prior.model_copy(
                 update={
                     "n_samples": 300,
@@ -101,7 +111,7 @@ def _paper() -> Profile:
                     "contour_depth_scale": 1.0,
                     "weighting": "paper",
                 }
-            )
+            ),
         }
     )
     return Profile("paper", tracking, segmentation)

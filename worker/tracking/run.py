@@ -347,11 +347,17 @@ def track_bundle(
     frames: int | None = None,
     on_frame: Callable[[TrackProgress], None] | None = None,
     segmentation: SegmentationSettings | None = None,
+    templates: dict[str, Path] | None = None,
 ) -> TracksDocument:
     """Track the persons of a bundle; write ``out/tracks.json``, ``out/surfaces.npz`` and the
     person maps ``out/labels/<cam>/<frame>.png`` (0 background, k person k).
-    ``segmentation``: settings of the multi-person segmentation (None: the defaults)."""
-    with SequenceTracker(load_bundle(bundle_path), persons, settings, segmentation) as seq:
+    ``segmentation``: settings of the multi-person segmentation (None: the defaults).
+    ``templates``: person -> template path used instead of the bundle's templates/ (e.g. the
+    ones ``persons: auto`` found, worker.initialisation.auto)."""
+    bundle = load_bundle(bundle_path)
+    if templates:
+        bundle.templates = dict(templates)
+    with SequenceTracker(bundle, persons, settings, segmentation) as seq:
         n_frames = seq.bundle.n_frames if frames is None else min(frames, seq.bundle.n_frames)
         surfaces = {
             pid: np.zeros((n_frames, t.n_vertices, 3), np.float32)

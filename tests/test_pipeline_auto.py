@@ -1,0 +1,94 @@
+"""`persons: auto` jobs (worker/pipeline.py + worker/initialisation/auto.py, issue 8): persons
+found, sized and posed from frame 0, templates written into the job before frame 0, tracking
+unchanged after that, and a resumed job reuses the initialisation instead of redoing it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from worker.pipeline import INITIALISATION_DIR, CaptureError, _persons_request, run_capture
+from worker.synth.bundle_writer import SynthOptions, synthesize
+
+#: Reduced search budget for the tiny bundle (the defaults are for real runs).
+FAST_INIT = {"headings": 8, "top_seeds": 1, "iterations": 8, "particles": 120, "rounds": 1}
+#: Mean joint error of the initialised pose at 160 x 160 with that budget, metres.
+INIT_JOINT_ERROR_M = 0.08
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("auto") / "b"
+    synthesize(
+        out,
+        SynthOptions(persons=1, cameras=6, frames=3, width=160, height=160, motion="walk", seed=4),
+    )
+    shutil.rmtree(out / "templates")  # nothing but frames, masks and calibration
+    return out
+
+
+def _run(bundle: Path, job: Path, persons, start: int = 0, stop_after: int | None = None):
+    progress = []
+    result = run_capture(
+        job,
+        bundle,
+        persons=persons,
+        options={"initialisation": FAST_INIT, "tracking": {"refinement": {"enabled": False}}},
+        start_frame=start,
+        checkpoint_dir=job / "checkpoints",
+        on_frame=progress.append,
+        should_stop=lambda: stop_after is not None and len(progress) >= stop_after,
+    )
+    return result, progress
+
+
+def test_persons_request_forms():
+    assert _persons_request(None) == (None, [])
+    assert _persons_request("auto") == ("auto", [])
+    assert _persons_request(["auto"]) == ("auto", [])
+    assert _persons_request(3) == (3, [])
+    assert _persons_request(["a.glb", "auto"]) == (2, ["a.glb"])
+    assert _persons_request(["a.glb", "b.glb"]) == (None, ["a.glb", "b.glb"])
+
+
+def test_auto_job_initialises_then_tracks_and_resumes(bundle, tmp_path):
+    job = tmp_path / "job"
+    # Stop after frame 0 (progress: the initialisation, then frame 1 of 3).
+    result, progress = _run(bundle, job, "auto", stop_after=2)
+    assert result == {}
+    assert progress[0].stage == "initialising" and progress[0].frame == 0
+    assert progress[1].stage == "tracking" and progress[1].frame == 1
+    init = job / INITIALISATION_DIR
+    record = json.loads((init / "initialisation.json").read_text())
+    assert list(record["persons"]) == ["p1"]
+    template = init / "templates" / "p1.glb"
+    assert template.is_file()
+    stamp = template.stat().st_mtime_ns
+
+    # The found template, posed at frame 0, is near the truth.
+    from worker.body.gltf_template import load_template
+
+    t = load_template(template, name="p1")
+    gt = json.loads((bundle / "ground_truth" / "joints.json").read_text())["persons"]["p1"]
+    order = [gt["joint_names"].index(n) for n in t.skeleton.names]
+    truth = np.asarray(gt["positions"][0])[order]
+    joints = t.skeleton.joint_positions(t.skeleton.zero_pose())
+    assert np.linalg.norm(joints - truth, axis=1).mean() < INIT_JOINT_ERROR_M
+
+    # Resume at frame 1: the initialisation is reused as it is, the job runs to the end.
+    result, progress = _run(bundle, job, "auto", start=1)
+    assert template.stat().st_mtime_ns == stamp
+    assert result["tracks"] == "tracks.json"
+    doc = json.loads((job / "results" / "tracks.json").read_text())
+    assert len(doc["frames"]) == 3
+    assert set(doc["frames"][2]["persons"]) == {"p1"}
+    assert progress[-1].frame == 3
+
+
+def test_bad_count_refused(bundle, tmp_path):
+    with pytest.raises(CaptureError, match="count"):
+        _run(bundle, tmp_path / "job", 0)
