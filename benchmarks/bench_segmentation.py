@@ -11,7 +11,8 @@ shape prior (eq. (18)-(23)), and the views' unary + MRF + contours.
 Tables on request: --samples 25,50,100,200,300,400 (Fig. 13: accuracy and seconds against n),
 --ablation (Fig. 14: appearance only, shape prior only, both), --grid 32,64,128,1000 [--grid-n
 50] (cost of rendering the prior at reduced resolution; a grid as large as the image is full
-resolution), --processes 1,2 (speed-up of the view pool).
+resolution), --processes 1,2 (speed-up of the view pool, which then also runs the mixture fits
+and the prior's pose samples).
 
 Run: .venv/bin/python benchmarks/bench_segmentation.py [--motion hug] [--size 1000]
      [--cameras 8] [--frames 4,8,11] [--degraded] [--samples ...] [--ablation] [--grid ...]
@@ -109,11 +110,13 @@ def run_frames(root: Path, frames: list[int], settings: SegmentationSettings, po
         previous = ground_truth_person_states(root, f - 1, templates)
         with Timer() as t_app:
             views = first_views + labelled_views(bundle, cameras, f - 1, previous)
-            appearance = fit_appearance(views, LabelSpace.of(previous), settings.appearance)
+            appearance = fit_appearance(
+                views, LabelSpace.of(previous), settings.appearance, executor=pool
+            )
         images = [bundle.image(c.name, f) for c in cameras]
         masks = [bundle.mask(c.name, f) for c in cameras]
         with Timer() as t_prior:
-            prior = compute_shape_prior(cameras, masks, previous, settings.prior)
+            prior = compute_shape_prior(cameras, masks, previous, settings.prior, executor=pool)
         with Timer() as t_views:
             seg = segment_frame(
                 cameras, images, masks, previous, appearance, settings, prior=prior, executor=pool

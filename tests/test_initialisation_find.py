@@ -22,7 +22,7 @@ from worker.bundle import BundleError, load_bundle
 from worker.calibration import write_calibration_json
 from worker.calibration.ring import synthetic_ring
 from worker.initialisation.background import foreground_masks, temporal_median_background
-from worker.initialisation.find_persons import find_persons
+from worker.initialisation.find_persons import drop_small_components, find_persons, split_hull
 from worker.initialisation.sizing import measure_shape
 from worker.initialisation.visual_hull import carve
 
@@ -103,17 +103,18 @@ def test_hull_contains_the_true_pelvis_positions(body, ring) -> None:
 
 
 @pytest.mark.parametrize("layout", ["two_apart", "two_touching", "three"])
-@pytest.mark.parametrize("given", [True, False], ids=["count_given", "count_estimated"])
-def test_finds_every_person_near_the_pelvis(body, ring, layout, given) -> None:
+def test_finds_every_person_near_the_pelvis(body, ring, layout) -> None:
     persons = {"two_apart": TWO_APART, "two_touching": TWO_TOUCHING, "three": THREE}[layout]
     masks, pelvis = scene(body, ring, persons)
-    found = find_persons(ring, masks, count=len(persons) if given else None)
-    assert len(found) == len(persons)
-    keys = [(float(p.centre_xy[0]), float(p.centre_xy[1])) for p in found]
-    assert keys == sorted(keys)  # documented order: x, then y
-    for p in pelvis:
-        error = min(np.linalg.norm(c.centre_xy - p[:2]) for c in found)
-        assert error <= CENTRE_TOL_M
+    estimated = find_persons(ring, masks)  # count estimated
+    given = split_hull(drop_small_components(carve(ring, masks)), count=len(persons))
+    for found in (estimated, given):
+        assert len(found) == len(persons)
+        keys = [(float(p.centre_xy[0]), float(p.centre_xy[1])) for p in found]
+        assert keys == sorted(keys)  # documented order: x, then y
+        for p in pelvis:
+            error = min(np.linalg.norm(c.centre_xy - p[:2]) for c in found)
+            assert error <= CENTRE_TOL_M
 
 
 @pytest.mark.parametrize("height_m, girth", [(1.80, 1.1), (1.62, 0.9)])
@@ -138,6 +139,7 @@ def _tiny_bundle(root: Path, n_frames: int, width_extra: int = 0) -> tuple[np.nd
     """A 4-camera bundle of 64 x 48 frames: a textured background and a bright square that
     moves every frame; returns the background and per-frame square boxes (x0, y0)."""
     cal = synthetic_ring(4, 64, 48)
+    root.mkdir(parents=True)
     write_calibration_json(cal, root / "calibration.json")
     rng = np.random.default_rng(0)
     background = rng.integers(40, 200, size=(48, 64 + width_extra, 3), dtype=np.uint8)

@@ -207,3 +207,32 @@ def test_a_wrong_forearm_labels_the_arm(template):
     result = _detect(template, truth, model)
     assert set(result.labelled_joints(skeleton)) == {"shoulder_l", "elbow_l", "wrist_l"}
     assert not result.misaligned[skeleton.index["shoulder_l"]]
+
+
+def test_a_limb_far_from_every_contour_keeps_its_correspondences(template):
+    """eq. (5) on the paper's closest points (misalignment_search_px): a forearm bent far
+    from where the model holds it is misaligned, although with a local-optimisation search
+    radius that its outline does not reach it would have almost no correspondences left and
+    a small mean error."""
+    skeleton = template.skeleton
+    cameras = _ring()
+    truth = _pose(skeleton, [("elbow_l", 0, 120.0)])
+    model = _pose(skeleton, [("elbow_l", 0, 0.0)])
+    renderer = SceneRenderer([RenderMesh(template.pose(truth), template.faces, 1)])
+    observations = [observe(c, renderer.render(c).person > 0) for c in cameras]
+    vertices = template.pose(model)
+    settings = GlobalOptimisationSettings()
+    forearm = skeleton.index["elbow_l"]
+    narrow_px = 3.0  # ~6 cm at this image size, as 40 px are ~15 cm at 1000 x 1000
+
+    def detect(search_px):
+        corr = contour_correspondences(
+            vertices, ContourGenerator(template.faces), observations, search_px=search_px
+        )
+        return detect_misalignment(template, vertices, corr, observations, settings)
+
+    narrow = detect(narrow_px)
+    wide = detect(settings.misalignment_search_px)
+    assert wide.misaligned[forearm]
+    assert wide.counts[forearm] > narrow.counts[forearm]
+    assert wide.energies_mm2[forearm] > np.nan_to_num(narrow.energies_mm2[forearm])

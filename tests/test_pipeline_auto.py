@@ -92,3 +92,24 @@ def test_auto_job_initialises_then_tracks_and_resumes(bundle, tmp_path):
 def test_bad_count_refused(bundle, tmp_path):
     with pytest.raises(CaptureError, match="count"):
         _run(bundle, tmp_path / "job", 0)
+
+
+def test_uploaded_templates_take_the_nearest_candidates():
+    """Next to uploaded templates (posed at frame 0), only the other candidates are
+    initialised: each template takes the candidate nearest its pelvis on the floor."""
+    from types import SimpleNamespace
+
+    from worker.body.human_template import human_template
+    from worker.body.template import rereference
+    from worker.initialisation.auto import _match_fixed
+
+    base = human_template()
+    theta = base.skeleton.zero_pose()
+    theta[:3] = [1.0, 0.5, 0.0]
+    uploaded = {"actor": rereference(base, theta, name="actor")}
+    candidates = [
+        SimpleNamespace(centre_xy=np.array([-1.0, 0.0])),
+        SimpleNamespace(centre_xy=np.array([0.95, 0.52])),
+    ]
+    assert _match_fixed(candidates, uploaded) == {"actor": 1}
+    assert _match_fixed(candidates, {}) == {}

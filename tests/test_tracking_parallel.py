@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from worker.bundle import load_bundle
+from worker.segmentation.settings import SegmentationSettings
 from worker.synth.bundle_writer import SynthOptions, synthesize
 from worker.tracking.person_process import PersonProcessError
 from worker.tracking.run import SequenceTracker
@@ -36,11 +37,28 @@ def hug_bundle(tmp_path_factory) -> Path:
 
 
 def _settings(processes: int) -> TrackingSettings:
-    return TrackingSettings(processes=processes)
+    """Short optimisations (the same for both paths): the test is about where they run."""
+    return TrackingSettings.model_validate(
+        {
+            "processes": processes,
+            "local": {"iterations": 2},
+            "global": {"iterations": 2, "max_particles": 20},
+            "refinement": {"iterations": 1},
+        }
+    )
+
+
+#: Fewer pose samples for the shape prior (Sec. 5.2.1), for speed.
+SEGMENTATION = SegmentationSettings(prior={"n_samples": 20})
+
+
+def _tracker(bundle: Path, processes: int) -> SequenceTracker:
+    return SequenceTracker(load_bundle(bundle), None, _settings(processes), SEGMENTATION)
 
 
 def _run(bundle: Path, processes: int, frames: range) -> list[dict]:
-    with SequenceTracker(load_bundle(bundle), None, _settings(processes)) as seq:
+    """FrameEstimates (pid -> estimate) of the given frames, tracked from frame 0."""
+    with _tracker(bundle, processes) as seq:
         return [seq.process(i)[1] for i in frames]
 
 
@@ -76,38 +94,71 @@ def _same(a: dict, b: dict) -> None:
         np.testing.assert_array_equal(a[pid].limb_energies_mm2, b[pid].limb_energies_mm2)
 
 
-def test_two_processes_track_like_one(hug_bundle):
+def test_two_processes_track_like_one_and_resume_exactly(hug_bundle):
     serial = _run(hug_bundle, 1, range(FRAMES))
-    parallel = _run(hug_bundle, 2, range(FRAMES))
+    with _tracker(hug_bundle, 2) as seq:
+        parallel = [seq.process(0)[1], seq.process(1)[1]]
+        arrays = seq.checkpoint()
+        parallel.append(seq.process(2)[1])
     for a, b in zip(serial, parallel, strict=True):
         _same(a, b)
-
-
-def test_resume_under_two_processes_is_exact(hug_bundle):
-    with SequenceTracker(load_bundle(hug_bundle), None, _settings(2)) as seq:
-        seq.process(0)
-        seq.process(1)
-        arrays = seq.checkpoint()
-        uninterrupted = seq.process(2)[1]
-    with SequenceTracker(load_bundle(hug_bundle), None, _settings(2)) as seq:
-        seq.resume(1, arrays)
-        resumed = seq.process(2)[1]
-    _same(uninterrupted, resumed)
-
-
-def test_workers_gone_after_close_and_after_an_error(hug_bundle):
-    seq = SequenceTracker(load_bundle(hug_bundle), None, _settings(2))
+    seq = _tracker(hug_bundle, 2)
     pids = _worker_pids(seq)
     assert len(pids) == 4 and all(_alive(p) for p in pids)  # 2 persons + 2 view workers
+    seq.resume(1, arrays)
+    _same(parallel[2], seq.process(2)[1])
     seq.close()
     seq.close()  # idempotent
     assert _wait_gone(pids) == []
 
+
+def test_workers_gone_after_an_error(hug_bundle):
     with pytest.raises(PersonProcessError, match="ValueError"):
-        with SequenceTracker(load_bundle(hug_bundle), None, _settings(2)) as seq:
+        with _tracker(hug_bundle, 2) as seq:
             pids = _worker_pids(seq)
             seq.process(0)
             images = seq._images(1)
             # Silhouettes for one camera of four: the worker's tracker raises.
             seq.trackers["p1"].step(images, [np.zeros(images[0].shape[:2], bool)])
+    assert _wait_gone(pids) == []
+
+
+_KILLED_PARENT = """
+import os, sys
+from worker.body.gltf_template import load_template
+from worker.bundle import load_bundle
+from worker.segmentation.segment import view_pool
+from worker.tracking.person_process import PersonProcesses
+from worker.tracking.settings import TrackingSettings
+
+bundle = load_bundle(sys.argv[1])
+path = bundle.templates["p1"]
+persons = PersonProcesses(
+    {"p1": (load_template(path, name="p1"), path)},
+    {"p1": 1},
+    list(bundle.calibration.cameras),
+    TrackingSettings(),
+    1,
+)
+pool = view_pool(1)
+pool.submit(abs, 0).result()
+print(" ".join(str(p) for p in persons.pids + list(pool._processes)), flush=True)
+os.kill(os.getpid(), 9)
+"""
+
+
+def test_workers_exit_when_their_parent_is_killed(hug_bundle):
+    """SIGKILL runs no finaliser: the workers notice that their parent is gone."""
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-c", _KILLED_PARENT, str(hug_bundle)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert done.returncode == -9, done.stderr
+    pids = [int(p) for p in done.stdout.split()]
+    assert len(pids) == 2
     assert _wait_gone(pids) == []

@@ -42,6 +42,10 @@ from worker.tracking.observations import observe
 RECORD_NAME = "initialisation.json"
 #: Folder of the posed templates under ``out_dir``.
 TEMPLATES_DIR = "templates"
+#: Two persons' trunk axes are at least this far apart on the floor, metres (a hugging pair:
+#: ~0.35 m). With the count estimated, candidates closer than this are one person split in two
+#: and the finder is asked again for one person fewer.
+MIN_PERSON_SEPARATION_M = 0.25
 
 
 class InitialisationError(ValueError):
@@ -84,6 +88,13 @@ def _mesh(person: PersonInit, person_id: int, theta: np.ndarray | None = None):
     from worker.initialisation.split import proxy_mesh
 
     return proxy_mesh(person.template, person.centre_xy, person_id, theta)
+
+
+def _closest_pair_m(candidates) -> float:
+    """Smallest floor distance between two candidates' centres, metres."""
+    xy = np.array([c.centre_xy for c in candidates], dtype=np.float64)
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+    return float(d[np.triu_indices(len(xy), 1)].min())
 
 
 def _match_fixed(candidates, fixed: Mapping[str, BodyTemplate]) -> dict[str, int]:
@@ -129,6 +140,12 @@ def initialise_persons(
     masks = [np.asarray(mask_map[c.name], dtype=bool) for c in cameras]
     count = None if persons == "auto" else int(persons)
     candidates = find_persons(cameras, mask_map, count=count)
+    while (
+        count is None
+        and len(candidates) > 1
+        and _closest_pair_m(candidates) < MIN_PERSON_SEPARATION_M
+    ):
+        candidates = find_persons(cameras, mask_map, count=len(candidates) - 1)
     taken = set(_match_fixed(candidates, fixed).values())
     names = (f"p{k}" for k in range(1, 100) if f"p{k}" not in fixed)
     todo = [

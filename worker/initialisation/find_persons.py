@@ -11,9 +11,11 @@
 3. K persons: k-means (scikit-learn, k-means++ with ``KMEANS_INIT`` restarts, fixed seed) on
    those floor points. With K unknown, K is the smallest count (1..``MAX_PERSONS``) whose
    k-means clusters all fit one person: every cluster's radius (the ``RADIUS_QUANTILE``
-   quantile of its core columns' distances to the centre) is at most ``MAX_TRUNK_RADIUS_M``
-   (measured on the synthetic bundles: one person 0.12-0.16 m, a hugging pair taken as one
-   0.25-0.26 m); and never less than the number of separate floor blobs of the band.
+   quantile of its core columns' distances to the centre) is at most ``MAX_TRUNK_RADIUS_M``.
+   Measured (synthetic hug bundles of 2 and 3 persons, frames apart and touching, and the
+   exact silhouettes of the tests): with the right count every cluster's radius is
+   0.13-0.15 m, with one count less the largest is 0.24-0.26 m (two hugging persons taken
+   as one). The number of separate floor blobs is no lower bound: hanging hands are blobs.
 4. A person's centre is his k-means centre (the weighted mean of his core columns: the
    trunk axis, close to the pelvis); every hull voxel goes to the nearest centre on the
    floor; a person's height is the top of his voxels.
@@ -41,10 +43,10 @@ MIN_COMPONENT_M3 = 0.004
 #: Height band (floor = 0) whose voxels are clustered, metres.
 TRUNK_BAND_M = (0.75, 1.30)
 #: A column is "core" (trunk) when it holds voxels over this fraction of the band height.
-CORE_FRACTION = 0.5
+CORE_FRACTION = 0.7
 #: A cluster fits one person when this quantile of its floor distances is <= the radius, m.
 RADIUS_QUANTILE = 0.9
-MAX_TRUNK_RADIUS_M = 0.2
+MAX_TRUNK_RADIUS_M = 0.19
 #: k-means restarts (k-means++ seeding) and its fixed random state.
 KMEANS_INIT = 8
 KMEANS_SEED = 0
@@ -90,24 +92,19 @@ def drop_small_components(hull: VisualHull, min_volume_m3: float = MIN_COMPONENT
     )
 
 
-def _band_columns(hull: VisualHull) -> tuple[np.ndarray, np.ndarray, int]:
+def _band_columns(hull: VisualHull) -> tuple[np.ndarray, np.ndarray]:
     """Floor points (C, 2) m of the core voxel columns in the trunk band (all its columns when
-    none is core), their voxel counts (C,), and the number of 8-connected floor blobs that
-    all the band's columns form."""
+    none is core) and their voxel counts (C,)."""
     z = hull.points[:, 2]
     band = (z >= TRUNK_BAND_M[0]) & (z <= TRUNK_BAND_M[1])
     if not np.any(band):
-        return np.zeros((0, 2)), np.zeros(0), 0
+        return np.zeros((0, 2)), np.zeros(0)
     cols, counts = np.unique(hull.indices[band, :2], axis=0, return_counts=True)
-    rel = cols - cols.min(axis=0)
-    image = np.zeros(rel.max(axis=0) + 1, dtype=bool)
-    image[tuple(rel.T)] = True
-    _, blobs = ndimage.label(image, structure=np.ones((3, 3), dtype=bool))
     core = counts >= CORE_FRACTION * (TRUNK_BAND_M[1] - TRUNK_BAND_M[0]) / hull.voxel_m
     if np.any(core):
         cols, counts = cols[core], counts[core]
     xy = hull.origin[:2] + (cols + 0.5) * hull.voxel_m
-    return xy, counts.astype(np.float64), int(blobs)
+    return xy, counts.astype(np.float64)
 
 
 def _kmeans(xy: np.ndarray, weights: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -125,11 +122,10 @@ def _fits_persons(xy: np.ndarray, centres: np.ndarray, labels: np.ndarray) -> bo
     return True
 
 
-def estimate_count(xy: np.ndarray, weights: np.ndarray, blobs: int) -> int:
+def estimate_count(xy: np.ndarray, weights: np.ndarray) -> int:
     """Number of persons (1..MAX_PERSONS) on the trunk-band floor points (module docstring)."""
     most = min(MAX_PERSONS, len(xy))
-    start = max(1, min(blobs, most))
-    for k in range(start, most + 1):
+    for k in range(1, most + 1):
         centres, labels = _kmeans(xy, weights, k)
         if _fits_persons(xy, centres, labels):
             return k
@@ -138,14 +134,14 @@ def estimate_count(xy: np.ndarray, weights: np.ndarray, blobs: int) -> int:
 
 def split_hull(hull: VisualHull, count: int | None = None) -> list[PersonCandidate]:
     """Persons in a (cleaned) hull: steps 2-4 of the module docstring."""
-    xy, weights, blobs = _band_columns(hull)
+    xy, weights = _band_columns(hull)
     if len(xy) == 0:
         raise FindPersonsError(
             f"no foreground voxel between {TRUNK_BAND_M[0]} and {TRUNK_BAND_M[1]} m above the "
             "floor: no person found (check the masks and that the calibration's floor is z = 0)"
         )
     if count is None:
-        count = estimate_count(xy, weights, blobs)
+        count = estimate_count(xy, weights)
     elif not 1 <= int(count) <= len(xy):
         raise FindPersonsError(f"count: expected 1..{len(xy)} (trunk voxel columns), got {count}")
     centres, _ = _kmeans(xy, weights, int(count))

@@ -165,19 +165,43 @@ def part_map(camera, persons_map: np.ndarray, persons) -> np.ndarray:
     Returns (H, W) int16: the rendered part where the render shows the pixel's own person,
     -1 elsewhere.
     """
-    from worker.render import RenderMesh, SceneRenderer, region_of_interest
+    return _part_map_of_meshes(camera, persons_map, _part_meshes(persons))
+
+
+def part_maps(cameras, persons_maps, persons, executor: Executor | None = None) -> list:
+    """``part_map`` of every view: (H, W) int16 per camera; executor: where the views are
+    rendered (e.g. the view pool; the same maps either way)."""
+    meshes = _part_meshes(persons)
+    jobs = [(cam, lab, meshes) for cam, lab in zip(cameras, persons_maps, strict=True)]
+    if executor is None:
+        return [_part_map_of_meshes(*job) for job in jobs]
+    return list(executor.map(_part_map_star, jobs))
+
+
+def _part_meshes(persons) -> list:
+    from worker.render import RenderMesh
+
+    return [
+        RenderMesh(
+            p.surface(), p.template.faces, p.person_id, p.template.face_parts.astype(np.int16)
+        )
+        for p in persons
+    ]
+
+
+def _part_map_star(job: tuple) -> np.ndarray:
+    return _part_map_of_meshes(*job)
+
+
+def _part_map_of_meshes(camera, persons_map: np.ndarray, meshes: list) -> np.ndarray:
+    """``part_map`` with the persons' surfaces given as RenderMeshes (with face parts)."""
+    from worker.render import SceneRenderer, region_of_interest
 
     persons_map = np.asarray(persons_map)
     if persons_map.shape != (camera.height, camera.width):
         raise expect_shape(
             "part_map persons_map", persons_map.shape, f"({camera.height}, {camera.width})"
         )
-    meshes = [
-        RenderMesh(
-            p.surface(), p.template.faces, p.person_id, p.template.face_parts.astype(np.int16)
-        )
-        for p in persons
-    ]
     out = np.full(persons_map.shape, -1, dtype=np.int16)
     roi = region_of_interest(camera, meshes, 2)
     if roi is None:

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from worker.cameras import Camera
-from worker.segmentation.appearance import LabelledView, fit_appearance, part_map
+from worker.segmentation.appearance import LabelledView, fit_appearance, part_maps
 from worker.segmentation.labels import LabelSpace
 from worker.segmentation.segment import segment_frame, view_pool
 from worker.segmentation.settings import SegmentationSettings
@@ -107,9 +107,10 @@ class FrameSegmenter:
         self.close()
 
     def _labelled(self, images, labels, persons) -> list[LabelledView]:
+        parts = part_maps(self.cameras, labels, persons, executor=self._pool)
         return [
-            LabelledView(img, lab, part_map(cam, lab, persons))
-            for cam, img, lab in zip(self.cameras, images, labels, strict=True)
+            LabelledView(img, lab, part)
+            for img, lab, part in zip(images, labels, parts, strict=True)
         ]
 
     def start(self, images, foregrounds, persons: Sequence[PersonState]) -> list[np.ndarray]:

@@ -26,6 +26,8 @@ only).
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
@@ -340,10 +342,39 @@ def view_pool(processes: int) -> ProcessPoolExecutor:
 
     Workers start from a fork server (``multiprocessing`` "forkserver" context), not by
     forking the caller: the caller runs Open3D's and OpenCV's thread pools, whose locks a
-    forked child could inherit held. A worker imports only this module's dependencies
-    (NumPy, OpenCV, PyMaxflow), not the renderer.
+    forked child could inherit held. A view's work imports only this module's dependencies
+    (NumPy, OpenCV, PyMaxflow); the shape prior's samples and the part maps sent to the pool
+    import the renderer. Every worker exits on its own when the caller's process is gone
+    (``exit_with``), e.g. after a SIGKILL, instead of waiting forever for work.
     """
-    return ProcessPoolExecutor(max_workers=int(processes), mp_context=get_context("forkserver"))
+    return ProcessPoolExecutor(
+        max_workers=int(processes),
+        mp_context=get_context("forkserver"),
+        initializer=exit_with,
+        initargs=(os.getpid(),),
+    )
+
+
+#: How often a worker checks that the process that started it still exists, seconds.
+PARENT_POLL_S = 1.0
+
+
+def exit_with(pid: int) -> None:
+    """Start a daemon thread that ends this process (``os._exit``) once process ``pid`` no
+    longer exists. Workers started from a fork server are its children, not the caller's, so
+    neither the parent-death signal nor a closed pipe reaches an idle one."""
+
+    def watch() -> None:
+        while True:
+            time.sleep(PARENT_POLL_S)
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                os._exit(1)
+            except PermissionError:  # the pid exists (as another user's process)
+                pass
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def _segment_star(args: tuple) -> ViewSegmentation:

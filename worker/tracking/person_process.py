@@ -23,10 +23,13 @@ terminating (then killing) one that does not answer within ``JOIN_TIMEOUT_S``; t
 daemonic and a finaliser closes them when the ``PersonProcesses`` is garbage-collected or the
 interpreter exits, so no worker outlives its parent. An exception in a worker is raised in the
 parent as ``PersonProcessError`` with the worker's traceback; a worker that died raises it too.
+A worker whose parent was killed (SIGKILL: no finaliser runs) exits by itself within about a
+second (``segment.exit_with``).
 """
 
 from __future__ import annotations
 
+import os
 import time
 import traceback
 import weakref
@@ -58,13 +61,18 @@ def _worker_main(
     persons: dict[str, tuple[str, int]],
     cameras: list[Camera],
     settings: TrackingSettings,
+    parent: int,
 ) -> None:
     """The worker loop: build the trackers of ``persons`` (pid -> (template path, person id)),
-    then answer (pid, method, args, kwargs, others) messages until None arrives."""
+    then answer (pid, method, args, kwargs, others) messages until None arrives, the pipe
+    closes, or process ``parent`` is gone."""
     from threadpoolctl import threadpool_limits
 
     from worker.body.gltf_template import load_template
+    from worker.segmentation.segment import exit_with
     from worker.tracking.tracker import PersonTracker
+
+    exit_with(parent)
 
     with threadpool_limits(limits=1, user_api="blas"):
         trackers = {}
@@ -104,7 +112,7 @@ class _Worker:
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(
             target=_worker_main,
-            args=(child, persons, cameras, settings),
+            args=(child, persons, cameras, settings, os.getpid()),
             daemon=True,
             name=f"troupe-person-{'-'.join(persons)}",
         )
