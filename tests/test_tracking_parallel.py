@@ -3,7 +3,6 @@ the same tracks as in-process, exact checkpoint/resume, and no worker left behin
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
@@ -11,6 +10,7 @@ import numpy as np
 import pytest
 
 from worker.bundle import load_bundle
+from worker.segmentation.segment import process_exists
 from worker.segmentation.settings import SegmentationSettings
 from worker.synth.bundle_writer import SynthOptions, synthesize
 from worker.tracking.person_process import PersonProcessError
@@ -63,11 +63,7 @@ def _run(bundle: Path, processes: int, frames: range) -> list[dict]:
 
 
 def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
+    return process_exists(pid)  # a zombie (exited, not reaped) counts as gone
 
 
 def _wait_gone(pids: list[int]) -> list[int]:
@@ -152,13 +148,17 @@ def test_workers_exit_when_their_parent_is_killed(hug_bundle):
     import subprocess
     import sys
 
-    done = subprocess.run(
+    # Not subprocess.run: the workers inherit the stdout pipe, so its end never comes while
+    # they live; read the one line, then reap the killed parent.
+    child = subprocess.Popen(
         [sys.executable, "-c", _KILLED_PARENT, str(hug_bundle)],
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
         text=True,
-        check=False,
     )
-    assert done.returncode == -9, done.stderr
-    pids = [int(p) for p in done.stdout.split()]
+    line = child.stdout.readline()
+    assert child.wait() == -9
+    child.stdout.close()
+    pids = [int(p) for p in line.split()]
     assert len(pids) == 2
     assert _wait_gone(pids) == []

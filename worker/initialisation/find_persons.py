@@ -14,7 +14,7 @@
    quantile of its core columns' distances to the centre) is at most ``MAX_TRUNK_RADIUS_M``.
    Measured (synthetic hug bundles of 2 and 3 persons, frames apart and touching, and the
    exact silhouettes of the tests): with the right count every cluster's radius is
-   0.13-0.15 m, with one count less the largest is 0.24-0.26 m (two hugging persons taken
+   0.12-0.16 m, with one count less the largest is 0.23-0.27 m (two hugging persons taken
    as one). The number of separate floor blobs is no lower bound: hanging hands are blobs.
 4. A person's centre is his k-means centre (the weighted mean of his core columns: the
    trunk axis, close to the pelvis); every hull voxel goes to the nearest centre on the

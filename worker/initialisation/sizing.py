@@ -36,8 +36,9 @@ from worker.initialisation.visual_hull import HULL_TOP_M, carve
 #: Template volume at girth 1 and stature REFERENCE_HEIGHT_M (BodyShape docstring), m^3.
 REFERENCE_VOLUME_M3 = 0.064
 REFERENCE_HEIGHT_M = 1.75
-#: Strict visual hull volume / body volume, measured on the synthetic bundles (hug, 8 cameras,
-#: 500 x 500 px, 2 cm voxels, frame 0, seeds 0-4 of 2 and 3 persons: see the module docstring).
+#: Strict visual hull volume / body volume: 1.04-1.16 (four persons of the synthetic hug
+#: bundles, 2 persons, seeds 0 and 3, frame 0, 8 cameras, 500 x 500 px, 2 cm voxels); depends
+#: on the number of cameras (fewer views carve less).
 HULL_VOLUME_BIAS = 1.12
 #: Dilation of the person's floor footprint for the height carve, voxels; horizontal margin
 #: of the local carving box around the footprint, metres.
