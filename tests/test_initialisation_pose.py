@@ -49,6 +49,8 @@ HEADING_DEG = 100.0
 CENTRE_XY_M = (0.3, -0.2)
 CENTRE_OFFSET_M = (0.03, -0.02)
 FAST = FirstPoseSettings(headings=12, top_seeds=1, iterations=12, particles=160, rounds=1)
+COARSE = FirstPoseSettings(headings=6, top_seeds=1, iterations=6, particles=80, rounds=0)
+"""Enough to place the pelvis (the split test checks where the person stands, not the pose)."""
 
 
 def _dof(skeleton, name: str) -> int:
@@ -178,7 +180,7 @@ def test_initial_pose_with_others_takes_own_part(scene):
     masks = [lay.person > 0 for lay in layers]
     centre = np.add(CENTRE_XY_M, CENTRE_OFFSET_M)
     theta = initial_pose(
-        template, cameras, None, masks, centre, others=[other], settings=FAST, seed=0
+        template, cameras, None, masks, centre, others=[other], settings=COARSE, seed=0
     )
     pelvis = template.skeleton.joint_positions(theta)[0]
     assert np.linalg.norm(pelvis[:2] - np.array(CENTRE_XY_M)) < 0.05
