@@ -207,6 +207,13 @@ def track(
 def evaluate(
     bundle: Annotated[Path, typer.Argument(help="Synthetic bundle with ground_truth/.")],
     tracks_dir: Annotated[Path, typer.Argument(help="Folder holding tracks.json.")],
+    match: Annotated[
+        str,
+        typer.Option(
+            help="Pair tracked and true persons by 'id' (p1 = p1) or by position at the "
+            "first frame, 'nearest' (for persons found with --persons auto)."
+        ),
+    ] = "id",
 ) -> None:
     """Compare tracks with ground truth; write report.json and PNG plots next to tracks.json.
 
@@ -217,7 +224,7 @@ def evaluate(
     from worker.tracking.evaluate import evaluate as run_eval
 
     try:
-        report = run_eval(bundle, tracks_dir)
+        report = run_eval(bundle, tracks_dir, match=match)
     except EvaluationError as exc:
         _fail(str(exc))
     j = report["joint_error_mm"]

@@ -221,3 +221,34 @@ def test_cli_prints_accuracy_and_swaps(tmp_path):
     assert "label accuracy: 100.00 % overall" in result.output
     assert "identity swaps: 0 views" in result.output
     assert "p3: joint error mm mean 0.0" in result.output
+
+
+def _rename_tracked(tracks: Path, names: dict[str, str]) -> None:
+    """Rename the persons of tracks.json (as persons found automatically are named)."""
+    doc = json.loads((tracks / "tracks.json").read_text())
+    doc["persons"] = {names[p]: v for p, v in doc["persons"].items()}
+    for f in doc["frames"]:
+        f["persons"] = {names[p]: v for p, v in f["persons"].items()}
+    (tracks / "tracks.json").write_text(json.dumps(doc))
+
+
+def test_nearest_match_pairs_persons_found_automatically(tmp_path):
+    bundle, tracks = _bundle(tmp_path, 3)
+    _rename_tracked(tracks, {"p1": "p2", "p2": "p3", "p3": "p1"})
+    by_id = evaluate(bundle, tracks, plots=False)
+    assert by_id["joint_error_mm"]["mean"] > 100.0  # persons 0.5 m apart, compared crosswise
+    report = evaluate(bundle, tracks, plots=False, match="nearest")
+    assert report["joint_error_mm"]["max"] == 0.0
+    assert {p: e["ground_truth_person"] for p, e in report["persons"].items()} == {
+        "p2": "p1",
+        "p3": "p2",
+        "p1": "p3",
+    }
+    assert report["label_accuracy"]["overall"] == 1.0
+    assert report["identity_swaps"]["count"] == 0
+
+
+def test_unknown_match_rule_is_refused(tmp_path):
+    bundle, tracks = _bundle(tmp_path, 2)
+    with pytest.raises(Exception, match="match must be"):
+        evaluate(bundle, tracks, plots=False, match="closest")

@@ -148,8 +148,50 @@ def _person_of(label: int, gt_persons: list[str]) -> str | None:
     return gt_persons[label - 1] if 1 <= label <= len(gt_persons) else None
 
 
-def evaluate(bundle_path: str | Path, tracks_dir: str | Path, *, plots: bool = True) -> dict:
-    """Compute the report (and write report.json + plots into tracks_dir)."""
+def match_persons(doc: TracksDocument, gt: dict) -> dict[str, str]:
+    """Tracked person id -> ground-truth person id by position, for tracks whose persons were
+    found automatically (``persons: auto``) and so carry no ground-truth identity.
+
+    The cost of a pair is the mean distance of their common joints at the first frame, metres;
+    the assignment minimises the total cost (Hungarian method, scipy). Raises EvaluationError
+    when there are more tracked persons than true ones.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    tracked, truth = list(doc.persons), list(gt["persons"])
+    if len(tracked) > len(truth):
+        raise EvaluationError(
+            f"{len(tracked)} tracked persons but only {len(truth)} in the ground truth"
+        )
+    first = doc.frames[0]
+    cost = np.zeros((len(tracked), len(truth)))
+    for a, pid in enumerate(tracked):
+        joints = first.persons[pid].joints
+        for b, gid in enumerate(truth):
+            g = gt["persons"][gid]
+            names = [nm for nm in joints if nm in g["joint_names"]]
+            if not names:
+                cost[a, b] = np.inf
+                continue
+            true0 = np.asarray(g["positions"][first.index], dtype=np.float64)
+            est = np.array([joints[nm] for nm in names])
+            cost[a, b] = np.linalg.norm(
+                est - true0[[g["joint_names"].index(nm) for nm in names]], axis=1
+            ).mean()
+    rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e9))
+    return {tracked[r]: truth[c] for r, c in zip(rows, cols, strict=True)}
+
+
+def evaluate(
+    bundle_path: str | Path, tracks_dir: str | Path, *, plots: bool = True, match: str = "id"
+) -> dict:
+    """Compute the report (and write report.json + plots into tracks_dir).
+
+    match: "id" compares tracked person p<k> with true person p<k>; "nearest" pairs them by
+    position at the first frame (``match_persons``), for persons found automatically.
+    """
+    if match not in ("id", "nearest"):
+        raise EvaluationError(f"match must be 'id' or 'nearest', got {match!r}")
     bundle_path, tracks_dir = Path(bundle_path), Path(tracks_dir)
     gt_dir = bundle_path / "ground_truth"
     if not (gt_dir / "joints.json").exists():
@@ -166,16 +208,20 @@ def evaluate(bundle_path: str | Path, tracks_dir: str | Path, *, plots: bool = T
     surfaces = np.load(surfaces_file) if surfaces_file.exists() else None
 
     n = len(doc.frames)
+    if n == 0:
+        raise EvaluationError(f"{tracks_file}: no frames")
+    pairing = match_persons(doc, gt) if match == "nearest" else {p: p for p in doc.persons}
     persons = {}
     all_errors = []
     vertex_errors = []
     lost = set()
     for pid, info in doc.persons.items():
-        if pid not in gt["persons"]:
+        gid = pairing.get(pid)
+        if gid not in gt["persons"]:
             raise EvaluationError(
                 f"person {pid!r} has no ground truth (has {sorted(gt['persons'])})"
             )
-        g = gt["persons"][pid]
+        g = gt["persons"][gid]
         names = [nm for nm in info.joint_names if nm in g["joint_names"]]
         if not names:
             raise EvaluationError(f"person {pid!r}: no joint names in common with the ground truth")
@@ -196,10 +242,19 @@ def evaluate(bundle_path: str | Path, tracks_dir: str | Path, *, plots: bool = T
                 f.index for f in doc.frames if f.persons[pid].global_optimisation
             ],
         }
+        entry["ground_truth_person"] = gid
         if gt_vertices is not None and surfaces is not None and pid in surfaces.files:
-            ve = np.linalg.norm(surfaces[pid][:n] - gt_vertices[pid][:n], axis=-1) * 1000.0
-            entry["vertex_error_mm"] = _stats(ve)
-            vertex_errors.append(ve)
+            est_v, true_v = surfaces[pid][:n], gt_vertices[gid][:n]
+            if est_v.shape[1:] == true_v.shape[1:]:
+                ve = np.linalg.norm(est_v - true_v, axis=-1) * 1000.0
+                entry["vertex_error_mm"] = _stats(ve)
+                vertex_errors.append(ve)
+            else:  # e.g. a template sized from the frames: no vertex-to-vertex truth
+                entry["vertex_error_mm"] = None
+                entry["vertex_error_skipped"] = (
+                    f"the tracked mesh has {est_v.shape[1]} vertices, the true one "
+                    f"{true_v.shape[1]}"
+                )
         persons[pid] = entry
     report = {
         "frames": n,
@@ -215,7 +270,7 @@ def evaluate(bundle_path: str | Path, tracks_dir: str | Path, *, plots: bool = T
         bundle_path,
         tracks_dir,
         [(f.index, f.frame) for f in doc.frames],
-        list(doc.persons),
+        [pairing[p] for p in doc.persons],
         list(gt["persons"]),
     )
     (tracks_dir / "report.json").write_text(json.dumps(report, indent=2))
