@@ -129,28 +129,31 @@ def run_capture(
     seq = SequenceTracker(bundle, None, _settings(options))
     n = bundle.n_frames
     arrays_dir = checkpoint_dir / ARRAYS_DIR
-    if start_frame > 0:
-        seq.resume(start_frame - 1, _load_arrays(arrays_dir / f"{start_frame - 1:06d}.npz"))
-    for i in range(start_frame, n):
-        if should_stop():
-            return {}
-        frame, estimates = seq.process(i)
-        _save_arrays(arrays_dir / f"{i:06d}.npz", seq.checkpoint())
-        save_checkpoint(checkpoint_dir, i, {"frame": frame.model_dump(mode="json")})
-        on_frame(
-            FrameProgress(
-                stage="tracking",
-                frame=i + 1,
-                n_frames=n,
-                persons=[
-                    PersonProgress(
-                        person=pid,
-                        state="global_optimisation" if est.global_ran else "tracked",
-                    )
-                    for pid, est in estimates.items()
-                ],
+    try:  # worker processes (settings.processes > 1) end with the frames
+        if start_frame > 0:
+            seq.resume(start_frame - 1, _load_arrays(arrays_dir / f"{start_frame - 1:06d}.npz"))
+        for i in range(start_frame, n):
+            if should_stop():
+                return {}
+            frame, estimates = seq.process(i)
+            _save_arrays(arrays_dir / f"{i:06d}.npz", seq.checkpoint())
+            save_checkpoint(checkpoint_dir, i, {"frame": frame.model_dump(mode="json")})
+            on_frame(
+                FrameProgress(
+                    stage="tracking",
+                    frame=i + 1,
+                    n_frames=n,
+                    persons=[
+                        PersonProgress(
+                            person=pid,
+                            state="global_optimisation" if est.global_ran else "tracked",
+                        )
+                        for pid, est in estimates.items()
+                    ],
+                )
             )
-        )
+    finally:
+        seq.close()
 
     # Assemble the results from the checkpoints (so a resumed job equals an uninterrupted one).
     frames = [
