@@ -312,6 +312,18 @@ def submit_direct(
     return job_id
 
 
+def progress_frame(store, job_id: str) -> int:
+    """Frames the job has finished so far, by its progress record (0 before the first)."""
+    progress = store.progress(job_id)
+    return 0 if progress is None else progress.frame
+
+
+def finished_record(store, job_id: str):
+    """The job's record once it is in a final state, else None (a ``wait_for`` predicate)."""
+    record = store.get(job_id)
+    return record if record is not None and record.state.finished else None
+
+
 def results_tree(results_dir: Path) -> dict[str, bytes]:
     """{relative path: bytes} of every result file."""
     return {

@@ -14,7 +14,9 @@ import pytest
 from service_fixtures import (
     FAST_LEASE_TTL_S,
     FAST_REAP_INTERVAL_S,
+    finished_record,
     make_bundle,
+    progress_frame,
     results_tree,
     start_worker,
     stop_process,
@@ -56,16 +58,6 @@ def setup(tmp_path: Path, redis_url: str):
     connection.close()
 
 
-def _frame(store: JobStore, job_id: str) -> int:
-    progress = store.progress(job_id)
-    return 0 if progress is None else progress.frame
-
-
-def _finished(store: JobStore, job_id: str):
-    record = store.get(job_id)
-    return record if record is not None and record.state.finished else None
-
-
 def _reference(layout: DataLayout, store: JobStore, queue, redis_url: str) -> dict[str, bytes]:  # noqa: F811
     """Results of the same sequence run without interruption (in-process burst worker)."""
     job_id = submit_direct(layout, store, queue, SEQUENCE, {"pipeline": "foreground"})
@@ -82,15 +74,15 @@ def test_sigkill_worker_job_resumes_on_another(setup, tmp_path: Path) -> None:
     first = start_worker(layout.root, url, tmp_path / "a.log")
     second = None
     try:
-        wait_for(lambda: _frame(store, job_id) >= 3, what="3 frames on worker A")
+        wait_for(lambda: progress_frame(store, job_id) >= 3, what="3 frames on worker A")
         os.killpg(first.pid, signal.SIGKILL)  # the worker and anything it started
         first.wait()
-        killed_at = _frame(store, job_id)
+        killed_at = progress_frame(store, job_id)
         record = store.get(job_id)
         assert record is not None and record.state == JobState.running  # nobody knows yet
         second = start_worker(layout.root, url, tmp_path / "b.log")
         done = wait_for(
-            lambda: _finished(store, job_id),
+            lambda: finished_record(store, job_id),
             timeout=DETECTION_BUDGET_S + FRAMES * FRAME_S * 2,
             what="the job to finish on worker B",
         )
@@ -110,9 +102,9 @@ def test_sigterm_finishes_frame_and_hands_job_back(setup, tmp_path: Path) -> Non
     job_id = submit_direct(layout, store, queue, SEQUENCE, PACED)
     first = start_worker(layout.root, url, tmp_path / "a.log")
     try:
-        wait_for(lambda: _frame(store, job_id) >= 2, what="2 frames on worker A")
+        wait_for(lambda: progress_frame(store, job_id) >= 2, what="2 frames on worker A")
         first.send_signal(signal.SIGTERM)
-        asked_at = _frame(store, job_id)  # read after the signal: at most one more frame
+        asked_at = progress_frame(store, job_id)  # read after the signal: at most one more frame
         code = first.wait(timeout=STOP_TIMEOUT_S)
     finally:
         stop_process(first, signal.SIGKILL)
@@ -123,11 +115,13 @@ def test_sigterm_finishes_frame_and_hands_job_back(setup, tmp_path: Path) -> Non
         record,
         (tmp_path / "a.log").read_text(),
     )
-    stopped_at = _frame(store, job_id)
+    stopped_at = progress_frame(store, job_id)
     assert stopped_at <= asked_at + 1, (asked_at, stopped_at)  # the current frame, no more
     second = start_worker(layout.root, url, tmp_path / "b.log")
     try:
-        done = wait_for(lambda: _finished(store, job_id), what="the job to finish on worker B")
+        done = wait_for(
+            lambda: finished_record(store, job_id), what="the job to finish on worker B"
+        )
     finally:
         stop_process(second)
     assert done.state == JobState.succeeded, done
@@ -140,12 +134,15 @@ def test_cancel_stops_within_one_frame_and_is_not_retried(setup, tmp_path: Path)
     job_id = submit_direct(layout, store, queue, SEQUENCE, PACED)
     worker = start_worker(layout.root, url, tmp_path / "a.log")
     try:
-        wait_for(lambda: _frame(store, job_id) >= 2, what="2 frames")
+        wait_for(lambda: progress_frame(store, job_id) >= 2, what="2 frames")
         store.request_cancel(job_id)  # what POST /v1/jobs/{id}/cancel does for a running job
-        asked_at = _frame(store, job_id)  # read after the request: at most one more frame
-        done = wait_for(lambda: _finished(store, job_id), timeout=STOP_TIMEOUT_S)
+        asked_at = progress_frame(store, job_id)  # read after the request: at most one more frame
+        done = wait_for(lambda: finished_record(store, job_id), timeout=STOP_TIMEOUT_S)
         assert done.state == JobState.cancelled, done
-        assert _frame(store, job_id) <= asked_at + 1, (asked_at, _frame(store, job_id))
+        assert progress_frame(store, job_id) <= asked_at + 1, (
+            asked_at,
+            progress_frame(store, job_id),
+        )
         time.sleep(FAST_LEASE_TTL_S + 3 * FAST_REAP_INTERVAL_S)  # the reaper leaves it alone
         again = store.get(job_id)
         assert again is not None and again.state == JobState.cancelled
@@ -168,12 +165,13 @@ def test_redis_restart_loses_nothing(tmp_path: Path) -> None:
     try:
         jobs = [submit_direct(layout, store, queue, SEQUENCE, PACED) for _ in range(3)]
         worker = start_worker(layout.root, url, tmp_path / "w.log")
-        wait_for(lambda: _frame(store, jobs[0]) >= 2, what="the first job running")
+        wait_for(lambda: progress_frame(store, jobs[0]) >= 2, what="the first job running")
         server.stop()  # SIGTERM: Redis writes its AOF and exits
         time.sleep(1.0)
         restarted.start()  # same address: clients reconnect with backoff
         done = [
-            wait_for(lambda j=j: _finished(store, j), timeout=90.0, what=f"job {j}") for j in jobs
+            wait_for(lambda j=j: finished_record(store, j), timeout=90.0, what=f"job {j}")
+            for j in jobs
         ]
     finally:
         if worker is not None:

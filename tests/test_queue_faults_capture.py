@@ -5,6 +5,7 @@ from the last per-frame checkpoint, and the results equal an uninterrupted run's
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -15,6 +16,8 @@ import pytest
 from service_fixtures import (
     FAST_LEASE_TTL_S,
     FAST_REAP_INTERVAL_S,
+    finished_record,
+    progress_frame,
     results_tree,
     start_worker,
     stop_process,
@@ -62,16 +65,6 @@ def setup(tmp_path: Path, redis_url: str):
     connection.close()
 
 
-def _frame(store: JobStore, job_id: str) -> int:
-    progress = store.progress(job_id)
-    return 0 if progress is None else progress.frame
-
-
-def _finished(store: JobStore, job_id: str):
-    record = store.get(job_id)
-    return record if record is not None and record.state.finished else None
-
-
 def _tracks_without_timings(data: bytes) -> dict:
     doc = json.loads(data)
     for frame in doc["frames"]:
@@ -81,12 +74,12 @@ def _tracks_without_timings(data: bytes) -> dict:
     return doc
 
 
-def _assert_same_results(a: dict[str, bytes], b: dict[str, bytes], where: Path) -> None:
+def _assert_same_results(a: dict[str, bytes], b: dict[str, bytes]) -> None:
     """Every result file byte for byte, but tracks.json without its timings and surfaces.npz
     to SURFACE_TOL_M."""
     assert sorted(a) == sorted(b)
     assert _tracks_without_timings(a["tracks.json"]) == _tracks_without_timings(b["tracks.json"])
-    with np.load(where / "a.npz") as sa, np.load(where / "b.npz") as sb:
+    with np.load(io.BytesIO(a["surfaces.npz"])) as sa, np.load(io.BytesIO(b["surfaces.npz"])) as sb:
         assert sorted(sa.files) == sorted(sb.files)
         for key in sa.files:
             assert np.abs(sa[key] - sb[key]).max(initial=0.0) <= SURFACE_TOL_M, key
@@ -102,16 +95,18 @@ def test_sigkill_capture_worker_resumes_on_another(setup, tmp_path: Path) -> Non
     first = start_worker(layout.root, url, tmp_path / "a.log")
     second = None
     try:
-        wait_for(lambda: _frame(store, job_id) >= 1, timeout=JOB_TIMEOUT_S, what="frame 1 on A")
+        wait_for(
+            lambda: progress_frame(store, job_id) >= 1, timeout=JOB_TIMEOUT_S, what="frame 1 on A"
+        )
         os.killpg(first.pid, signal.SIGKILL)  # the worker and any pool it started
         first.wait()
-        killed_at = _frame(store, job_id)
+        killed_at = progress_frame(store, job_id)
         assert 1 <= killed_at < FRAMES, (killed_at, (tmp_path / "a.log").read_text())
         record = store.get(job_id)
         assert record is not None and record.state == JobState.running  # nobody knows yet
         second = start_worker(layout.root, url, tmp_path / "b.log")
         done = wait_for(
-            lambda: _finished(store, job_id),
+            lambda: finished_record(store, job_id),
             timeout=JOB_TIMEOUT_S + FAST_LEASE_TTL_S + 3 * FAST_REAP_INTERVAL_S,
             interval=0.2,
             what="the job to finish on worker B",
@@ -132,6 +127,4 @@ def test_sigkill_capture_worker_resumes_on_another(setup, tmp_path: Path) -> Non
     assert reference is not None and reference.state == JobState.succeeded, reference
     assert reference.start_frames == [0]
     uninterrupted = results_tree(layout.results_dir(reference_id))
-    (tmp_path / "a.npz").write_bytes(resumed["surfaces.npz"])
-    (tmp_path / "b.npz").write_bytes(uninterrupted["surfaces.npz"])
-    _assert_same_results(resumed, uninterrupted, tmp_path)
+    _assert_same_results(resumed, uninterrupted)
