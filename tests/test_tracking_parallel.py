@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from worker.bundle import load_bundle
-from worker.segmentation.segment import process_exists
+from worker.child_processes import process_exists
 from worker.segmentation.settings import SegmentationSettings
 from worker.synth.bundle_writer import SynthOptions, synthesize
 from worker.tracking.person_process import PersonProcessError

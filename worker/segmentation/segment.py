@@ -27,7 +27,6 @@ only).
 from __future__ import annotations
 
 import os
-import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
@@ -37,6 +36,7 @@ from multiprocessing import get_context
 import numpy as np
 
 from worker.cameras import Camera
+from worker.child_processes import exit_with
 from worker.segmentation.appearance import AppearanceModel
 from worker.segmentation.blas import single_threaded_blas
 from worker.segmentation.contours import label_contours
@@ -353,41 +353,6 @@ def view_pool(processes: int) -> ProcessPoolExecutor:
         initializer=exit_with,
         initargs=(os.getpid(),),
     )
-
-
-#: How often a worker checks that the process that started it still exists, seconds.
-PARENT_POLL_S = 1.0
-
-
-def process_exists(pid: int) -> bool:
-    """Whether process ``pid`` exists and has not exited (a zombie, exited but not yet reaped
-    by its parent, counts as gone; Linux /proc tells, elsewhere only the signal test)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # exists, another user's
-        return True
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            state = f.read().rsplit(b")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return True
-    return state not in (b"Z", b"X")
-
-
-def exit_with(pid: int) -> None:
-    """Start a daemon thread that ends this process (``os._exit``) once process ``pid`` no
-    longer exists. Workers started from a fork server are its children, not the caller's, so
-    neither the parent-death signal nor a closed pipe reaches an idle one."""
-
-    def watch() -> None:
-        while True:
-            time.sleep(PARENT_POLL_S)
-            if not process_exists(pid):
-                os._exit(1)
-
-    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def _segment_star(args: tuple) -> ViewSegmentation:

@@ -24,7 +24,7 @@ daemonic and a finaliser closes them when the ``PersonProcesses`` is garbage-col
 interpreter exits, so no worker outlives its parent. An exception in a worker is raised in the
 parent as ``PersonProcessError`` with the worker's traceback; a worker that died raises it too.
 A worker whose parent was killed (SIGKILL: no finaliser runs) exits by itself within about a
-second (``segment.exit_with``).
+second (``worker.child_processes.exit_with``).
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def _worker_main(
     from threadpoolctl import threadpool_limits
 
     from worker.body.gltf_template import load_template
-    from worker.segmentation.segment import exit_with
+    from worker.child_processes import exit_with
     from worker.tracking.tracker import PersonTracker
 
     exit_with(parent)
