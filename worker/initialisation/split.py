@@ -14,58 +14,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import cv2
 import numpy as np
 
 from worker.body.template import BodyTemplate
 from worker.cameras import Camera
-from worker.render import RenderMesh, SceneRenderer
+from worker.render import RenderMesh
+from worker.segmentation.model_labels import ModelLabelError, label_foreground
 
 #: Person id that marks the person being initialised in the joint render (others keep theirs).
 SELF_PERSON_ID = 255
 
 
-class SplitError(ValueError):
+class SplitError(ModelLabelError):
     """Inconsistent views, masks or meshes for the foreground split."""
-
-
-def label_foreground(
-    cameras: Sequence[Camera], masks: Sequence[np.ndarray], meshes: Sequence[RenderMesh]
-) -> list[np.ndarray]:
-    """Split each view's foreground between ``meshes`` (module docstring).
-
-    cameras: C views; masks: C (H, W) bool foregrounds; meshes: K >= 1 posed meshes or proxies.
-    Returns C (H, W) int16 maps: 0 background, k + 1 the pixels of meshes[k].
-    """
-    if len(masks) != len(cameras):
-        raise SplitError(f"masks: {len(masks)} for {len(cameras)} cameras")
-    if not meshes:
-        raise SplitError("meshes: need at least one")
-    renderer = SceneRenderer(list(meshes))
-    out = []
-    for cam, mask in zip(cameras, masks, strict=True):
-        mask = np.asarray(mask, dtype=bool)
-        if mask.shape != (cam.height, cam.width):
-            raise SplitError(
-                f"camera {cam.name!r}: mask is {mask.shape}, expected {(cam.height, cam.width)}"
-            )
-        front = renderer.render(cam).mesh.astype(np.int16) + 1  # 0 where nothing is hit
-        labels = np.where(mask, front, 0).astype(np.int16)
-        loose = mask & (front == 0)
-        if loose.any():
-            distances = np.stack(
-                [
-                    cv2.distanceTransform(
-                        np.ascontiguousarray(front != k + 1, dtype=np.uint8),
-                        cv2.DIST_L2,
-                        cv2.DIST_MASK_PRECISE,
-                    )
-                    for k in range(len(meshes))
-                ]
-            )
-            labels[loose] = (np.argmin(distances[:, loose], axis=0) + 1).astype(np.int16)
-        out.append(labels)
-    return out
 
 
 def proxy_mesh(

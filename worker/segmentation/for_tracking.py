@@ -18,6 +18,7 @@ import numpy as np
 from worker.cameras import Camera
 from worker.segmentation.appearance import LabelledView, fit_appearance, part_maps
 from worker.segmentation.labels import LabelSpace
+from worker.segmentation.model_labels import label_foreground
 from worker.segmentation.segment import segment_frame, view_pool
 from worker.segmentation.settings import SegmentationSettings
 from worker.segmentation.shape_prior import compute_shape_prior
@@ -29,28 +30,11 @@ def labels_from_models(
 ) -> list[np.ndarray]:
     """Label maps (H, W) uint8 of the foreground from the persons' rendered surfaces: covered
     pixels go to the front-most person, the others to the nearest rendered person."""
-    import cv2
+    from worker.render import RenderMesh
 
-    from worker.render import RenderMesh, SceneRenderer
-
-    renderer = SceneRenderer(
-        [RenderMesh(p.surface(), p.template.faces, p.person_id) for p in persons]
-    )
-    out = []
-    for cam, fg in zip(cameras, foregrounds, strict=True):
-        covered = renderer.render(cam).person
-        dists = []
-        for p in persons:
-            inside = (covered == p.person_id).astype(np.uint8)
-            if inside.any():
-                dists.append(cv2.distanceTransform(1 - inside, cv2.DIST_L2, 3))
-            else:
-                dists.append(np.full(fg.shape, np.inf, np.float32))
-        ids = np.array([p.person_id for p in persons], dtype=np.uint8)
-        nearest = ids[np.argmin(np.stack(dists), axis=0)]
-        labels = np.where(covered > 0, covered, nearest).astype(np.uint8)
-        out.append(np.where(fg, labels, 0).astype(np.uint8))
-    return out
+    meshes = [RenderMesh(p.surface(), p.template.faces, p.person_id) for p in persons]
+    ids = np.array([0, *(p.person_id for p in persons)], dtype=np.uint8)
+    return [ids[lab] for lab in label_foreground(cameras, foregrounds, meshes, distance_mask=3)]
 
 
 def _warm_up(index: int) -> int:

@@ -1,0 +1,65 @@
+"""Foreground label maps from posed meshes: where there is no segmentation to go by yet.
+
+Used for the first frame of the multi-person segmentation (worker.segmentation.for_tracking)
+and by the first-frame search of persons found automatically (worker.initialisation.split).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from worker.cameras import Camera
+from worker.render import RenderMesh, SceneRenderer
+
+
+class ModelLabelError(ValueError):
+    """Inconsistent views, masks or meshes."""
+
+
+def label_foreground(
+    cameras: Sequence[Camera],
+    masks: Sequence[np.ndarray],
+    meshes: Sequence[RenderMesh],
+    *,
+    distance_mask: int = cv2.DIST_MASK_PRECISE,
+) -> list[np.ndarray]:
+    """Split each view's foreground between ``meshes``: a foreground pixel goes to the
+    front-most mesh that covers it (one joint render), a foreground pixel no mesh covers to the
+    mesh whose projection is nearest (Euclidean distance transform, full-resolution pixels;
+    ``distance_mask`` is OpenCV's mask size, 3 for the fast approximation).
+
+    cameras: C views; masks: C (H, W) bool foregrounds; meshes: K >= 1 posed meshes.
+    Returns C (H, W) int16 maps: 0 background, k + 1 the pixels of meshes[k].
+    """
+    if len(masks) != len(cameras):
+        raise ModelLabelError(f"masks: {len(masks)} for {len(cameras)} cameras")
+    if not meshes:
+        raise ModelLabelError("meshes: need at least one")
+    renderer = SceneRenderer(list(meshes))
+    out = []
+    for cam, mask in zip(cameras, masks, strict=True):
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != (cam.height, cam.width):
+            raise ModelLabelError(
+                f"camera {cam.name!r}: mask is {mask.shape}, expected {(cam.height, cam.width)}"
+            )
+        front = renderer.render(cam).mesh.astype(np.int16) + 1  # 0 where nothing is hit
+        labels = np.where(mask, front, 0).astype(np.int16)
+        loose = mask & (front == 0)
+        if loose.any():
+            distances = np.stack(
+                [
+                    cv2.distanceTransform(
+                        np.ascontiguousarray(front != k + 1, dtype=np.uint8),
+                        cv2.DIST_L2,
+                        distance_mask,
+                    )
+                    for k in range(len(meshes))
+                ]
+            )
+            labels[loose] = (np.argmin(distances[:, loose], axis=0) + 1).astype(np.int16)
+        out.append(labels)
+    return out
