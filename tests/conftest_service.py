@@ -19,6 +19,7 @@ from service_fixtures import (
     LIVE_REDIS_DB,
     LiveApi,
     ThreadedUvicorn,
+    tree_snapshot,
 )
 
 from worker.queue.embedded_redis import EmbeddedRedis
@@ -76,3 +77,16 @@ def http(live_api: LiveApi, api_key: str) -> Iterator[httpx.Client]:
     """httpx client of the live server, authenticated with a fresh key."""
     with live_api.client(api_key) as client:
         yield client
+
+
+@pytest.fixture
+def unchanged(live_api) -> Iterator[None]:
+    """Asserts after the test that the stored resources are as before and tmp/ is empty."""
+    root = live_api.layout.root
+    kinds = ("calibrations", "sequences", "templates", "jobs", "api_keys.json")
+    before = {k: tree_snapshot(root / k) if (root / k).is_dir() else None for k in kinds}
+    yield
+    after = {k: tree_snapshot(root / k) if (root / k).is_dir() else None for k in kinds}
+    after["api_keys.json"] = before["api_keys.json"]
+    assert after == before
+    assert list(live_api.layout.tmp_dir.iterdir()) == []

@@ -331,3 +331,11 @@ def results_tree(results_dir: Path) -> dict[str, bytes]:
         for p in sorted(results_dir.rglob("*"))
         if p.is_file()
     }
+
+
+def assert_error(response: httpx.Response, status: int, detail: str) -> list[str]:
+    """Assert an error answer's status and detail string; returns its problems list."""
+    assert response.status_code == status, response.text
+    body = response.json()
+    assert body["detail"] == detail
+    return body["problems"]

@@ -17,9 +17,9 @@ from service_fixtures import (
     BUNDLE_HEIGHT,
     BUNDLE_WIDTH,
     LIVE_MAX_UPLOAD_BYTES,
+    assert_error,
     bundle_zip,
     make_bundle,
-    tree_snapshot,
     zip_folder,
 )
 
@@ -28,26 +28,6 @@ from api import errors
 pytest_plugins = ["conftest_service"]
 
 UNKNOWN_JOB = "job_0123456789abcdef"
-
-
-@pytest.fixture
-def unchanged(live_api) -> Iterator[None]:
-    """Asserts after the test that the stored resources are as before and tmp/ is empty."""
-    root = live_api.layout.root
-    kinds = ("calibrations", "sequences", "templates", "jobs", "api_keys.json")
-    before = {k: tree_snapshot(root / k) if (root / k).is_dir() else None for k in kinds}
-    yield
-    after = {k: tree_snapshot(root / k) if (root / k).is_dir() else None for k in kinds}
-    after["api_keys.json"] = before["api_keys.json"]
-    assert after == before
-    assert list(live_api.layout.tmp_dir.iterdir()) == []
-
-
-def _assert_error(response: httpx.Response, status: int, detail: str) -> list[str]:
-    assert response.status_code == status, response.text
-    body = response.json()
-    assert body["detail"] == detail
-    return body["problems"]
 
 
 def _zip_bytes(entries: dict[str, bytes]) -> bytes:
@@ -73,7 +53,7 @@ def test_corrupt_image(http, unchanged, tmp_path: Path) -> None:
     response = http.post(
         "/v1/sequences", content=zip_folder(folder, tmp_path / "b.zip").read_bytes()
     )
-    problems = _assert_error(response, 422, errors.INVALID_BUNDLE)
+    problems = assert_error(response, 422, errors.INVALID_BUNDLE)
     assert any("cameras/cam02/000001.png" in p and "unreadable" in p for p in problems), problems
 
 
@@ -96,7 +76,7 @@ def test_truncated_video(http, unchanged, tmp_path: Path) -> None:
     response = http.post(
         "/v1/sequences", content=zip_folder(folder, tmp_path / "b.zip").read_bytes()
     )
-    problems = _assert_error(response, 422, errors.INVALID_BUNDLE)
+    problems = assert_error(response, 422, errors.INVALID_BUNDLE)
     assert any("cam01.mp4" in p for p in problems), problems
 
 
@@ -106,12 +86,12 @@ def test_wrong_calibration_shapes(http, unchanged) -> None:
     import json
 
     response = http.post("/v1/calibrations", content=json.dumps(bad).encode())
-    problems = _assert_error(response, 422, errors.INVALID_CALIBRATION)
+    problems = assert_error(response, 422, errors.INVALID_CALIBRATION)
     assert problems == [
         "calibration.json: camera 'cam0', field 'K': expected shape (3, 3), got (2, 2)"
     ]
     unsupported = http.post("/v1/calibrations", params={"filename": "cal.xml"}, content=b"<x/>")
-    _assert_error(unsupported, 415, errors.UNSUPPORTED_FORMAT)
+    assert_error(unsupported, 415, errors.UNSUPPORTED_FORMAT)
 
 
 def test_calibration_for_other_cameras(http, stored_sequence, unchanged, tmp_path: Path) -> None:
@@ -127,7 +107,7 @@ def test_calibration_for_other_cameras(http, stored_sequence, unchanged, tmp_pat
     response = http.post(
         "/v1/jobs", json={"sequence_id": stored_sequence["id"], "calibration_id": cal["id"]}
     )
-    problems = _assert_error(response, 422, errors.BUNDLE_CALIBRATION_MISMATCH)
+    problems = assert_error(response, 422, errors.BUNDLE_CALIBRATION_MISMATCH)
     assert any(
         "camera cam00: has frames under cameras/ but no calibration entry" in p for p in problems
     )
@@ -145,7 +125,7 @@ def test_calibration_of_other_size_on_upload(http, unchanged, tmp_path: Path) ->
         params={"calibration_id": cal["id"]},
         content=bundle_zip(tmp_path, frames=2, with_calibration=False),
     )
-    problems = _assert_error(response, 422, errors.INVALID_BUNDLE)
+    problems = assert_error(response, 422, errors.INVALID_BUNDLE)
     assert any("image is 48 x 40 (W x H) but the calibration of camera cam00 says 96 x 40" in p
                for p in problems), problems  # fmt: skip
     http.delete(f"/v1/calibrations/{cal['id']}")
@@ -157,7 +137,7 @@ def test_frame_counts_differ(http, unchanged, tmp_path: Path) -> None:
     response = http.post(
         "/v1/sequences", content=zip_folder(folder, tmp_path / "b.zip").read_bytes()
     )
-    problems = _assert_error(response, 422, errors.INVALID_BUNDLE)
+    problems = assert_error(response, 422, errors.INVALID_BUNDLE)
     assert problems == ["camera cam03: 1 frame missing that other cameras have: 000002"]
 
 
@@ -165,13 +145,13 @@ def test_no_calibration_anywhere(http, unchanged, tmp_path: Path) -> None:
     seq = http.post("/v1/sequences", content=bundle_zip(tmp_path, frames=2, with_calibration=False))
     assert seq.status_code == 201
     response = http.post("/v1/jobs", json={"sequence_id": seq.json()["id"]})
-    _assert_error(response, 422, errors.NO_CALIBRATION)
+    assert_error(response, 422, errors.NO_CALIBRATION)
     http.delete(f"/v1/sequences/{seq.json()['id']}")
 
 
 def test_zip_slip(http, unchanged, live_api) -> None:
     body = _zip_bytes({"cameras/cam00/000000.png": b"x", "../../escaped.txt": b"gotcha"})
-    problems = _assert_error(http.post("/v1/sequences", content=body), 400, errors.UNSAFE_ARCHIVE)
+    problems = assert_error(http.post("/v1/sequences", content=body), 400, errors.UNSAFE_ARCHIVE)
     assert problems == ["../../escaped.txt: path leaves the archive folder ('..')"]
     assert not (live_api.layout.root / "escaped.txt").exists()
     assert not (live_api.layout.root.parent / "escaped.txt").exists()
@@ -184,21 +164,19 @@ def test_symlink_entry(http, unchanged) -> None:
         link.external_attr = (stat.S_IFLNK | 0o777) << 16
         zf.writestr(link, "/etc")
     response = http.post("/v1/sequences", content=buffer.getvalue())
-    assert _assert_error(response, 400, errors.UNSAFE_ARCHIVE) == ["cameras/cam00: symbolic link"]
+    assert assert_error(response, 400, errors.UNSAFE_ARCHIVE) == ["cameras/cam00: symbolic link"]
 
 
 def test_zip_bomb(http, unchanged) -> None:
     body = _zip_bytes({"cameras/cam00/000000.png": bytes(64 * 1024 * 1024)})
     assert len(body) < LIVE_MAX_UPLOAD_BYTES
-    problems = _assert_error(
-        http.post("/v1/sequences", content=body), 413, errors.ARCHIVE_TOO_LARGE
-    )
+    problems = assert_error(http.post("/v1/sequences", content=body), 413, errors.ARCHIVE_TOO_LARGE)
     assert "the limit is" in problems[0]
 
 
 def test_oversize_upload_declared(http, unchanged) -> None:
     body = b"\0" * (LIVE_MAX_UPLOAD_BYTES + 1)
-    problems = _assert_error(http.post("/v1/sequences", content=body), 413, errors.UPLOAD_TOO_LARGE)
+    problems = assert_error(http.post("/v1/sequences", content=body), 413, errors.UPLOAD_TOO_LARGE)
     assert "Content-Length" in problems[0]
 
 
@@ -208,18 +186,18 @@ def test_oversize_upload_streamed(http, unchanged) -> None:
             yield b"\0" * 65536
 
     response = http.post("/v1/sequences", content=chunks())
-    problems = _assert_error(response, 413, errors.UPLOAD_TOO_LARGE)
+    problems = assert_error(response, 413, errors.UPLOAD_TOO_LARGE)
     assert problems == [f"body exceeds the limit of {LIVE_MAX_UPLOAD_BYTES} bytes"]
 
 
 def test_not_a_zip_and_empty(http, unchanged) -> None:
-    _assert_error(http.post("/v1/sequences", content=b"hello"), 400, errors.BAD_ARCHIVE)
-    _assert_error(http.post("/v1/sequences", content=b""), 400, errors.EMPTY_UPLOAD)
+    assert_error(http.post("/v1/sequences", content=b"hello"), 400, errors.BAD_ARCHIVE)
+    assert_error(http.post("/v1/sequences", content=b""), 400, errors.EMPTY_UPLOAD)
 
 
 def test_invalid_template(http, unchanged) -> None:
     response = http.post("/v1/templates", content=b"glTF not really")
-    assert _assert_error(response, 422, errors.INVALID_TEMPLATE)
+    assert assert_error(response, 422, errors.INVALID_TEMPLATE)
 
 
 @pytest.mark.parametrize(
@@ -237,7 +215,7 @@ def test_invalid_template(http, unchanged) -> None:
     ],
 )
 def test_unknown_ids(http, unchanged, method: str, path: str, detail: str) -> None:
-    _assert_error(http.request(method, path), 404, detail)
+    assert_error(http.request(method, path), 404, detail)
 
 
 def test_path_traversal_ids(http, unchanged) -> None:
@@ -247,18 +225,18 @@ def test_path_traversal_ids(http, unchanged) -> None:
 
 def test_unknown_ids_in_job_body(http, stored_sequence, unchanged) -> None:
     missing_seq = http.post("/v1/jobs", json={"sequence_id": "seq_0123456789abcdef"})
-    _assert_error(missing_seq, 404, errors.SEQUENCE_NOT_FOUND)
+    assert_error(missing_seq, 404, errors.SEQUENCE_NOT_FOUND)
     base = {"sequence_id": stored_sequence["id"]}
     missing_cal = http.post("/v1/jobs", json={**base, "calibration_id": "cal_0123456789abcdef"})
-    _assert_error(missing_cal, 404, errors.CALIBRATION_NOT_FOUND)
+    assert_error(missing_cal, 404, errors.CALIBRATION_NOT_FOUND)
     missing_tpl = http.post("/v1/jobs", json={**base, "persons": ["tpl_0123456789abcdef"]})
-    _assert_error(missing_tpl, 404, errors.TEMPLATE_NOT_FOUND)
+    assert_error(missing_tpl, 404, errors.TEMPLATE_NOT_FOUND)
     bad_option = http.post("/v1/jobs", json={**base, "options": {"pipeline": "magic"}})
-    assert _assert_error(bad_option, 422, errors.REQUEST_VALIDATION) == [
+    assert assert_error(bad_option, 422, errors.REQUEST_VALIDATION) == [
         "options.pipeline: expected one of capture, foreground"
     ]
     bad_body = http.post("/v1/jobs", json={"persons": "auto"})
-    problems = _assert_error(bad_body, 422, errors.REQUEST_VALIDATION)
+    problems = assert_error(bad_body, 422, errors.REQUEST_VALIDATION)
     assert "body.sequence_id: Field required" in problems
 
 
@@ -269,29 +247,29 @@ def test_missing_and_wrong_api_key(live_api, unchanged) -> None:
             ("POST", "/v1/sequences"),
             ("GET", "/v1/templates"),
         ):
-            _assert_error(anonymous.request(method, path), 401, errors.MISSING_API_KEY)
+            assert_error(anonymous.request(method, path), 401, errors.MISSING_API_KEY)
     wrong_format = live_api.client("not-a-key")
-    _assert_error(wrong_format.get("/v1/jobs"), 401, errors.INVALID_API_KEY)
+    assert_error(wrong_format.get("/v1/jobs"), 401, errors.INVALID_API_KEY)
     real = live_api.new_key()
     forged = real[:-4] + ("AAAA" if not real.endswith("AAAA") else "BBBB")
     with live_api.client(forged) as client:
-        _assert_error(client.get("/v1/jobs"), 401, errors.INVALID_API_KEY)
-        _assert_error(client.post("/v1/sequences", content=b"x"), 401, errors.INVALID_API_KEY)
+        assert_error(client.get("/v1/jobs"), 401, errors.INVALID_API_KEY)
+        assert_error(client.post("/v1/sequences", content=b"x"), 401, errors.INVALID_API_KEY)
     wrong_format.close()
 
 
 def test_another_keys_resources(http, live_api, stored_sequence, tmp_path: Path) -> None:
     job = http.post("/v1/jobs", json={"sequence_id": stored_sequence["id"]}).json()
     with live_api.client(live_api.new_key("intruder")) as other:
-        _assert_error(other.get(f"/v1/jobs/{job['id']}"), 404, errors.JOB_NOT_FOUND)
-        _assert_error(other.post(f"/v1/jobs/{job['id']}/cancel"), 404, errors.JOB_NOT_FOUND)
-        _assert_error(other.delete(f"/v1/jobs/{job['id']}"), 404, errors.JOB_NOT_FOUND)
-        _assert_error(other.get(f"/v1/jobs/{job['id']}/results"), 404, errors.JOB_NOT_FOUND)
-        _assert_error(
+        assert_error(other.get(f"/v1/jobs/{job['id']}"), 404, errors.JOB_NOT_FOUND)
+        assert_error(other.post(f"/v1/jobs/{job['id']}/cancel"), 404, errors.JOB_NOT_FOUND)
+        assert_error(other.delete(f"/v1/jobs/{job['id']}"), 404, errors.JOB_NOT_FOUND)
+        assert_error(other.get(f"/v1/jobs/{job['id']}/results"), 404, errors.JOB_NOT_FOUND)
+        assert_error(
             other.get(f"/v1/sequences/{stored_sequence['id']}"), 404, errors.SEQUENCE_NOT_FOUND
         )
         taken = other.post("/v1/jobs", json={"sequence_id": stored_sequence["id"]})
-        _assert_error(taken, 404, errors.SEQUENCE_NOT_FOUND)
+        assert_error(taken, 404, errors.SEQUENCE_NOT_FOUND)
         assert other.get("/v1/jobs").json() == {"data": [], "count": 0}
     assert http.get(f"/v1/jobs/{job['id']}").json()["state"] == "queued"
     http.post(f"/v1/jobs/{job['id']}/cancel")

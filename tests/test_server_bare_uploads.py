@@ -6,7 +6,6 @@ the problems (naming the camera or file), and nothing already stored changes."""
 from __future__ import annotations
 
 import shutil
-from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -17,8 +16,8 @@ from service_fixtures import (
     BUNDLE_HEIGHT,
     BUNDLE_WIDTH,
     LIVE_MAX_UPLOAD_BYTES,
+    assert_error,
     make_bundle,
-    tree_snapshot,
 )
 from typer.testing import CliRunner
 
@@ -34,25 +33,6 @@ VIDEO_FPS = 25.0
 #: Mean absolute difference between a decoded mp4v frame and the frame written, grey levels
 #: (mp4v at 48 x 40 px on a noise texture is lossy).
 VIDEO_TOLERANCE = 30.0
-
-
-@pytest.fixture
-def unchanged(live_api) -> Iterator[None]:
-    """Asserts after the test that the stored resources are as before and tmp/ is empty."""
-    root = live_api.layout.root
-    kinds = ("calibrations", "sequences", "templates", "jobs")
-    before = {k: tree_snapshot(root / k) if (root / k).is_dir() else None for k in kinds}
-    yield
-    after = {k: tree_snapshot(root / k) if (root / k).is_dir() else None for k in kinds}
-    assert after == before
-    assert list(live_api.layout.tmp_dir.iterdir()) == []
-
-
-def _assert_error(response: httpx.Response, status: int, detail: str) -> list[str]:
-    assert response.status_code == status, response.text
-    body = response.json()
-    assert body["detail"] == detail
-    return body["problems"]
 
 
 def _videos(folder: Path, frames: dict[str, int] | None = None) -> Path:
@@ -175,7 +155,7 @@ def test_truncated_mp4(http, unchanged, tmp_path: Path) -> None:
     video = folder / "cam01.mp4"
     video.write_bytes(video.read_bytes()[: video.stat().st_size // 3])
     response = http.post("/v1/sequences", files=_files(_video_fields(folder)))
-    problems = _assert_error(response, 422, errors.INVALID_BUNDLE)
+    problems = assert_error(response, 422, errors.INVALID_BUNDLE)
     assert problems == ["cameras/cam01.mp4: cannot open video"]  # the moov atom is cut off
     assert not any(c in p for p in problems for c in ("cam00", "cam02", "cam03")), problems
 
@@ -191,14 +171,14 @@ def test_body_cut_off_inside_a_video(http, unchanged, tmp_path: Path) -> None:
         content=body[:cut],
         headers={"Content-Type": request.headers["content-type"]},
     )
-    problems = _assert_error(response, 400, errors.BAD_MULTIPART)
+    problems = assert_error(response, 400, errors.BAD_MULTIPART)
     assert problems == ["the body ends inside part cam01.mp4 before the closing boundary"]
 
 
 def test_mismatched_frame_counts(http, unchanged, tmp_path: Path) -> None:
     folder = _videos(tmp_path / "v", frames={"cam02": FRAMES - 2})
     response = http.post("/v1/sequences", files=_files(_video_fields(folder)))
-    problems = _assert_error(response, 422, errors.INVALID_BUNDLE)
+    problems = assert_error(response, 422, errors.INVALID_BUNDLE)
     assert problems == [
         f"video frame counts differ: expected {FRAMES} frames, cam02 has {FRAMES - 2}"
     ]
@@ -206,7 +186,7 @@ def test_mismatched_frame_counts(http, unchanged, tmp_path: Path) -> None:
     fields = _image_fields(images)
     del fields["cam03/000002.png"]
     response = http.post("/v1/sequences", files=_files(fields))
-    problems = _assert_error(response, 422, errors.INVALID_BUNDLE)
+    problems = assert_error(response, 422, errors.INVALID_BUNDLE)
     assert problems == ["camera cam03: 1 frame missing that other cameras have: 000002"]
 
 
@@ -215,7 +195,7 @@ def test_undecodable_image(http, unchanged, tmp_path: Path) -> None:
     frame = folder / "cameras" / "cam02" / "000001.png"
     frame.write_bytes(frame.read_bytes()[:60])  # truncated PNG
     response = http.post("/v1/sequences", files=_files(_image_fields(folder)))
-    problems = _assert_error(response, 422, errors.INVALID_BUNDLE)
+    problems = assert_error(response, 422, errors.INVALID_BUNDLE)
     assert len(problems) == 1 and problems[0].startswith(
         "cameras/cam02/000001.png: unreadable or corrupt image"
     ), problems
@@ -231,14 +211,14 @@ def test_names_outside_the_bundle_layout(http, unchanged, tmp_path: Path) -> Non
         "a/b/c/d.png": png,
     }
     response = http.post("/v1/sequences", files=_files(fields))
-    problems = _assert_error(response, 400, errors.BAD_FILE_NAMES)
+    problems = assert_error(response, 400, errors.BAD_FILE_NAMES)
     assert len(problems) == 4, problems
     assert problems[0] == "../cam09.mp4: path leaves the archive folder ('..')"
     assert problems[1] == "/abs/000000.png: absolute path"
     assert problems[2].startswith("cam00/notes.txt: expected <cam>.mp4")
     twice = [("cam00/000000.png", ("x.png", png.read_bytes(), "image/png"))] * 2
     clash = [(n, ("x", b"x", "video/mp4")) for n in ("cam09.mp4", "cam09.mp4/000000.png")]
-    problems = _assert_error(
+    problems = assert_error(
         http.post("/v1/sequences", files=twice + clash), 400, errors.BAD_FILE_NAMES
     )
     assert problems == [
@@ -250,17 +230,17 @@ def test_names_outside_the_bundle_layout(http, unchanged, tmp_path: Path) -> Non
 
 def test_oversize_and_empty_multipart(http, unchanged) -> None:
     big = [("cam00.mp4", ("cam00.mp4", b"\0" * (LIVE_MAX_UPLOAD_BYTES + 1), "video/mp4"))]
-    _assert_error(http.post("/v1/sequences", files=big), 413, errors.UPLOAD_TOO_LARGE)
+    assert_error(http.post("/v1/sequences", files=big), 413, errors.UPLOAD_TOO_LARGE)
     empty = http.post(
         "/v1/sequences",
         content=b"--xyz--\r\n",
         headers={"Content-Type": "multipart/form-data; boundary=xyz"},
     )
-    _assert_error(empty, 400, errors.EMPTY_UPLOAD)
+    assert_error(empty, 400, errors.EMPTY_UPLOAD)
     no_boundary = http.post(
         "/v1/sequences", content=b"abc", headers={"Content-Type": "multipart/form-data"}
     )
-    _assert_error(no_boundary, 400, errors.BAD_MULTIPART)
+    assert_error(no_boundary, 400, errors.BAD_MULTIPART)
 
 
 def test_unpack_limits_files_and_bytes(tmp_path: Path) -> None:
