@@ -78,6 +78,10 @@ def test_default_profile_is_the_settings_defaults() -> None:
     p = profile("default")
     assert p.tracking == TrackingSettings()
     assert p.segmentation == SegmentationSettings()
+    # the shortcuts that were module constants keep their values (default results unchanged)
+    assert p.tracking.global_.energy_mesh_vertices == 1000
+    assert p.tracking.global_.roi_margin_fraction == 0.25
+    assert p.tracking.local.contour_render_side_px == 192
 
 
 def test_paper_profile_switches_every_settable_shortcut_off() -> None:
@@ -86,6 +90,9 @@ def test_paper_profile_switches_every_settable_shortcut_off() -> None:
     p = profile("paper")
     assert p.tracking.global_.render_scale == 1.0
     assert p.tracking.local.max_contour_points_per_view >= 100_000
+    assert p.tracking.global_.energy_mesh_vertices is None  # E_S renders the full template
+    assert p.tracking.global_.roi_margin_fraction is None  # E_S over the whole image
+    assert p.tracking.local.contour_render_side_px is None  # contour render at full resolution
     prior = p.segmentation.prior
     assert prior.n_samples == 300
     assert prior.grid_px >= 10_000  # above any image side: full resolution

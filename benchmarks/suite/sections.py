@@ -305,9 +305,11 @@ def profiles(ctx: Context) -> Section:
     sec.text(
         f"Both profiles of `worker/tracking/profiles.py` on bundle `{spec.name}` "
         f"({spec.describe()}), in the same run. `paper`: the paper's parameters at full "
-        "resolution (E_S renders at scale 1, every contour correspondence, the shape prior at "
-        "image resolution with the full meshes, no render crop, n = 300, eq. (21) weights as "
-        "written); `default`: the speed shortcuts (see the profiles module). Frame 0 left out; "
+        "resolution (E_S renders the full template mesh at scale 1 over the whole image, the "
+        "model contour found on a full-resolution render, every contour correspondence, the "
+        "shape prior at image resolution with the full meshes, no render crop, n = 300, "
+        "eq. (21) weights as written); `default`: the speed shortcuts (see the profiles "
+        "module). Frame 0 left out; "
         "labelling accuracy over the foreground pixels of the label maps the persons were "
         "tracked on."
     )

@@ -17,7 +17,8 @@ pixels of a background pixel) without a nearer surface rendered at its pixel (an
 front): contour-generator edges inside the outline (folds, limbs in front of the trunk) and
 hidden ones are dropped. The mask is rendered by ray casting (worker.render) over the projected
 box only, at a resolution of about ``CONTOUR_RENDER_SIDE_PX`` along the box's longer side
-(never above full resolution), with pinholes (rays threading between touching limbs) filled.
+(never above full resolution; setting ``local.contour_render_side_px``, None: full resolution,
+as the paper), with pinholes (rays threading between touching limbs) filled.
 The edge test gives exact vertex positions, which a boundary-pixel lookup alone would not.
 
 Closest points with compatible orientation. The image contour point matched to a model contour
@@ -53,14 +54,16 @@ from worker.cameras import Camera
 from worker.render import RenderMesh, SceneRenderer
 from worker.render.roi import region_of_interest
 from worker.tracking.observations import ViewObservation
+from worker.tracking.settings import LocalOptimisationSettings
 
 #: Value of ``Correspondences.kind`` for contour correspondences.
 CONTOUR = 0
 #: Value of ``Correspondences.kind`` for texture (SIFT) correspondences.
 TEXTURE = 1
 
-#: Longer side of the contour render grid, render pixels (capped at full resolution).
-CONTOUR_RENDER_SIDE_PX = 192
+#: Longer side of the contour render grid, render pixels (capped at full resolution; setting
+#: ``local.contour_render_side_px``, 192); None: full resolution.
+CONTOUR_RENDER_SIDE_PX = LocalOptimisationSettings().contour_render_side_px
 #: A contour-generator vertex counts as on the outline when its projection is at most this far
 #: (render pixels) from the nearest background pixel of the rendered mask.
 CONTOUR_BOUNDARY_TOLERANCE_PX = 1.0
@@ -228,9 +231,13 @@ class ContourGenerator:
         return np.unique(self.edges[flip])
 
 
-def _render_scale(roi: tuple[int, int, int, int]) -> float:
+def _render_scale(roi: tuple[int, int, int, int], side_px: int | None) -> float:
+    """Render scale (fraction of full resolution) that gives about ``side_px`` render pixels
+    along the longer side of ``roi`` (x0, y0, x1, y1), capped at 1; side_px None: 1."""
+    if side_px is None:
+        return 1.0
     side = max(roi[2] - roi[0], roi[3] - roi[1])
-    return min(1.0, CONTOUR_RENDER_SIDE_PX / max(side, 1))
+    return min(1.0, side_px / max(side, 1))
 
 
 def _grid_coordinates(pixels: np.ndarray, roi: tuple[int, int, int, int], shape) -> np.ndarray:
@@ -264,12 +271,14 @@ def outline_vertices(
     generator: ContourGenerator,
     cameras: Sequence[Camera],
     renderer: SceneRenderer | None = None,
+    render_side_px: int | None = CONTOUR_RENDER_SIDE_PX,
 ) -> list[np.ndarray]:
     """The model contour vertices of the posed surface in each camera (module docstring).
 
     vertices: (V, 3) float64, metres, world frame, posed surface (topology of ``generator``).
     cameras: the views. renderer: a SceneRenderer to reuse (its meshes are replaced by this
-        surface); a new one when None.
+        surface); a new one when None. render_side_px: pixels of the mask render along the
+        longer side of the largest projected box (capped at full resolution); None: full.
     Returns per camera a (K_c,) int64 array of vertex indices, sorted.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
@@ -285,7 +294,7 @@ def outline_vertices(
     out: list[np.ndarray] = [np.zeros(0, dtype=np.int64) for _ in cameras]
     visible = [i for i, r in enumerate(rois) if r is not None]
     # one scale for all views (render_many takes one), from the largest box
-    scale = min((_render_scale(rois[i]) for i in visible), default=1.0)
+    scale = min((_render_scale(rois[i], render_side_px) for i in visible), default=1.0)
     layers = renderer.render_many(
         [cameras[i] for i in visible], scale=scale, rois=[rois[i] for i in visible]
     )
@@ -406,6 +415,7 @@ def contour_correspondences(
     renderer: SceneRenderer | None = None,
     tree_cache: dict | None = None,
     outline: Sequence[np.ndarray] | None = None,
+    render_side_px: int | None = CONTOUR_RENDER_SIDE_PX,
 ) -> Correspondences:
     """Contour correspondences of the posed surface in every view.
 
@@ -417,14 +427,15 @@ def contour_correspondences(
     renderer: SceneRenderer to reuse. tree_cache: dict kept by the caller across calls of the
         same frame so that each view's contour KD-tree is built once. outline: the model outline
     vertices of ``vertices`` per view (``outline_vertices``), when the caller has them already.
-    Matches need compatible contour orientations (module docstring).
+    render_side_px: resolution of the outline render when ``outline`` is None
+        (``outline_vertices``). Matches need compatible contour orientations (module docstring).
     Vertices projecting onto ``observation.occluded`` pixels are skipped (hidden by another
     person: their true contour is not seen).
     Returns a Correspondences table of kind CONTOUR.
     """
     cameras = [o.camera for o in observations]
     if outline is None:
-        outline = outline_vertices(vertices, generator, cameras, renderer)
+        outline = outline_vertices(vertices, generator, cameras, renderer, render_side_px)
     normals3d = vertex_normals(vertices, generator.faces)
     parts = []
     for c, (obs, idx) in enumerate(zip(observations, outline, strict=True)):

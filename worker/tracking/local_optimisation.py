@@ -313,7 +313,9 @@ class _Problem:
             cameras = [o.camera for o in self.observations]
             self._outline = (
                 vertices,
-                outline_vertices(vertices, self.generator, cameras, self.renderer),
+                outline_vertices(
+                    vertices, self.generator, cameras, self.renderer, local.contour_render_side_px
+                ),
             )
         return contour_correspondences(
             vertices,
@@ -324,6 +326,7 @@ class _Problem:
             renderer=self.renderer,
             tree_cache=self.tree_cache,
             outline=self._outline[1],
+            render_side_px=local.contour_render_side_px,
         )
 
     def texture_inliers(self, vertices: np.ndarray, threshold_px: float) -> np.ndarray:

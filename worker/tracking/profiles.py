@@ -11,8 +11,16 @@ Tracking (worker/tracking/settings.py)
 
 * ``global.render_scale`` 0.25 -> 1.0: the silhouette renders of E_S, eq. (7), at a quarter of
   the image resolution; the paper renders at full resolution.
+* ``global.energy_mesh_vertices`` 1000 -> None: E_S renders a copy of the template decimated
+  to about 1000 vertices; None renders the full template mesh, as the paper.
+* ``global.roi_margin_fraction`` 0.25 -> None: E_S is evaluated in a region of interest around
+  the silhouette and the projected bodies (margin a quarter of the box's larger side); None
+  evaluates it over the whole image, as the paper.
 * ``local.max_contour_points_per_view`` 400 -> PAPER_ALL_CONTOUR_POINTS: contour
   correspondences of eq. (3) subsampled evenly to 400 per view; the paper keeps all of them.
+* ``local.contour_render_side_px`` 192 -> None: the model contour of Sec. 4.1.1 is found on a
+  render of about 192 px along the body box's longer side; None renders it at full image
+  resolution.
 
 Segmentation (worker/segmentation/settings.py)
 
@@ -38,14 +46,9 @@ particles up to 300 (Sec. 4.1.2), lambda = 80 of eq. (8), alpha = 2.0 / 0.1 of e
 8 refinement iterations with alpha = 0.5 and lambda = 0.1 (Sec. 4.2), front-face-culled
 back-face swap (Sec. 5.2.2), contour relabelling (Sec. 5.3).
 
-Shortcuts no setting controls, so that both profiles take them (module constants of worker/**;
-listed so that a paper-profile number is read with them in mind):
+What no setting controls, so that both profiles do it (listed so that a paper-profile number
+is read with it in mind):
 
-* worker/tracking/silhouette_energy.py ``DEFAULT_ENERGY_MESH_VERTICES`` = 1000: E_S renders a
-  decimated copy of the template; ``ROI_MARGIN_FRACTION`` = 0.25: E_S is evaluated in a region
-  of interest around the silhouette and the projected bodies.
-* worker/tracking/correspondences.py ``CONTOUR_RENDER_SIDE_PX`` = 192: the model contour of
-  Sec. 4.1.1 is found on a render of about 192 px along the body box's longer side.
 * the tracker reuses frame t's SIFT features (detected once per frame).
 """
 
@@ -91,9 +94,18 @@ def _paper() -> Profile:
     default = TrackingSettings()
     tracking = default.model_copy(
         update={
-            "global_": default.global_.model_copy(update={"render_scale": 1.0}),
+            "global_": default.global_.model_copy(
+                update={
+                    "render_scale": 1.0,
+                    "energy_mesh_vertices": None,  # the full template
+                    "roi_margin_fraction": None,  # the whole image
+                }
+            ),
             "local": default.local.model_copy(
-                update={"max_contour_points_per_view": PAPER_ALL_CONTOUR_POINTS}
+                update={
+                    "max_contour_points_per_view": PAPER_ALL_CONTOUR_POINTS,
+                    "contour_render_side_px": None,  # full image resolution
+                }
             ),
         }
     )

@@ -34,6 +34,13 @@ class LocalOptimisationSettings(BaseModel):
     max_contour_points_per_view: int = Field(
         400, ge=10, description="contour correspondences kept per view (subsampled evenly)"
     )
+    contour_render_side_px: int | None = Field(
+        192,
+        ge=8,
+        description="the model contour of Sec. 4.1.1 is found on a render of about this many "
+        "pixels along the projected body box's longer side (never above full resolution), "
+        "pixels; None: at full image resolution (the paper)",
+    )
 
 
 class GlobalOptimisationSettings(BaseModel):
@@ -71,6 +78,19 @@ class GlobalOptimisationSettings(BaseModel):
         gt=0,
         le=1,
         description="resolution of the silhouette renders of E_S, fraction of full",
+    )
+    energy_mesh_vertices: int | None = Field(
+        1000,
+        ge=4,
+        description="E_S of eq. (7) renders a copy of the template decimated to about this "
+        "many vertices; None: the full template mesh (the paper)",
+    )
+    roi_margin_fraction: float | None = Field(
+        0.25,
+        ge=0,
+        description="E_S is evaluated in a region of interest around the silhouette and the "
+        "projected reference and predicted bodies, this fraction of the box's larger side "
+        "wider on every side; None: the whole image (the paper)",
     )
 
 

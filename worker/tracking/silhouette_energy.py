@@ -1,7 +1,8 @@
 """Silhouette consistency energy E_S of paper eq. (7)-(8), evaluated for many poses at once.
 
 For a pose Theta the body is skinned (eq. (1)) and ray-cast into every view c on a reduced
-pixel grid (``Camera.pixel_grid(scale, roi)``) inside the person's region of interest. With F
+pixel grid (``Camera.pixel_grid(scale, roi)``) inside the person's region of interest
+(``roi_margin_fraction``; None: the whole image, as the paper). With F
 the person's silhouette, O the pixels occluded by others, d(f) the distance transform of F
 (full-resolution pixels) and B(Theta) the projected body parts, every grid pixel i costs
 
@@ -18,7 +19,8 @@ all particles share one normaliser.
 Speed (the particle optimiser asks for up to 300 poses x 15 iterations x 8 views per frame):
 
 * a low-resolution copy of the template (``energy_mesh``: quadric decimation, ~1000 vertices,
-  every vertex snapped to a template vertex so that it keeps that vertex's weights and part);
+  every vertex snapped to a template vertex so that it keeps that vertex's weights and part;
+  ``mesh_vertices`` None renders the full template, as the paper);
 * only the DoF being optimised move: the faces that no moving bone touches are rendered once
   per frame (the *static* layer, SceneRenderer) and each pose renders only its *moving* faces;
   E_S of a pose is the static energy plus the change its moving faces make;
@@ -62,15 +64,17 @@ DEFAULT_LAMBDA_F = GlobalOptimisationSettings().lambda_f
 DEFAULT_RENDER_SCALE = GlobalOptimisationSettings().render_scale
 """Resolution of the E_S renders, fraction of full resolution."""
 
-DEFAULT_ENERGY_MESH_VERTICES = 1000
-"""Vertices of the low-resolution energy mesh (``energy_mesh``); None there keeps the template.
+DEFAULT_ENERGY_MESH_VERTICES = GlobalOptimisationSettings().energy_mesh_vertices
+"""Vertices of the low-resolution energy mesh (``energy_mesh``; setting
+``global.energy_mesh_vertices``, 1000); None there keeps the template.
 At 1000 vertices the decimated silhouette differs from the full one along a band of about one
 full-resolution pixel at 1000 x 1000 (see tests/test_global_optimisation.py)."""
 
-ROI_MARGIN_FRACTION = 0.25
+ROI_MARGIN_FRACTION = GlobalOptimisationSettings().roi_margin_fraction
 """Margin of the region of interest around the silhouette and the projected reference and
-predicted bodies, fraction of that box's larger side (moving parts outside the region are not
-seen by E_S, so it must hold every pose the optimiser tries)."""
+predicted bodies, fraction of that box's larger side (setting ``global.roi_margin_fraction``,
+0.25; moving parts outside the region are not seen by E_S, so it must hold every pose the
+optimiser tries); None: the whole image."""
 
 ROI_MIN_MARGIN_PX = 8
 """Smallest region-of-interest margin, full-resolution pixels."""
@@ -463,7 +467,10 @@ class SilhouetteEnergy:
     moving_dofs: (h,) indices into Theta that vary between poses; None: all of them.
     theta_prediction: (D,) optional second pose the region of interest must hold.
     lambda_f: lambda of g_F. render_scale: grid resolution, fraction of full.
-    mesh: the surface to render (default ``energy_mesh(template)``); surface: (V, 3) metres,
+    roi_margin_fraction: margin of the per-view region of interest, fraction of the larger
+        side of the box of silhouette and projected bodies; None: the whole image.
+    mesh: the surface to render (default ``energy_mesh(template, mesh_vertices)``;
+        mesh_vertices None: the full template); surface: (V, 3) metres,
         an optional reference-pose template surface to use instead of template.vertices
         (e.g. the refined surface carried from the previous frame).
     method: "dqs" or "lbs" skinning. nthreads: Open3D ray-casting threads (0 = all cores).
@@ -486,7 +493,9 @@ class SilhouetteEnergy:
         theta_prediction: np.ndarray | None = None,
         lambda_f: float = DEFAULT_LAMBDA_F,
         render_scale: float = DEFAULT_RENDER_SCALE,
+        roi_margin_fraction: float | None = ROI_MARGIN_FRACTION,
         mesh: EnergyMesh | None = None,
+        mesh_vertices: int | None = DEFAULT_ENERGY_MESH_VERTICES,
         surface: np.ndarray | None = None,
         method: str = "dqs",
         nthreads: int = 0,
@@ -520,7 +529,7 @@ class SilhouetteEnergy:
         self.moving_dofs = moving_dofs
         self._fixed = np.setdiff1d(np.arange(skeleton.n_dof), moving_dofs)
 
-        mesh = energy_mesh(template) if mesh is None else mesh
+        mesh = energy_mesh(template, mesh_vertices) if mesh is None else mesh
         rest = mesh.vertices
         if surface is not None:
             surface = np.asarray(surface, dtype=np.float64)
@@ -576,10 +585,11 @@ class SilhouetteEnergy:
                 box = _grow_box(
                     box, (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
                 )
-            if box is None:
-                box = (0, 0, cam.width, cam.height)
+            if box is None or roi_margin_fraction is None:  # None: the whole image
+                boxes[c] = (0, 0, cam.width, cam.height)
+                continue
             margin = max(
-                ROI_MIN_MARGIN_PX, ROI_MARGIN_FRACTION * max(box[2] - box[0], box[3] - box[1])
+                ROI_MIN_MARGIN_PX, roi_margin_fraction * max(box[2] - box[0], box[3] - box[1])
             )
             m = int(np.ceil(margin))
             boxes[c] = (
