@@ -364,6 +364,52 @@ def test_render_many_matches_render_and_update_moves_a_person():
     assert len(renderer.meshes) == 2
 
 
+def test_trace_labels_match_render_and_back_rays_limit_the_search():
+    meshes = two_person_scene()
+    cams = golden_cameras()
+    renderer = SceneRenderer(meshes)
+    grids = [renderer.ray_cache.get(c, 0.5) for c in cams]
+    rays = np.concatenate([g.rays for g in grids])
+    hits = renderer.trace_labels(rays, back_faces=True)
+    start = 0
+    for cam, grid in zip(cams, grids, strict=True):
+        layers = renderer.render(cam, scale=0.5, back_faces=True)
+        stop = start + grid.rays.shape[0]
+        for name in ("person", "part", "back_person", "back_part"):
+            got = getattr(hits, name)[start:stop].reshape(grid.shape)
+            assert np.array_equal(got, getattr(layers, name)), name
+        start = stop
+    # Rays left out of the back-face search keep background back layers (their first hit
+    # faces the camera), the searched ones are as before.
+    searched = np.zeros(rays.shape[0], dtype=bool)
+    searched[::2] = True
+    part_search = renderer.trace_labels(rays, back_faces=True, back_rays=searched)
+    assert np.array_equal(part_search.person, hits.person)
+    assert np.array_equal(part_search.back_person[searched], hits.back_person[searched])
+    assert np.all(part_search.back_person[~searched] == 0)
+    assert renderer.trace_labels(rays).back_person is None
+    with pytest.raises(RenderShapeError, match="trace_labels rays"):
+        renderer.trace_labels(rays[:, :3])
+
+
+def test_update_vertices_equals_update_with_moved_meshes():
+    meshes = two_person_scene()
+    cam = golden_cameras()[0]
+    shifted = [m.vertices + [0.05, -0.2, 0.02] for m in meshes]
+    by_update = SceneRenderer([m.with_vertices(v) for m, v in zip(meshes, shifted, strict=True)])
+    by_vertices = SceneRenderer(meshes)
+    by_vertices.update_vertices(shifted)
+    a = by_update.render(cam, scale=0.5, back_faces=True)
+    b = by_vertices.render(cam, scale=0.5, back_faces=True)
+    for name in ("person", "part", "face", "mesh", "back_person", "depth", "back_depth"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    np.testing.assert_array_equal(by_vertices.meshes[0].vertices, shifted[0])
+    with pytest.raises(RenderShapeError, match="update_vertices"):
+        by_vertices.update_vertices([v[:-1] for v in shifted])
+    with pytest.raises(RenderError, match="update_vertices"):
+        by_vertices.update_vertices(shifted[:1])
+
+
 def test_back_faces_show_a_hand_inside_another_persons_chest():
     """Paper Sec. 5.2.2 / Fig. 7: person 1's hand (small sphere) is inside person 2's chest
     (big sphere). The normal render sees only person 2; the front-face-culled render sees the

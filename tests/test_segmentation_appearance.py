@@ -20,6 +20,8 @@ from worker.segmentation.state import SegmentationError, SegmentationShapeError
 LOG_DENSITY_ATOL = 1e-9
 #: Fitted means against the true cluster centres, grey levels.
 MEAN_ATOL = 2.0
+#: Batched EM against scikit-learn's, relative (the two sum in different orders).
+EM_RTOL = 1e-8
 
 
 def test_log_density_matches_scipy():
@@ -135,3 +137,36 @@ def test_fit_appearance_is_the_same_with_an_executor():
     for a, b in zip(serial.parts + serial.bodies, pooled.parts + pooled.bodies, strict=True):
         np.testing.assert_array_equal(a.means, b.means)
         np.testing.assert_array_equal(a.covariances, b.covariances)
+
+
+def test_batched_em_is_scikit_learns_em():
+    """fit_mixtures (batch_em.py) against one sklearn GaussianMixture per pool: same
+    k-means++ start, same EM steps and stopping rule, parameters equal to rounding."""
+    from sklearn.mixture import GaussianMixture as SkGaussianMixture
+
+    from worker.segmentation.appearance import fit_mixtures
+
+    rng = np.random.default_rng(4)
+    settings = AppearanceSettings()
+    jobs = []
+    for j, n in enumerate((1500, 900, 301)):  # pools of different sizes in one batch
+        centres = rng.uniform(20, 230, (3, 3))
+        pool = centres[rng.integers(0, 3, n)] + rng.normal(0, rng.uniform(3, 20), (n, 3))
+        jobs.append((pool, 3, j))
+    jobs.append((jobs[0][0][:700], 5, 9))  # another component count: its own batch
+    jobs.append((jobs[0][0][:12], 3, 0))  # < 10 samples per component: one Gaussian
+    fitted = fit_mixtures(jobs, settings)
+    for (pool, k, seed), got in zip(jobs[:4], fitted[:4], strict=True):
+        sk = SkGaussianMixture(
+            n_components=k,
+            covariance_type="full",
+            reg_covar=settings.min_variance,
+            max_iter=settings.em_iterations,
+            random_state=seed,
+            init_params="k-means++",
+        ).fit(pool)
+        np.testing.assert_allclose(got.weights, sk.weights_, rtol=EM_RTOL, atol=EM_RTOL)
+        np.testing.assert_allclose(got.means, sk.means_, rtol=EM_RTOL)
+        np.testing.assert_allclose(got.covariances, sk.covariances_, rtol=EM_RTOL)
+    assert fitted[4].n_components == 1
+    np.testing.assert_allclose(fitted[4].means[0], jobs[4][0].mean(axis=0))

@@ -316,3 +316,43 @@ def test_prior_is_the_same_when_its_samples_are_split_over_workers():
     np.testing.assert_array_equal(
         serial.views["front"].probabilities, pooled.views["front"].probabilities
     )
+
+
+@pytest.mark.parametrize("scene", ["hand_in_chest", "arm"])
+def test_part_box_footprints_leave_the_prior_as_casting_every_ray(scene, monkeypatch):
+    """Rays outside every part box are not cast and rays outside two persons' boxes are not
+    searched for back faces (ray_footprints.py): the prior is the same as casting and
+    searching all rays."""
+    from worker.segmentation import ray_footprints
+
+    cam = _camera()
+    if scene == "hand_in_chest":
+        hand, chest, _ = _hand_in_chest()
+        persons = [hand, chest]
+    else:
+        down, _, board = _arm_scene()
+        persons = [down, board]
+    fg = _foreground(cam, persons)
+    settings = ShapePriorSettings(
+        n_samples=12, grid_px=48, roi_margin_px=4, sigma_joint_rad=0.2, proxy_faces=0
+    )
+    met = []
+    persons_met = ray_footprints.PartBoxFootprints.persons_met
+
+    def record(self, samples):
+        met.append(persons_met(self, samples))
+        return met[-1]
+
+    monkeypatch.setattr(ray_footprints.PartBoxFootprints, "persons_met", record)
+    limited = compute_shape_prior([cam], [fg], persons, settings)
+    assert 0 < np.mean(met[0] >= 2) < np.mean(met[0] >= 1) < 1  # both limits take effect
+
+    def everything(self, samples):
+        return np.full((samples[0].shape[0], self.gather.shape[0]), 2, dtype=np.uint8)
+
+    monkeypatch.setattr(ray_footprints.PartBoxFootprints, "persons_met", everything)
+    full = compute_shape_prior([cam], [fg], persons, settings)
+    np.testing.assert_array_equal(limited.energies, full.energies)
+    np.testing.assert_array_equal(
+        limited.views["front"].probabilities, full.views["front"].probabilities
+    )

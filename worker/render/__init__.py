@@ -6,11 +6,12 @@ from worker.render.layers import RenderLayers
 from worker.render.mesh import RenderMesh
 from worker.render.rays import GridRays, RayCache, grid_rays
 from worker.render.roi import region_of_interest
-from worker.render.scene import SceneRenderer, render_layers
+from worker.render.scene import RayLabels, SceneRenderer, render_layers
 
 __all__ = [
     "GridRays",
     "RayCache",
+    "RayLabels",
     "RenderError",
     "RenderLayers",
     "RenderMesh",

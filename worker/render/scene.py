@@ -22,7 +22,9 @@ Open3D 0.20 cannot update the vertices of a scene in place, so ``update`` builds
 
 from __future__ import annotations
 
+import copy as _copy
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
@@ -109,14 +111,11 @@ class SceneRenderer:
     def update(self, meshes: Sequence[RenderMesh]) -> None:
         """Replace the meshes (new poses, or a new set of persons) and rebuild the scene."""
         meshes = _check_meshes(meshes)
-        scene = o3d.t.geometry.RaycastingScene()
-        mesh_of_geometry: dict[int, int] = {}
-        for index, mesh in enumerate(meshes):
-            if mesh.n_faces == 0:
-                continue
-            vertices = o3d.core.Tensor(np.ascontiguousarray(mesh.vertices, dtype=np.float32))
-            faces = o3d.core.Tensor(np.ascontiguousarray(mesh.faces, dtype=np.uint32))
-            mesh_of_geometry[int(scene.add_triangles(vertices, faces))] = index
+        self._face_tensors = [
+            o3d.core.Tensor(np.ascontiguousarray(m.faces, dtype=np.uint32)) if m.n_faces else None
+            for m in meshes
+        ]
+        scene, mesh_of_geometry = self._build(meshes)
         lut = np.full(max(mesh_of_geometry, default=-1) + 2, -1, dtype=np.int16)
         for geometry_id, index in mesh_of_geometry.items():
             lut[geometry_id] = index
@@ -131,6 +130,37 @@ class SceneRenderer:
             if meshes
             else np.zeros(0, dtype=np.int16)
         )
+
+    def update_vertices(self, vertices: Sequence[np.ndarray]) -> None:
+        """Move the meshes (same topology, persons, parts): per mesh (V, 3) float64 vertices,
+        metres, world. Rebuilds the scene like ``update`` without re-checking and converting
+        the faces (the shape prior moves the same meshes hundreds of times per frame)."""
+        vertices = list(vertices)
+        if len(vertices) != len(self._meshes):
+            raise RenderError(f"update_vertices: {len(vertices)} arrays for {len(self._meshes)}")
+        moved = []
+        for mesh, v in zip(self._meshes, vertices, strict=True):
+            v = np.asarray(v, dtype=np.float64)
+            if v.shape != mesh.vertices.shape:
+                raise expect_shape("update_vertices", v.shape, str(mesh.vertices.shape))
+            if not np.all(np.isfinite(v)):
+                raise RenderError("update_vertices: contains NaN or inf")
+            copy = _copy.copy(mesh)  # a RenderMesh whose checks already passed
+            copy.vertices = v
+            moved.append(copy)
+        self._scene, _ = self._build(moved)
+        self._meshes = moved
+
+    def _build(self, meshes: list[RenderMesh]):
+        """A RaycastingScene of the meshes and {geometry id: mesh index}."""
+        scene = o3d.t.geometry.RaycastingScene()
+        mesh_of_geometry: dict[int, int] = {}
+        for index, (mesh, faces) in enumerate(zip(meshes, self._face_tensors, strict=True)):
+            if faces is None:
+                continue
+            vertices = o3d.core.Tensor(np.ascontiguousarray(mesh.vertices, dtype=np.float32))
+            mesh_of_geometry[int(scene.add_triangles(vertices, faces))] = index
+        return scene, mesh_of_geometry
 
     # ------------------------------------------------------------------ casting
     def _cast(self, rays: np.ndarray) -> _Hits:
@@ -148,9 +178,13 @@ class SceneRenderer:
         hits.back[hit] = np.einsum("ij,ij->i", normals, rays[hit, 3:]) > 0.0
         return hits
 
-    def _trace(self, rays: np.ndarray, back_faces: bool) -> tuple[_Hits, _Hits | None, np.ndarray]:
+    def _trace(
+        self, rays: np.ndarray, back_faces: bool, back_rays: np.ndarray | None = None
+    ) -> tuple[_Hits, _Hits | None, np.ndarray]:
         """First hits of ``rays`` (N, 6) float32 and, if asked, first back-facing hits.
 
+        back_rays: optional (N,) bool; the back-face search re-casts only these rays (the
+            others keep a back hit only where their first hit is itself back-facing).
         Returns (front hits, back hits or None, (N,) bool mask of the rays whose back-face
         search stopped at the cast bound). Hit distances are from the original origins.
         """
@@ -165,7 +199,8 @@ class SceneRenderer:
         back = _Hits(n)
         done = np.flatnonzero(front.back)
         _copy_hits(back, done, front, done, 0.0)
-        pending = np.flatnonzero((front.mesh >= 0) & ~front.back)
+        searched = (front.mesh >= 0) & ~front.back
+        pending = np.flatnonzero(searched if back_rays is None else searched & back_rays)
         t_reached = front.t[pending].astype(np.float64)
         for _ in range(MAX_BACK_FACE_CASTS - 1):
             if pending.size == 0:
@@ -183,6 +218,43 @@ class SceneRenderer:
             t_reached = start[again] + again_hits.t[again]
         unresolved[pending] = True
         return front, back, unresolved
+
+    def trace_labels(
+        self, rays: np.ndarray, *, back_faces: bool = False, back_rays: np.ndarray | None = None
+    ) -> RayLabels:
+        """Person and body part of the first hit (and first back-facing hit) of given rays.
+
+        The lean path of repeated renders (the shape prior's pose samples): no depth, face or
+        per-camera layers, one pass over the rays of several cameras at once.
+        rays: (N, 6) float32 (origin metres, unit direction), e.g. ``GridRays.rays`` of the
+            ``ray_cache`` grids concatenated. back_faces: search the first back-facing hit
+            (as ``render(back_faces=True)``). back_rays: optional (N,) bool; only these rays
+            are searched (elsewhere the back layers are background unless the first hit is
+            itself back-facing), for callers that know where the back faces cannot matter.
+        """
+        rays = np.asarray(rays)
+        if rays.ndim != 2 or rays.shape[1] != 6 or rays.dtype != np.float32:
+            raise expect_shape("trace_labels rays", rays.shape, "(N, 6) float32")
+        if back_rays is not None and np.shape(back_rays) != (rays.shape[0],):
+            raise expect_shape("trace_labels back_rays", np.shape(back_rays), f"({len(rays)},)")
+        front, back, _ = self._trace(rays, back_faces, back_rays)
+        person, part = self._person_part(front)
+        if back is None:
+            return RayLabels(person, part)
+        back_person, back_part = self._person_part(back)
+        return RayLabels(person, part, back_person, back_part)
+
+    def _person_part(self, hits: _Hits) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) uint8 person (0 none) and (N,) int16 part (-1 none) of hits."""
+        n = hits.mesh.shape[0]
+        person = np.full(n, BACKGROUND_PERSON, dtype=np.uint8)
+        part = np.full(n, BACKGROUND_PART, dtype=np.int16)
+        hit = np.flatnonzero(hits.mesh >= 0)
+        if hit.size:
+            mesh = hits.mesh[hit]
+            person[hit] = self._person_of_mesh[mesh]
+            part[hit] = self._part_of_face[self._face_offset[mesh] + hits.face[hit]]
+        return person, part
 
     def intersect(self, origins: np.ndarray, directions: np.ndarray) -> dict[str, np.ndarray]:
         """First hits of arbitrary rays (a low-level entry point for visibility queries).
@@ -320,6 +392,20 @@ class SceneRenderer:
             out.append(self._layers(camera, grid, part_front, part_back, unresolved[start:stop]))
             start = stop
         return out
+
+
+@dataclass(eq=False)
+class RayLabels:
+    """Labels of the first hits of N rays (``SceneRenderer.trace_labels``).
+
+    person: (N,) uint8, 0 where no hit. part: (N,) int16, -1 where no hit.
+    back_person, back_part: the same for the first back-facing hit, None unless asked.
+    """
+
+    person: np.ndarray
+    part: np.ndarray
+    back_person: np.ndarray | None = None
+    back_part: np.ndarray | None = None
 
 
 def _copy_hits(dst: _Hits, dst_idx: np.ndarray, src: _Hits, src_idx: np.ndarray, t_offset) -> None:

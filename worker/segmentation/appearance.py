@@ -6,9 +6,11 @@ and the previous tracked frame." The labelled pixels of person k come from the s
 those frames; their body part from the person's model of that frame rendered into the view
 (``part_map``): a pixel labelled k where the render shows person k gets the rendered part.
 
-Fitting is scikit-learn's EM (``sklearn.mixture.GaussianMixture``, k-means++ initialisation, full
-covariances; OpenCV 5 no longer ships ``cv2.ml``), with ``min_variance`` added to every
-covariance diagonal (flat synthetic colours would otherwise give singular covariances).
+Fitting is scikit-learn's EM algorithm (k-means++ initialisation, full covariances; OpenCV 5 no
+longer ships ``cv2.ml``) written for a batch of mixtures at once (``batch_em.py``: the same fits
+to rounding, ~5x less CPU than one ``sklearn.mixture.GaussianMixture`` per part), with
+``min_variance`` added to every covariance diagonal (flat synthetic colours would otherwise give
+singular covariances).
 Evaluation is vectorised NumPy on the fitted parameters, only for the pixels and parts where the
 shape prior is non-zero (``log_part_densities(which=...)``).
 
@@ -21,7 +23,6 @@ Colours are RGB grey levels 0..255 as float64; densities are per grey level^3.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
@@ -38,16 +39,18 @@ from worker.segmentation.state import SegmentationError, expect_shape
 _LOG_NORM_3D = 1.5 * np.log(2.0 * np.pi)
 
 
-def logsumexp_rows(a: np.ndarray) -> np.ndarray:
-    """log sum_j exp(a_ij) over the last axis, -inf where a row is all -inf.
-
-    Written out (max shift, then log of the sum) because scipy.special.logsumexp costs
-    several times more on the (pixels, few columns) arrays of this stage.
-    """
-    top = np.max(a, axis=-1, keepdims=True)
-    safe = np.where(np.isfinite(top), top, 0.0)
-    with np.errstate(divide="ignore"):
-        return np.log(np.sum(np.exp(a - safe), axis=-1)) + safe[..., 0]
+def colour_features(colors: np.ndarray) -> np.ndarray:
+    """(N, 10) float64 monomials (r^2, g^2, b^2, rg, rb, gb, r, g, b, 1) of (N, 3) colours,
+    grey levels: a Gaussian's log density is linear in them (``GaussianMixture``)."""
+    c = np.asarray(colors, dtype=np.float64)
+    out = np.empty((c.shape[0], 10))
+    np.multiply(c, c, out=out[:, 0:3])
+    np.multiply(c[:, 0], c[:, 1], out=out[:, 3])
+    np.multiply(c[:, 0], c[:, 2], out=out[:, 4])
+    np.multiply(c[:, 1], c[:, 2], out=out[:, 5])
+    out[:, 6:9] = c
+    out[:, 9] = 1.0
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,6 +59,12 @@ class GaussianMixture:
 
     weights: (M,) float64, sum 1. means: (M, 3) float64 grey levels.
     covariances: (M, 3, 3) float64 grey levels^2, symmetric positive definite.
+
+    Evaluation (eq. (16)): log(w_m N(c; mu_m, Sigma_m)) of every component is one product
+    ``colour_features(c) @ coefficients``, the quadratic form expanded with P = Sigma^-1:
+    -1/2 c'Pc + mu'Pc - 1/2 mu'P mu + log w_m - 1/2 log det(2 pi Sigma_m). The expansion
+    costs ~1e-11 nats of rounding (terms of ~1e4 nats at most for colours in 0..255 and
+    variances of a few grey levels^2) and is ~3x faster than one (N, 3) product per component.
     """
 
     weights: np.ndarray
@@ -71,13 +80,19 @@ class GaussianMixture:
                 "GaussianMixture.covariances", np.asarray(self.covariances).shape, f"({m}, 3, 3)"
             )
         chol = np.linalg.cholesky(self.covariances)  # raises LinAlgError if not SPD
-        object.__setattr__(self, "_inv_chol", np.linalg.inv(chol))
+        inv_chol = np.linalg.inv(chol)
         log_det = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
-        object.__setattr__(
-            self,
-            "_log_const",
-            np.log(np.maximum(self.weights, 1e-300)) - _LOG_NORM_3D - 0.5 * log_det,
-        )
+        log_const = np.log(np.maximum(self.weights, 1e-300)) - _LOG_NORM_3D - 0.5 * log_det
+        P = np.swapaxes(inv_chol, 1, 2) @ inv_chol  # Sigma^-1 = L^-T L^-1
+        Pmu = np.einsum("mij,mj->mi", P, np.asarray(self.means, dtype=np.float64))
+        coefficients = np.empty((10, m))
+        coefficients[0:3] = -0.5 * np.diagonal(P, axis1=1, axis2=2).T
+        coefficients[3] = -P[:, 0, 1]
+        coefficients[4] = -P[:, 0, 2]
+        coefficients[5] = -P[:, 1, 2]
+        coefficients[6:9] = Pmu.T
+        coefficients[9] = log_const - 0.5 * np.einsum("mi,mi->m", self.means, Pmu)
+        object.__setattr__(self, "_coefficients", coefficients)
 
     @property
     def n_components(self) -> int:
@@ -88,51 +103,87 @@ class GaussianMixture:
         colors = np.asarray(colors, dtype=np.float64)
         if colors.ndim != 2 or colors.shape[1] != 3:
             raise expect_shape("log_density colors", colors.shape, "(N, 3)")
-        per = np.empty((colors.shape[0], self.n_components))
-        for m in range(self.n_components):  # (N, 3) @ (3, 3) per component beats one einsum
-            z = (colors - self.means[m]) @ self._inv_chol[m].T
-            per[:, m] = self._log_const[m] - 0.5 * np.einsum("ni,ni->n", z, z)
-        return logsumexp_rows(per)
+        return self.log_density_of_features(colour_features(colors))
+
+    def log_density_of_features(self, features: np.ndarray) -> np.ndarray:
+        """``log_density`` of (N, 10) ``colour_features`` -> (N,) float64."""
+        # (M, N), finite; rows, not a max / sum over a short last axis (numpy's reductions
+        # along 3 columns cost several times the arithmetic).
+        per = self._coefficients.T @ features.T
+        top = per[0].copy()
+        for row in per[1:]:
+            np.maximum(top, row, out=top)
+        if per.shape[0] == 1:
+            return top
+        total = np.zeros_like(top)
+        for row in per:
+            row -= top
+            total += np.exp(row, out=row)
+        return np.log(total) + top
+
+
+#: Mixtures fitted in one EM batch at most: a frame's ~30 part mixtures split in two batches
+#: that the view pool's two workers fit side by side.
+EM_BATCH = 16
 
 
 def fit_mixture(
     samples: np.ndarray, components: int, settings: AppearanceSettings, seed: int = 0
 ) -> GaussianMixture:
-    """Fit an RGB mixture to (N, 3) colours (grey levels) by EM (scikit-learn).
+    """Fit an RGB mixture to (N, 3) colours (grey levels) by EM (``fit_mixtures`` of one).
 
     Fewer than 10 samples per component: a single Gaussian (sample mean and covariance).
     ``settings.min_variance`` is added to every covariance diagonal.
     """
-    samples = np.asarray(samples, dtype=np.float64)
-    if samples.ndim != 2 or samples.shape[1] != 3:
-        raise expect_shape("fit_mixture samples", samples.shape, "(N, 3)")
-    if samples.shape[0] < 2:
-        raise SegmentationError(f"fit_mixture: need at least 2 samples, got {samples.shape[0]}")
-    floor = settings.min_variance * np.eye(3)
-    if components > 1 and samples.shape[0] >= 10 * components:
-        # Imported here: view worker processes evaluate mixtures but never fit them.
-        from sklearn.exceptions import ConvergenceWarning
-        from sklearn.mixture import GaussianMixture as SkGaussianMixture
+    return fit_mixtures([(samples, components, seed)], settings)[0]
 
-        gmm = SkGaussianMixture(
-            n_components=int(components),
-            covariance_type="full",
-            reg_covar=settings.min_variance,
-            max_iter=settings.em_iterations,
-            random_state=int(seed),
-            init_params="k-means++",  # a quarter of the cost of the full k-means start
+
+def fit_mixtures(
+    jobs: Sequence[tuple[np.ndarray, int, int]], settings: AppearanceSettings
+) -> list[GaussianMixture]:
+    """Fit one RGB mixture per job (samples (N, 3) grey levels, components, seed): EM as
+    scikit-learn's with a k-means++ start (``batch_em.py``), mixtures with the same number
+    of components in batches of ``EM_BATCH`` (in job order); a job with fewer than 10 samples per component gets
+    a single Gaussian (sample mean and covariance). ``settings.min_variance`` is added to
+    every covariance diagonal."""
+    out: list[GaussianMixture | None] = [None] * len(jobs)
+    groups: dict[int, list[int]] = {}
+    floor = settings.min_variance * np.eye(3)
+    for j, (samples, components, _) in enumerate(jobs):
+        samples = np.asarray(samples, dtype=np.float64)
+        if samples.ndim != 2 or samples.shape[1] != 3:
+            raise expect_shape("fit_mixture samples", samples.shape, "(N, 3)")
+        if samples.shape[0] < 2:
+            raise SegmentationError(f"fit_mixture: need at least 2 samples, got {samples.shape[0]}")
+        if components > 1 and samples.shape[0] >= 10 * components:
+            groups.setdefault(int(components), []).append(j)
+        else:
+            cov = np.cov(samples, rowvar=False) + floor
+            out[j] = GaussianMixture(np.ones(1), samples.mean(axis=0)[None], cov[None])
+    for components, group in groups.items():
+        for start in range(0, len(group), EM_BATCH):
+            _fit_batch(jobs, group[start : start + EM_BATCH], components, settings, out)
+    return out
+
+
+def _fit_batch(jobs, members: list[int], components: int, settings, out: list) -> None:
+    """EM of the jobs ``members`` (all with ``components`` Gaussians) in one batch, into out."""
+    from worker.segmentation.batch_em import fit_mixtures as em
+
+    if members:
+        fitted = em(
+            [np.asarray(jobs[j][0], dtype=np.float64) for j in members],
+            components,
+            [jobs[j][2] for j in members],
+            settings.min_variance,
+            settings.em_iterations,
         )
-        with warnings.catch_warnings():
-            # Too few distinct colours for the components, or EM stopped at max_iter: the
-            # fit is still usable (components may coincide).
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            gmm.fit(samples)
-        keep = gmm.weights_ > 1e-6
-        weights = gmm.weights_[keep]
-        return GaussianMixture(weights / weights.sum(), gmm.means_[keep], gmm.covariances_[keep])
-    mean = samples.mean(axis=0)
-    cov = np.cov(samples, rowvar=False) + floor
-    return GaussianMixture(np.ones(1), mean[None], cov[None])
+        for j, (weights, means, covariances) in zip(members, fitted, strict=True):
+            # Too few distinct colours for the components: some may empty (or coincide).
+            keep = weights > 1e-6
+            out[j] = GaussianMixture(
+                weights[keep] / weights[keep].sum(), means[keep], covariances[keep]
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -175,7 +226,7 @@ def part_maps(cameras, persons_maps, persons, executor: Executor | None = None) 
     jobs = [(cam, lab, meshes) for cam, lab in zip(cameras, persons_maps, strict=True)]
     if executor is None:
         return [_part_map_of_meshes(*job) for job in jobs]
-    return list(executor.map(_part_map_star, jobs))
+    return list(executor.map(_part_map_star, [job + (1,) for job in jobs]))
 
 
 def _part_meshes(persons) -> list:
@@ -193,10 +244,37 @@ def _part_map_star(job: tuple) -> np.ndarray:
     return _part_map_of_meshes(*job)
 
 
-def _part_map_of_meshes(camera, persons_map: np.ndarray, meshes: list) -> np.ndarray:
-    """``part_map`` with the persons' surfaces given as RenderMeshes (with face parts)."""
-    from worker.render import SceneRenderer, region_of_interest
+#: Part-map rays are cached for boxes snapped outward to multiples of this, pixels, so that the
+#: next frame (persons moved a little) finds them; a full-resolution ray does not depend on
+#: the box it was computed for.
+PART_MAP_SNAP_PX = 64
+#: Bound on the part-map rays kept per process, bytes (a 500 x 500 box is 8 MB).
+PART_MAP_RAY_CACHE_BYTES = 128 * 2**20
+_part_map_rays = None
 
+
+def _snapped(camera, roi: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+    x0, y0, x1, y1 = roi
+    step = PART_MAP_SNAP_PX
+    return (
+        x0 // step * step,
+        y0 // step * step,
+        min(-(-x1 // step) * step, int(camera.width)),
+        min(-(-y1 // step) * step, int(camera.height)),
+    )
+
+
+def _part_map_of_meshes(
+    camera, persons_map: np.ndarray, meshes: list, nthreads: int = 0
+) -> np.ndarray:
+    """``part_map`` with the persons' surfaces given as RenderMeshes (with face parts).
+
+    Only the labelled pixels are cast (at full resolution), from a per-process ray cache;
+    nthreads: Open3D cast threads (1 in pool workers, which already fill the cores).
+    """
+    from worker.render import RayCache, SceneRenderer, region_of_interest
+
+    global _part_map_rays
     persons_map = np.asarray(persons_map)
     if persons_map.shape != (camera.height, camera.width):
         raise expect_shape(
@@ -206,11 +284,19 @@ def _part_map_of_meshes(camera, persons_map: np.ndarray, meshes: list) -> np.nda
     roi = region_of_interest(camera, meshes, 2)
     if roi is None:
         return out
-    layers = SceneRenderer(meshes).render(camera, roi=roi)
     x0, y0, x1, y1 = roi
-    crop = persons_map[y0:y1, x0:x1]
-    own = (layers.person == crop) & (crop > 0)
-    out[y0:y1, x0:x1] = np.where(own, layers.part, -1)
+    ys, xs = np.nonzero(persons_map[y0:y1, x0:x1])
+    if ys.size == 0:
+        return out
+    ys, xs = ys + y0, xs + x0
+    if _part_map_rays is None:
+        _part_map_rays = RayCache(PART_MAP_RAY_CACHE_BYTES)
+    box = _snapped(camera, roi)
+    grid = _part_map_rays.get(camera, 1.0, box)
+    rays = grid.rays[(ys - box[1]) * (box[2] - box[0]) + (xs - box[0])]
+    hits = SceneRenderer(meshes, nthreads=nthreads).trace_labels(rays)
+    own = hits.person == persons_map[ys, xs]
+    out[ys, xs] = np.where(own, hits.part, -1)
     return out
 
 
@@ -246,21 +332,21 @@ class AppearanceModel:
 
         which: optional (N, L) bool; entries that are False are not evaluated (-inf).
         """
-        colors = np.asarray(colors, dtype=np.float64)
-        n = colors.shape[0]
-        out = np.full((n, self.labels.n_labels), -np.inf)
+        features = colour_features(colors)
+        out = np.full((features.shape[0], self.labels.n_labels), -np.inf)
         for b, gmm in enumerate(self.parts):
             if which is None:
-                out[:, b] = gmm.log_density(colors)
+                out[:, b] = gmm.log_density_of_features(features)
             else:
                 rows = np.flatnonzero(which[:, b])
                 if rows.size:
-                    out[rows, b] = gmm.log_density(colors[rows])
+                    out[rows, b] = gmm.log_density_of_features(features[rows])
         return out
 
     def log_body_densities(self, colors: np.ndarray) -> np.ndarray:
         """log P(I_i | whole body of person k): (N, K) float64."""
-        return np.stack([g.log_density(colors) for g in self.bodies], axis=1)
+        features = colour_features(colors)
+        return np.stack([g.log_density_of_features(features) for g in self.bodies], axis=1)
 
 
 def fit_appearance(
@@ -366,17 +452,27 @@ def _fit_appearance(
     part_pools = [_draw(part_samples[b], settings.max_samples, rng) for b in range(labels.n_labels)]
     fallback = np.array([p.shape[0] < settings.min_samples for p in part_pools], dtype=bool)
     jobs = [
-        (pool, settings.body_components, settings, seed + 1000 + k)
-        for k, pool in enumerate(body_pools)
+        (pool, settings.body_components, seed + 1000 + k) for k, pool in enumerate(body_pools)
     ] + [
-        (pool, settings.components, settings, seed + b)
+        (pool, settings.components, seed + b)
         for b, pool in enumerate(part_pools)
         if not fallback[b]
     ]
     if executor is None:
-        fitted = [fit_mixture(*job) for job in jobs]
-    else:
-        fitted = list(executor.map(_fit_star, jobs))
+        fitted = fit_mixtures(jobs, settings)
+    else:  # the same batches as in-process (EM_BATCH mixtures of one size), in the pool
+        sizes = [c if c > 1 and len(p) >= 10 * c else 1 for p, c, _ in jobs]
+        batches = []
+        for c in sorted(set(sizes)):
+            group = [j for j, size in enumerate(sizes) if size == c]
+            batches += [group[a : a + EM_BATCH] for a in range(0, len(group), EM_BATCH)]
+        results = executor.map(
+            _fit_star, [[jobs[j] for j in b] for b in batches], [settings] * len(batches)
+        )
+        fitted = [None] * len(jobs)
+        for batch, done in zip(batches, results, strict=True):
+            for j, gmm in zip(batch, done, strict=True):
+                fitted[j] = gmm
     bodies = fitted[: labels.n_persons]
     rest = iter(fitted[labels.n_persons :])
     person_of = labels.label_person_index
@@ -384,7 +480,7 @@ def _fit_appearance(
     return AppearanceModel(labels, tuple(parts), tuple(bodies), fallback)
 
 
-def _fit_star(job: tuple) -> GaussianMixture:
-    """``fit_mixture(*job)`` in a worker process, with one BLAS thread."""
+def _fit_star(jobs: list, settings: AppearanceSettings) -> list[GaussianMixture]:
+    """``fit_mixtures`` in a worker process, with one BLAS thread."""
     with single_threaded_blas():
-        return fit_mixture(*job)
+        return fit_mixtures(jobs, settings)

@@ -40,7 +40,7 @@ def labels_from_models(
 def _warm_up(index: int) -> int:
     """A view-pool worker's first task: import what its later tasks need (the renderer for
     the prior's samples, scikit-learn for the mixture fits)."""
-    import sklearn.mixture  # noqa: F401
+    import sklearn.cluster  # noqa: F401
 
     import worker.render  # noqa: F401
 

@@ -37,7 +37,7 @@ import numpy as np
 
 from worker.cameras import Camera
 from worker.child_processes import exit_with
-from worker.segmentation.appearance import AppearanceModel
+from worker.segmentation.appearance import AppearanceModel, colour_features
 from worker.segmentation.blas import single_threaded_blas
 from worker.segmentation.contours import label_contours
 from worker.segmentation.labels import LabelSpace
@@ -107,11 +107,9 @@ def unary_potentials(
         pi = np.repeat(1.0 / np.diff(labels.offsets), np.diff(labels.offsets))[None].repeat(n, 0)
     present = pi > PRIOR_EVAL_MIN
     if mrf.use_appearance:
-        log_parts = appearance.log_part_densities(colors, present)
-        log_bodies = appearance.log_body_densities(colors)
-    else:
-        log_parts = np.where(present, 0.0, -np.inf)
-        log_bodies = np.zeros((n, labels.n_persons))
+        return _colour_unary(colors, pi, present, appearance, mrf.prior_floor)
+    log_parts = np.where(present, 0.0, -np.inf)  # P(I | H) = 1 (Fig. 14, shape prior only)
+    log_bodies = np.zeros((n, labels.n_persons))
     # Sum of eq. (17) in the linear domain after a per-pixel shift (the largest log density):
     # one matrix product sums each person's parts.
     shift = np.maximum(log_parts.max(axis=1), log_bodies.max(axis=1))[:, None]
@@ -121,6 +119,40 @@ def unary_potentials(
     total = mixed @ owner + mrf.prior_floor * np.exp(log_bodies - shift)
     # A person whose colour terms all underflow still gets a finite (huge) cost.
     return -(np.log(np.maximum(total, np.finfo(np.float64).tiny)) + shift)
+
+
+def _colour_unary(
+    colors: np.ndarray,
+    pi: np.ndarray,
+    present: np.ndarray,
+    appearance: AppearanceModel,
+    prior_floor: float,
+) -> np.ndarray:
+    """U_i(k) with the colour terms of eq. (17), over the present (pixel, label) pairs only
+    (about a tenth of all in a hug): per pixel the largest log density (present parts and
+    bodies) is the shift, and each label adds exp(log P(I | H_b) - shift) pi_b to its person.
+
+    colors: (N, 3) float64. pi: (N, L) float64 prior; present: (N, L) bool pairs evaluated.
+    Returns (N, K) float64 nats.
+    """
+    features = colour_features(colors)
+    log_bodies = np.stack([g.log_density_of_features(features) for g in appearance.bodies], 1)
+    shift = log_bodies[:, 0].copy()  # per-pixel max, column by column (K is small)
+    for k in range(1, log_bodies.shape[1]):
+        np.maximum(shift, log_bodies[:, k], out=shift)
+    terms = []
+    for b, gmm in enumerate(appearance.parts):
+        rows = np.flatnonzero(present[:, b])
+        if rows.size:
+            log_part = gmm.log_density_of_features(features[rows])
+            shift[rows] = np.maximum(shift[rows], log_part)
+            terms.append((b, rows, log_part))
+    total = prior_floor * np.exp(log_bodies - shift[:, None])
+    person_of = appearance.labels.label_person_index
+    for b, rows, log_part in terms:
+        total[rows, person_of[b]] += np.exp(log_part - shift[rows]) * pi[rows, b]
+    # A person whose colour terms all underflow still gets a finite (huge) cost.
+    return -(np.log(np.maximum(total, np.finfo(np.float64).tiny)) + shift[:, None])
 
 
 def _segment_crop(*args) -> ViewSegmentation:

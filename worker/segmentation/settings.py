@@ -34,6 +34,15 @@ class AppearanceSettings(BaseModel):
     )
 
 
+#: Prior render grid, pixels along the widest model box: 48 casts ~0.56x the rays of 64 and
+#: changed the labelling accuracy by +0.001 (clean) and -0.04 (degraded) percentage points on
+#: the 2-person hug bundles of benchmarks/bench_segmentation.py (issue 4).
+DEFAULT_GRID_PX = 48
+#: Triangles per person of the prior's render proxy. 2000 would save ~0.2 s of BVH builds per
+#: frame but cost another -0.04 pp (degraded hug), -0.07 pp together with the 48 px grid.
+DEFAULT_PROXY_FACES = 3000
+
+
 class ShapePriorSettings(BaseModel):
     """Sec. 5.2.1-5.2.2: pose samples around the previous poses, eq. (18)-(23)."""
 
@@ -70,7 +79,7 @@ class ShapePriorSettings(BaseModel):
         True, description="Sec. 5.2.2: take the front-face-culled label where persons differ"
     )
     grid_px: int = Field(
-        64,
+        DEFAULT_GRID_PX,
         ge=8,
         description="render grid pixels along the longer side of the widest view's model box",
     )
@@ -78,7 +87,7 @@ class ShapePriorSettings(BaseModel):
         12.0, ge=0, description="margin of the render ROI around the previous models, pixels"
     )
     proxy_faces: int = Field(
-        3000,
+        DEFAULT_PROXY_FACES,
         ge=0,
         description="triangles of each person's decimated render proxy (0: the full mesh)",
     )

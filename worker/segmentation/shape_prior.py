@@ -30,7 +30,10 @@ Choices the paper leaves open, made here:
   the foreground's box; one scale for all views, so that the widest of the models' boxes has
   ``grid_px`` pixels along its longer side. F_c enters eq. (20) as the foreground fraction of each grid cell
   (area average), and the energies are counted in full-resolution pixels (grid sums / scale^2).
-* The samples render a decimated proxy of every body (``proxy.py``, ``proxy_faces``).
+* The samples render a decimated proxy of every body (``proxy.py``, ``proxy_faces``). Per
+  sample only the rays through a body part's box are cast, and only those through two
+  persons' part boxes get the back-face search (``ray_footprints.py``): the labels are those
+  of casting and searching every ray, at ~0.7x the cost; all views' rays go in one cast.
 * beta of eq. (19): with beta = 1 per full-resolution pixel (``weighting="paper"``) the weights
   of 300 samples over 8 views collapse onto the single best sample (energies differ by
   thousands of pixels), which gives back a hard projection of one pose; the default
@@ -51,11 +54,18 @@ import numpy as np
 from worker.body.skeleton import ROOT_DOF
 from worker.body.twists import exp_twist, rigid_transform
 from worker.cameras import Camera
-from worker.render import RenderLayers, RenderMesh, SceneRenderer, region_of_interest
+from worker.render import (
+    RayCache,
+    RenderLayers,
+    RenderMesh,
+    SceneRenderer,
+    region_of_interest,
+)
 from worker.segmentation.blas import single_threaded_blas
 from worker.segmentation.labels import LabelSpace
 from worker.segmentation.prior_view import ViewPrior
 from worker.segmentation.proxy import ProxyMesh, proxy_mesh, skin_lbs_batch
+from worker.segmentation.ray_footprints import PartBoxFootprints
 from worker.segmentation.settings import ShapePriorSettings
 from worker.segmentation.state import (
     PersonState,
@@ -142,13 +152,33 @@ def combined_labels(layers: RenderLayers, part_offset: np.ndarray, swap: bool) -
         than the first hit, take the back-facing hit's label (a hand inside another person's
         chest shows as the hand).
     """
-    person = layers.person
-    part = layers.part.astype(np.int32)
-    if swap and layers.has_back_faces:
-        back = layers.back_person
-        take = (back != 0) & (person != 0) & (back != person)
-        person = np.where(take, back, person)
-        part = np.where(take, layers.back_part.astype(np.int32), part)
+    back = layers.has_back_faces
+    return ray_labels(
+        layers.person,
+        layers.part,
+        layers.back_person if back else None,
+        layers.back_part if back else None,
+        part_offset,
+        swap,
+    )
+
+
+def ray_labels(
+    person: np.ndarray,
+    part: np.ndarray,
+    back_person: np.ndarray | None,
+    back_part: np.ndarray | None,
+    part_offset: np.ndarray,
+    swap: bool,
+) -> np.ndarray:
+    """``combined_labels`` of arrays of any shape: person (uint8, 0 none) and part (int16) of
+    the first hits, back_person / back_part of the first back-facing hits (or None).
+    Returns int16 labels of the same shape, -1 where none."""
+    part = part.astype(np.int32)
+    if swap and back_person is not None:
+        take = (back_person != 0) & (person != 0) & (back_person != person)
+        person = np.where(take, back_person, person)
+        part = np.where(take, back_part.astype(np.int32), part)
     labels = np.where(person > 0, part_offset[person] + part, -1)
     return labels.astype(np.int16)
 
@@ -165,20 +195,49 @@ def view_energy(
     labels: (h, w) int16 label map B_c (-1 none). foreground: (h, w) float32 fraction of each
     grid cell inside F_c, in [0, 1]. label_person_index: (L,) person position of each label.
     """
+    return views_energy(
+        labels.ravel(),
+        foreground.ravel(),
+        np.zeros(labels.size, dtype=np.int64),
+        1,
+        label_person_index,
+        n_persons,
+        part_area_weighting,
+    )
+
+
+def views_energy(
+    labels: np.ndarray,
+    foreground: np.ndarray,
+    view_of_cell: np.ndarray,
+    n_views: int,
+    label_person_index: np.ndarray,
+    n_persons: int,
+    part_area_weighting: bool = True,
+) -> float:
+    """sum_c sum_i d'_ci of eq. (19)-(20) over the grid cells of several views, grid pixels.
+
+    labels: (N,) int16 labels B_ci of all views' cells (-1 none). foreground: (N,) float32
+    fraction of each cell inside F_c. view_of_cell: (N,) int64 view index 0..n_views-1 of each
+    cell (Z_b and Z_k of g'_B are areas within the cell's own view).
+    """
     covered = labels >= 0
     e_f = float(foreground[~covered].sum())  # I'_F g'_F, g'_F = 1
-    lab = labels[covered].astype(np.int64)
     n_labels = label_person_index.shape[0]
-    area = np.bincount(lab, minlength=n_labels).astype(np.float64)  # Z_b
-    outside = np.bincount(lab, weights=1.0 - foreground[covered], minlength=n_labels)
+    index = view_of_cell[covered] * n_labels + labels[covered]
+    size = n_views * n_labels
+    area = np.bincount(index, minlength=size).astype(np.float64).reshape(n_views, n_labels)
+    outside = np.bincount(index, weights=1.0 - foreground[covered], minlength=size)
     if part_area_weighting:
-        person_area = np.bincount(label_person_index, weights=area, minlength=n_persons)
+        owner = np.zeros((n_labels, n_persons))
+        owner[np.arange(n_labels), label_person_index] = 1.0
+        person_area = area @ owner  # Z_k per view
         g_b = np.divide(
-            person_area[label_person_index], area, out=np.zeros(n_labels), where=area > 0
+            person_area[:, label_person_index], area, out=np.zeros_like(area), where=area > 0
         )  # Z_k / Z_b
     else:
-        g_b = np.ones(n_labels)
-    return e_f + float(outside @ g_b)
+        g_b = np.ones_like(area)
+    return e_f + float(outside @ g_b.ravel())
 
 
 def sample_weights(energies: np.ndarray, settings: ShapePriorSettings) -> tuple[np.ndarray, float]:
@@ -264,10 +323,11 @@ def person_depths(
     """Each person's surface S^t rendered alone per view: (K, h, w) float32 depth, metres
     (inf where missed), over the view's roi at ``scale``; None for a view without roi."""
     out: list[list[np.ndarray]] = [[] for _ in cameras]
+    rays = RayCache()  # the persons share each view's grid
     for person in persons:
         t = person.template
         mesh = RenderMesh(person.surface(), t.faces, person.person_id)
-        renderer = SceneRenderer([mesh])
+        renderer = SceneRenderer([mesh], ray_cache=rays)
         for c, (cam, roi) in enumerate(zip(cameras, rois, strict=True)):
             if roi is not None:
                 out[c].append(renderer.render(cam, scale=scale, roi=roi).depth)
@@ -345,6 +405,7 @@ def _compute_shape_prior(
         fractions.append(cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA))
     job = _SampleRenders(
         previous,
+        proxies,
         active_cams,
         active_rois,
         scale,
@@ -359,6 +420,7 @@ def _compute_shape_prior(
     if executor is None or len(chunks) == 1:
         done = [job(p) for p in parts]
     else:
+        job.nthreads = 1  # one process per core already
         done = list(executor.map(job, parts))
     maps = [np.concatenate([d[0][v] for d in done]) for v in range(len(active))]
     energies = np.concatenate([d[1] for d in done])
@@ -409,6 +471,7 @@ class _SampleRenders:
     """
 
     previous: list[RenderMesh]
+    proxies: list[ProxyMesh]
     cameras: list[Camera]
     rois: list[tuple[int, int, int, int]]
     scale: float
@@ -417,6 +480,8 @@ class _SampleRenders:
     label_person_index: np.ndarray
     n_persons: int
     settings: ShapePriorSettings
+    #: Open3D cast threads (0: all cores; 1 where pool workers already fill the cores).
+    nthreads: int = 0
 
     def __call__(self, samples: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
         with single_threaded_blas():
@@ -424,26 +489,56 @@ class _SampleRenders:
 
     def _render(self, samples: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
         settings = self.settings
+        swap = settings.back_face_swap
         m = samples[0].shape[0]
-        renderer = SceneRenderer(self.previous)
-        maps = [np.empty((m,) + f.shape, dtype=np.int16) for f in self.fractions]
+        renderer = SceneRenderer(self.previous, nthreads=self.nthreads)
+        grids = [
+            renderer.ray_cache.get(cam, self.scale, roi)
+            for cam, roi in zip(self.cameras, self.rois, strict=True)
+        ]
+        # All views' cells in one cast per sample (fewer, larger Open3D calls).
+        rays = np.concatenate([g.rays for g in grids])
+        sizes = [g.rays.shape[0] for g in grids]
+        view_of_cell = np.repeat(np.arange(len(grids)), sizes)
+        foreground = np.concatenate([f.ravel() for f in self.fractions])
+        # Rays through no part box miss the sample; only rays through two persons' boxes
+        # can change label by the Sec. 5.2.2 rule (ray_footprints.py): exact, and cheaper.
+        met = PartBoxFootprints.of(
+            self.cameras, [g.rays for g in grids], [g.shape for g in grids], self.proxies
+        ).persons_met(samples)
+        flat = np.empty((m, rays.shape[0]), dtype=np.int16)
         energies = np.zeros(m)
+        person = np.zeros(rays.shape[0], dtype=np.uint8)
+        part = np.full(rays.shape[0], -1, dtype=np.int16)
+        back_person, back_part = (person.copy(), part.copy()) if swap else (None, None)
         for s in range(m):
-            meshes = [p.with_vertices(v[s]) for p, v in zip(self.previous, samples, strict=True)]
-            renderer.update(meshes)
-            layers = renderer.render_many(
-                self.cameras, scale=self.scale, rois=self.rois, back_faces=settings.back_face_swap
+            renderer.update_vertices([v[s] for v in samples])
+            cast = np.flatnonzero(met[s])
+            hits = renderer.trace_labels(rays[cast], back_faces=swap, back_rays=met[s, cast] >= 2)
+            person[:] = 0
+            person[cast] = hits.person
+            part[:] = -1
+            part[cast] = hits.part
+            if swap:
+                back_person[:] = 0
+                back_person[cast] = hits.back_person
+                back_part[:] = -1
+                back_part[cast] = hits.back_part
+            flat[s] = ray_labels(person, part, back_person, back_part, self.part_offset, swap)
+            energies[s] = views_energy(
+                flat[s],
+                foreground,
+                view_of_cell,
+                len(grids),
+                self.label_person_index,
+                self.n_persons,
+                settings.part_area_weighting,
             )
-            for v, lay in enumerate(layers):
-                lab = combined_labels(lay, self.part_offset, settings.back_face_swap)
-                maps[v][s] = lab
-                energies[s] += view_energy(
-                    lab,
-                    self.fractions[v],
-                    self.label_person_index,
-                    self.n_persons,
-                    settings.part_area_weighting,
-                )
+        starts = np.cumsum([0] + sizes)
+        maps = [
+            flat[:, a:b].reshape((m,) + g.shape)
+            for a, b, g in zip(starts[:-1], starts[1:], grids, strict=True)
+        ]
         return maps, energies
 
 
