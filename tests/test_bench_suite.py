@@ -131,3 +131,19 @@ def test_power_fit_recovers_the_exponent() -> None:
         power_fit([1.0], [1.0])
     with pytest.raises(FitError):
         power_fit([1.0, 2.0], [0.0, 1.0])
+
+
+# ---------------------------------------------------------------------- the suite's bundles
+def test_profile_comparison_runs_at_the_papers_resolution() -> None:
+    """Issue 7: the profiles are compared on two hugging persons at the paper's two-person
+    image size (Table 1: 1296 x 972 px), apart from the small pair of Fig. 12."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from suite import config
+
+    full = config.full()
+    spec = full.profiles
+    assert (spec.width, spec.height) == (1296, 972)
+    assert spec.persons == 2 and spec.motion == "hug"
+    assert spec.frames >= 2  # frame 0 is the given pose: at least one timed frame
+    assert (full.pair.width, full.pair.height) == (300, 300)  # Fig. 12 and the stage table
+    assert config.quick().profiles.pixels <= full.pair.pixels  # --quick stays small

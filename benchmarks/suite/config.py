@@ -10,6 +10,13 @@ from .runs import BundleSpec
 
 #: Seed of every synthetic bundle of the suite.
 SUITE_SEED = 0
+#: Image size of the paper's two-person sequences (Hug among them: Table 1, 11 cameras), px.
+PAPER_WIDTH_PX, PAPER_HEIGHT_PX = 1296, 972
+#: Cameras and frames of the profile comparison at that size: the paper profile costs about
+#: 170 CPU s per frame there with 4 cameras (issue 7 measurement, mostly the segmentation's
+#: per-view work), so 6 cameras and 3 frames (2 timed) keep the section near 9 minutes of the
+#: suite's 25.
+PROFILES_CAMERAS, PROFILES_FRAMES = 6, 3
 
 
 @dataclass(frozen=True)
@@ -17,7 +24,10 @@ class SuiteConfig:
     """Sizes of every section.
 
     ablation_args / segmentation_args: arguments of bench_ablation.py / bench_segmentation.py.
-    samples: n of Fig. 13. pair: the two-person bundle of Fig. 12 and the profile comparison.
+    samples: n of Fig. 13. pair: the two-person bundle of Fig. 12 (and the stage table).
+    profiles: the two-person bundle of the default-against-paper profile comparison, at the
+    paper's resolution (the default's shortcuts only pay off on bodies larger than their
+    fixed render sides).
     stages: the bundles of the per-stage table (runs shared with the other sections).
     cameras / persons / resolution: the scaling sweeps (one bundle per point).
     service: the bundle of the worker-count jobs; jobs queued per worker count; worker counts.
@@ -27,6 +37,7 @@ class SuiteConfig:
     segmentation_args: tuple[str, ...]
     samples: tuple[int, ...]
     pair: BundleSpec
+    profiles: BundleSpec
     stages: tuple[BundleSpec, ...]
     cameras: tuple[BundleSpec, ...]
     persons: tuple[BundleSpec, ...]
@@ -54,6 +65,10 @@ def full() -> SuiteConfig:
     pair = BundleSpec(
         persons=2, cameras=4, width=300, height=300, frames=4, motion="hug", seed=SUITE_SEED
     )
+    paper_pair = BundleSpec(
+        persons=2, cameras=PROFILES_CAMERAS, width=PAPER_WIDTH_PX, height=PAPER_HEIGHT_PX,
+        frames=PROFILES_FRAMES, motion="hug", seed=SUITE_SEED,
+    )  # fmt: skip
     return SuiteConfig(
         ablation_args=(
             "--frames", "6", "--size", "300", "--cameras", "4", "--motion", "dance",
@@ -65,6 +80,7 @@ def full() -> SuiteConfig:
         ),
         samples=(25, 50, 100, 200, 300),
         pair=pair,
+        profiles=paper_pair,
         stages=(single, pair),
         cameras=_sweep(single, cameras=[4, 8, 12]),
         persons=_sweep(crowd, persons=[1, 2, 3]),
@@ -80,6 +96,9 @@ def quick() -> SuiteConfig:
     smaller: at 96 x 96 px the misalignment test of eq. (5) fired in every frame, and the
     global optimisation made those runs slower than at 300 x 300."""
     single = BundleSpec(persons=1, cameras=4, width=240, height=240, frames=3, seed=SUITE_SEED)
+    pair = BundleSpec(
+        persons=2, cameras=4, width=240, height=240, frames=3, motion="hug", seed=SUITE_SEED
+    )
     return SuiteConfig(
         ablation_args=(
             "--frames", "3", "--size", "240", "--cameras", "4", "--motion", "dance",
@@ -90,9 +109,8 @@ def quick() -> SuiteConfig:
             "--seed", str(SUITE_SEED),
         ),
         samples=(10, 30),
-        pair=BundleSpec(
-            persons=2, cameras=4, width=240, height=240, frames=3, motion="hug", seed=SUITE_SEED
-        ),
+        pair=pair,
+        profiles=pair,  # not at the paper's size: its paper-profile frame costs minutes
         stages=(single,),
         cameras=_sweep(single, cameras=[4, 6]),
         persons=_sweep(single, persons=[1, 2]),

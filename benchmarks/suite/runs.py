@@ -12,7 +12,7 @@ given pose and is left out of every timing.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -90,8 +90,10 @@ def ensure_bundle(work: Path, spec: BundleSpec) -> tuple[Path, float]:
 class TrackRun:
     """One measured tracking run (frames 1.. timed).
 
-    frame_s: (F-1,) wall seconds per frame; stage_s: stage -> (F-1,) seconds summed over the
-    persons (plus SEGMENTATION_STAGE); joint_error_mm: mean over persons, frames 1.., joints;
+    frame_s: (F-1,) wall seconds per frame; frame_cpu_s: (F-1,) CPU seconds of this process
+    (all threads, user + system) per frame, which a busy machine inflates less; stage_s:
+    stage -> (F-1,) seconds summed over the persons (plus SEGMENTATION_STAGE); joint_error_mm:
+    mean over persons, frames 1.., joints;
     joint_error_p95_mm: 95th percentile of the per-person, per-frame mean joint errors;
     label_accuracy: pooled over cameras and frames 1.. (None with one person);
     per_person_mm: person -> mean joint error.
@@ -108,17 +110,26 @@ class TrackRun:
     label_accuracy: float | None = None
     global_share: float = 0.0
     wall_s: float = 0.0
+    frame_cpu_s: list[float] = field(default_factory=list)
 
     @property
     def median_s(self) -> float:
         return float(np.median(self.frame_s)) if self.frame_s else float("nan")
 
     @property
+    def median_cpu_s(self) -> float:
+        return float(np.median(self.frame_cpu_s)) if self.frame_cpu_s else float("nan")
+
+    @property
     def mean_s(self) -> float:
         return float(np.mean(self.frame_s)) if self.frame_s else float("nan")
 
     def to_dict(self) -> dict:
-        return asdict(self) | {"median_s": self.median_s, "mean_s": self.mean_s}
+        return asdict(self) | {
+            "median_s": self.median_s,
+            "mean_s": self.mean_s,
+            "median_cpu_s": self.median_cpu_s,
+        }
 
 
 def _joint_errors(bundle: Path, tracks: Path) -> dict:
@@ -178,13 +189,18 @@ def track_run(
     """Track ``bundle`` (every frame) into ``out`` with ``track_bundle``; its measurements
     (see TrackRun)."""
     frame_s: list[float] = []
+    frame_cpu_s: list[float] = []
+    cpu_last = [time.process_time()]
     global_ran: list[bool] = []
     stage_s: dict[str, list[float]] = {}
 
     def on_frame(p: TrackProgress) -> None:
+        cpu_now = time.process_time()
+        cpu_s, cpu_last[0] = cpu_now - cpu_last[0], cpu_now
         if p.frame == 0:
             return
         frame_s.append(p.seconds)
+        frame_cpu_s.append(cpu_s)
         sums: dict[str, float] = {}
         for est in p.persons.values():
             global_ran.append(est.global_ran)
@@ -214,4 +230,5 @@ def track_run(
         label_accuracy=_label_accuracy(bundle, out) if n_persons > 1 else None,
         global_share=float(np.mean(global_ran)) if global_ran else 0.0,
         wall_s=wall,
+        frame_cpu_s=frame_cpu_s,
     )

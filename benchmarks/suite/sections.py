@@ -16,7 +16,7 @@ import numpy as np
 from worker.tracking.profiles import PROFILES, profile
 
 from . import plots
-from .config import SuiteConfig
+from .config import PAPER_HEIGHT_PX, PAPER_WIDTH_PX, SuiteConfig
 from .fit import FitError, PowerFit, power_fit
 from .machine import Machine
 from .report import Section
@@ -274,10 +274,12 @@ def segmentation(ctx: Context) -> Section:
 # ---------------------------------------------------------------------- profiles
 def _verdict(default: TrackRun, paper: TrackRun) -> list[str]:
     speedup = paper.median_s / default.median_s
+    cpu_speedup = paper.median_cpu_s / default.median_cpu_s
     joint_loss = default.joint_error_mm - paper.joint_error_mm
     lines = [
-        f"Speed-up of the default over the paper profile: {speedup:.1f}x (target "
-        f"{TARGET_SPEEDUP:.0f}x: "
+        f"Speed-up of the default over the paper profile: {speedup:.1f}x in wall seconds, "
+        f"{cpu_speedup:.1f}x in CPU seconds (target {TARGET_SPEEDUP:.0f}x, judged on the wall "
+        "seconds: "
         + ("met)." if speedup >= TARGET_SPEEDUP else
            f"missed by a factor {TARGET_SPEEDUP / speedup:.1f}).")
     ]  # fmt: skip
@@ -300,28 +302,34 @@ def _verdict(default: TrackRun, paper: TrackRun) -> list[str]:
 
 def profiles(ctx: Context) -> Section:
     sec = ctx.section("profiles", "Default profile against the paper profile")
-    spec = ctx.config.pair
+    spec = ctx.config.profiles
     runs = {name: ctx.run(spec, name) for name in PROFILES}
     sec.text(
         f"Both profiles of `worker/tracking/profiles.py` on bundle `{spec.name}` "
-        f"({spec.describe()}), in the same run. `paper`: the paper's parameters at full "
+        f"({spec.describe()}), in the same run; the paper's two-person footage (Hug among it) "
+        f"is {PAPER_WIDTH_PX}x{PAPER_HEIGHT_PX} (its Table 1), the size at which the default's "
+        "fixed-side renders are shortcuts (on small images they are not). `paper`: the "
+        "paper's parameters at full "
         "resolution (E_S renders the full template mesh at scale 1 over the whole image, the "
         "model contour found on a full-resolution render, every contour correspondence, the "
         "shape prior at image resolution with the full meshes, no render crop, n = 300, "
         "eq. (21) weights as written); `default`: the speed shortcuts (see the profiles "
         "module). Frame 0 left out; "
         "labelling accuracy over the foreground pixels of the label maps the persons were "
-        "tracked on."
+        "tracked on. CPU s: this process's CPU seconds per frame (all threads), which a busy "
+        "machine inflates less than the wall seconds."
     )
     d = runs["default"]
     sec.table(
         "Accuracy and seconds per frame of both profiles",
         ("profile", "joint mm mean", "p95 of frame means mm", "lost", "label accuracy %",
-         "s/frame (median)", "s/frame (mean)", "paper s / profile s"),
+         "s/frame (median)", "s/frame (mean)", "CPU s/frame (median)", "paper s / profile s",
+         "paper CPU s / profile CPU s"),
         [
             (name, _f(r.joint_error_mm), _f(r.joint_error_p95_mm), r.lost_frames,
-             _pct(r.label_accuracy, 3), _f(r.median_s), _f(r.mean_s),
-             _f(runs["paper"].median_s / r.median_s, 1))
+             _pct(r.label_accuracy, 3), _f(r.median_s), _f(r.mean_s), _f(r.median_cpu_s),
+             _f(runs["paper"].median_s / r.median_s, 1),
+             _f(runs["paper"].median_cpu_s / r.median_cpu_s, 1))
             for name, r in runs.items()
         ],
     )  # fmt: skip
