@@ -24,8 +24,8 @@ Tracking (worker/tracking/settings.py)
 
 Segmentation (worker/segmentation/settings.py)
 
-* ``prior.grid_px`` 64 -> PAPER_FULL_RESOLUTION_PX: the shape prior's pose samples, eq. (18)-(22),
-  rendered on a grid of 64 px along the model box's longer side; the paper renders them at
+* ``prior.grid_px`` 48 -> PAPER_FULL_RESOLUTION_PX: the shape prior's pose samples, eq. (18)-(22),
+  rendered on a grid of 48 px along the model box's longer side; the paper renders them at
   image resolution (the grid is capped at full resolution, so a larger value is full).
 * ``prior.proxy_faces`` 3000 -> 0: the samples render a decimated proxy of each body; 0 is the
   full template mesh.
