@@ -21,11 +21,11 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
+from body_scenes import body_ring, joint_dofs
 from scipy.spatial.transform import Rotation
 
 from worker.body.human_template import human_template
 from worker.body.skinning import dual_quaternion_skinning, linear_blend_skinning
-from worker.calibration.ring import synthetic_ring
 from worker.cameras import Camera
 from worker.render import RenderMesh, SceneRenderer
 from worker.tracking.global_optimisation import (
@@ -92,19 +92,11 @@ PERTURBATION_SAMPLES = 16
 OVERLAY_ZOOM = 3
 
 
-def _dofs(skeleton, *joints: str) -> np.ndarray:
-    out = []
-    for name in joints:
-        s = skeleton.dof_slices[skeleton.index[name]]
-        out.extend(range(s.start, s.stop))
-    return np.array(out, dtype=np.int64)
-
-
 def _twisted(skeleton, theta: np.ndarray, joint: str, axis, degrees: float) -> np.ndarray:
     """theta with ``joint`` turned by ``degrees`` about ``axis`` (reference-pose bone axis)
     before its own rotation: the limb twisted about itself (joint frames are the world's)."""
     out = theta.copy()
-    dof = _dofs(skeleton, joint)
+    dof = joint_dofs(skeleton, joint)
     rotation = Rotation.from_euler("XYZ", theta[dof]) * Rotation.from_rotvec(
         np.deg2rad(degrees) * np.asarray(axis, dtype=np.float64)
     )
@@ -132,21 +124,12 @@ def _limb_error_mm(skeleton, theta, truth, joints: tuple[str, ...], tip_joint: s
 def scene():
     template = human_template()
     skeleton = template.skeleton
-    cameras = synthetic_ring(
-        N_CAMERAS,
-        IMAGE_SIZE_PX,
-        IMAGE_SIZE_PX,
-        radius=4.2,
-        heights=(1.0, 2.2),
-        look_at=(0, 0, 0.95),
-        fov_deg=52,
-        seed=0,
-    ).cameras
+    cameras = body_ring(N_CAMERAS, IMAGE_SIZE_PX)
     truth = skeleton.zero_pose()
-    truth[_dofs(skeleton, "shoulder_r")] = [0.4, 0.2, -0.3]
-    truth[_dofs(skeleton, "elbow_r")] = [1.4]
-    truth[_dofs(skeleton, "hip_l")] = [0.5, 0.0, 0.0]
-    truth[_dofs(skeleton, "knee_l")] = [1.0]
+    truth[joint_dofs(skeleton, "shoulder_r")] = [0.4, 0.2, -0.3]
+    truth[joint_dofs(skeleton, "elbow_r")] = [1.4]
+    truth[joint_dofs(skeleton, "hip_l")] = [0.5, 0.0, 0.0]
+    truth[joint_dofs(skeleton, "knee_l")] = [1.0]
     renderer = SceneRenderer(
         [RenderMesh(template.pose(truth), template.faces, 1, template.face_parts)]
     )
@@ -261,7 +244,7 @@ def test_energy_mesh_is_cached_per_template(scene):
 
 def test_moving_joints_follow_the_chain(scene):
     skeleton = scene["skeleton"]
-    moving = moving_joints(skeleton, _dofs(skeleton, "elbow_r"))
+    moving = moving_joints(skeleton, joint_dofs(skeleton, "elbow_r"))
     assert set(np.flatnonzero(moving)) == {skeleton.index["elbow_r"], skeleton.index["wrist_r"]}
     assert moving_joints(skeleton, np.array([4])).all()  # a root rotation moves everything
     assert not moving_joints(skeleton, np.array([], dtype=np.int64)).any()
@@ -285,7 +268,7 @@ def test_true_pose_costs_nothing_on_its_own_render(scene):
 
 def test_energy_grows_with_the_perturbation(scene):
     template, skeleton, truth = scene["template"], scene["skeleton"], scene["truth"]
-    dofs = _dofs(skeleton, "shoulder_r", "elbow_r", "wrist_r")
+    dofs = joint_dofs(skeleton, "shoulder_r", "elbow_r", "wrist_r")
     energy = SilhouetteEnergy(
         template,
         scene["observations"],
@@ -308,7 +291,10 @@ def test_batched_energy_matches_the_definition(scene):
     template, skeleton, truth = scene["template"], scene["skeleton"], scene["truth"]
     mesh = energy_mesh(template)
     rng = np.random.default_rng(7)
-    for dofs in (_dofs(skeleton, "shoulder_r", "elbow_r", "wrist_r"), np.arange(skeleton.n_dof)):
+    for dofs in (
+        joint_dofs(skeleton, "shoulder_r", "elbow_r", "wrist_r"),
+        np.arange(skeleton.n_dof),
+    ):
         reference = truth.copy()
         thetas = np.tile(reference, (6, 1))
         step = np.where(dofs < 6, 0.02, 0.3)
@@ -371,7 +357,7 @@ def test_occluded_pixels_and_hidden_parts_cost_nothing(scene):
     visible = [set(range(len(template.part_names))) - arm_parts] * len(cut)
     assert abs(silhouette_energy(template, truth, cut, visible, **kwargs)) <= SELF_ENERGY_TOL
     # With hidden parts the energy needs the front-most part: rays, checked by definition.
-    dofs = _dofs(skeleton, "shoulder_r", "elbow_r")
+    dofs = joint_dofs(skeleton, "shoulder_r", "elbow_r")
     thetas = np.tile(truth, (3, 1))
     thetas[:, dofs] += np.random.default_rng(2).normal(0.0, 0.3, (3, dofs.size))
     mesh = energy_mesh(template)
@@ -491,7 +477,7 @@ def test_recovers_a_limb_twisted_into_a_wrong_minimum(
     scene, artifacts, limb, joints, twist_axis, twist_deg, tip
 ):
     template, skeleton, truth = scene["template"], scene["skeleton"], scene["truth"]
-    dofs = _dofs(skeleton, *joints)
+    dofs = joint_dofs(skeleton, *joints)
     local = _twisted(skeleton, truth, joints[0], twist_axis, twist_deg)
     rng = np.random.default_rng(11)
     prediction = truth.copy()
@@ -533,7 +519,7 @@ def test_both_estimates_recover_the_arm(scene):
     11.3 mm for "mean"; see worker.tracking.global_optimisation)."""
     template, skeleton, truth = scene["template"], scene["skeleton"], scene["truth"]
     joints = ("shoulder_r", "elbow_r", "wrist_r")
-    dofs = _dofs(skeleton, *joints)
+    dofs = joint_dofs(skeleton, *joints)
     axis = (np.cos(np.pi / 4), 0.0, -np.sin(np.pi / 4))
     local = _twisted(skeleton, truth, "shoulder_r", axis, ARM_TWIST_DEG)
     for estimate in ("best", "mean"):
@@ -575,7 +561,7 @@ def test_recovers_the_root_translation(scene):
 
 def test_deterministic_by_seed(scene):
     template, skeleton, truth = scene["template"], scene["skeleton"], scene["truth"]
-    dofs = _dofs(skeleton, "elbow_r", "wrist_r")
+    dofs = joint_dofs(skeleton, "elbow_r", "wrist_r")
     local = truth.copy()
     local[dofs] += 0.3
     local = skeleton.clamp(local)

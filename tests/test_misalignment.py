@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from body_scenes import body_ring
 
 from worker.body.human_template import human_template
-from worker.calibration.ring import synthetic_ring
 from worker.render import RenderMesh, SceneRenderer
 from worker.tracking.correspondences import (
     CONTOUR,
@@ -34,18 +34,7 @@ DEG = np.pi / 180.0
 
 
 def _ring():
-    return list(
-        synthetic_ring(
-            N_CAMERAS,
-            SIZE_PX,
-            SIZE_PX,
-            radius=4.2,
-            heights=(1.0, 2.2),
-            look_at=(0, 0, 0.95),
-            fov_deg=52,
-            seed=0,
-        ).cameras
-    )
+    return body_ring(N_CAMERAS, SIZE_PX)
 
 
 @pytest.fixture(scope="module")

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from body_scenes import body_ring, joint_dofs
 
 from worker.body.human_template import human_template
-from worker.calibration.ring import synthetic_ring
 from worker.render import RenderMesh, SceneRenderer
 from worker.tracking.observations import observe
 from worker.tracking.profiles import profile
@@ -37,36 +37,19 @@ DIFFERENCE_TOL = 0.2
 annealing compares (measured 0.11 here, against differences of 2-6 between poses)."""
 
 
-def _dofs(skeleton, *joints: str) -> np.ndarray:
-    out: list[int] = []
-    for name in joints:
-        s = skeleton.dof_slices[skeleton.index[name]]
-        out.extend(range(s.start, s.stop))
-    return np.array(out, dtype=np.int64)
-
-
 @pytest.fixture(scope="module")
 def frame():
     template = human_template()
     skeleton = template.skeleton
-    cameras = synthetic_ring(
-        N_CAMERAS,
-        IMAGE_SIZE_PX,
-        IMAGE_SIZE_PX,
-        radius=4.2,
-        heights=(1.0, 2.2),
-        look_at=(0, 0, 0.95),
-        fov_deg=52,
-        seed=0,
-    ).cameras
+    cameras = body_ring(N_CAMERAS, IMAGE_SIZE_PX)
     truth = skeleton.zero_pose()
-    truth[_dofs(skeleton, "shoulder_r")] = [0.4, 0.2, -0.3]
-    truth[_dofs(skeleton, "elbow_r")] = [1.4]
+    truth[joint_dofs(skeleton, "shoulder_r")] = [0.4, 0.2, -0.3]
+    truth[joint_dofs(skeleton, "elbow_r")] = [1.4]
     layers = SceneRenderer(
         [RenderMesh(template.pose(truth), template.faces, 1, template.face_parts)]
     ).render_many(cameras)
     observations = [observe(c, lay.person > 0) for c, lay in zip(cameras, layers, strict=True)]
-    dofs = _dofs(skeleton, "shoulder_r", "elbow_r")
+    dofs = joint_dofs(skeleton, "shoulder_r", "elbow_r")
     thetas = np.tile(truth, (N_POSES, 1))
     rng = np.random.default_rng(3)
     thetas[1:, dofs] += rng.normal(scale=PERTURBATION_RAD, size=(N_POSES - 1, dofs.size))
