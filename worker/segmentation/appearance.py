@@ -12,7 +12,8 @@ to rounding, ~5x less CPU than one ``sklearn.mixture.GaussianMixture`` per part)
 ``min_variance`` added to every covariance diagonal (flat synthetic colours would otherwise give
 singular covariances).
 Evaluation is vectorised NumPy on the fitted parameters, only for the pixels and parts where the
-shape prior is non-zero (``log_part_densities(which=...)``).
+shape prior is non-zero (``segment._colour_unary``; ``log_part_densities(which=...)`` for
+one model's densities).
 
 Besides the part mixtures, each person has a whole-body mixture (all of the person's pixels):
 the fallback of parts with too few pixels and the colour term of pixels the shape prior does
@@ -170,20 +171,19 @@ def _fit_batch(jobs, members: list[int], components: int, settings, out: list) -
     """EM of the jobs ``members`` (all with ``components`` Gaussians) in one batch, into out."""
     from worker.segmentation.batch_em import fit_mixtures as em
 
-    if members:
-        fitted = em(
-            [np.asarray(jobs[j][0], dtype=np.float64) for j in members],
-            components,
-            [jobs[j][2] for j in members],
-            settings.min_variance,
-            settings.em_iterations,
+    fitted = em(
+        [np.asarray(jobs[j][0], dtype=np.float64) for j in members],
+        components,
+        [jobs[j][2] for j in members],
+        settings.min_variance,
+        settings.em_iterations,
+    )
+    for j, (weights, means, covariances) in zip(members, fitted, strict=True):
+        # Too few distinct colours for the components: some may empty (or coincide).
+        keep = weights > 1e-6
+        out[j] = GaussianMixture(
+            weights[keep] / weights[keep].sum(), means[keep], covariances[keep]
         )
-        for j, (weights, means, covariances) in zip(members, fitted, strict=True):
-            # Too few distinct colours for the components: some may empty (or coincide).
-            keep = weights > 1e-6
-            out[j] = GaussianMixture(
-                weights[keep] / weights[keep].sum(), means[keep], covariances[keep]
-            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -342,11 +342,6 @@ class AppearanceModel:
                 if rows.size:
                     out[rows, b] = gmm.log_density_of_features(features[rows])
         return out
-
-    def log_body_densities(self, colors: np.ndarray) -> np.ndarray:
-        """log P(I_i | whole body of person k): (N, K) float64."""
-        features = colour_features(colors)
-        return np.stack([g.log_density_of_features(features) for g in self.bodies], axis=1)
 
 
 def fit_appearance(
