@@ -164,14 +164,15 @@ def test_back_face_rule_keeps_the_label_within_one_person():
     np.testing.assert_array_equal(combined_labels(layers, offset, swap=True), [[0, 2, 2]])
 
 
-def test_shape_prior_puts_the_hand_inside_the_chest_on_its_person():
+@pytest.mark.parametrize("renderer", ["raster", "raycast"])
+def test_shape_prior_puts_the_hand_inside_the_chest_on_its_person(renderer):
     hand, chest, hand_pixels = _hand_in_chest()
     cam = _camera()
     fg = _foreground(cam, [hand, chest])
     still = dict(n_samples=4, sigma_translation_m=0.0, sigma_rotation_rad=0.0, sigma_joint_rad=0.0)
     for swap, expected in ((True, 1.0), (False, 0.0)):
         settings = ShapePriorSettings(
-            grid_px=IMAGE_PX, roi_margin_px=2, back_face_swap=swap, **still
+            grid_px=IMAGE_PX, roi_margin_px=2, back_face_swap=swap, renderer=renderer, **still
         )
         prior = compute_shape_prior([cam], [fg], [hand, chest], settings)
         view = prior.views["front"]
@@ -334,7 +335,12 @@ def test_part_box_footprints_leave_the_prior_as_casting_every_ray(scene, monkeyp
         persons = [down, board]
     fg = _foreground(cam, persons)
     settings = ShapePriorSettings(
-        n_samples=12, grid_px=48, roi_margin_px=4, sigma_joint_rad=0.2, proxy_faces=0
+        n_samples=12,
+        grid_px=48,
+        roi_margin_px=4,
+        sigma_joint_rad=0.2,
+        proxy_faces=0,
+        renderer="raycast",  # the footprints limit the rays cast
     )
     met = []
     persons_met = ray_footprints.PartBoxFootprints.persons_met

@@ -19,5 +19,9 @@ def single_threaded_blas():
     """Context manager limiting BLAS libraries to one thread (other thread pools untouched)."""
     global _CONTROLLER
     if _CONTROLLER is None:
+        # scipy ships its own OpenBLAS, loaded with scipy.linalg: load it before the scan, or
+        # it keeps its default threads (which round differently from one thread).
+        import scipy.linalg  # noqa: F401
+
         _CONTROLLER = ThreadpoolController()
     return _CONTROLLER.limit(limits=1, user_api="blas")

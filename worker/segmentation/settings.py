@@ -75,6 +75,13 @@ class ShapePriorSettings(BaseModel):
     part_area_weighting: bool = Field(
         True, description="g'_B = Z_k / Z_b (True, the paper) or g'_B = 1 (Fig. 6(a))"
     )
+    renderer: Literal["raster", "raycast"] = Field(
+        "raster",
+        description=(
+            "how the samples are drawn: z-buffer rasterisation (as the paper's OpenGL) or "
+            "Open3D ray casting (a BVH per sample); the same labels up to cell-centre ties"
+        ),
+    )
     back_face_swap: bool = Field(
         True, description="Sec. 5.2.2: take the front-face-culled label where persons differ"
     )

@@ -23,17 +23,22 @@ Choices the paper leaves open, made here:
   from it) and a translation with std ``sigma_translation_m``. Sample 0 is Theta^t itself
   (``include_mean``).
 * Intersections (Sec. 5.2.2): each sample is rendered normally and with front-face culling (the
-  first back-facing hit, ``SceneRenderer.render(back_faces=True)``); the label becomes the
-  culled one only where the two labels belong to different persons.
+  first back-facing surface); the label becomes the culled one only where the two labels
+  belong to different persons.
+* Rendering (``renderer``): by default a z-buffer rasteriser (``worker.render.raster``, as the
+  paper's OpenGL renders), which draws each triangle once into the normal and, if it faces
+  away, the culled buffer; or Open3D ray casting (``SceneRenderer``), which builds a BVH per
+  sample and searches back faces by repeated casts (about 3x the CPU on a 2-person frame).
+  Both give the same labels except where a cell centre grazes a triangle edge.
 * Resolution: the samples are rendered on a reduced grid (``Camera.pixel_grid``) inside each
   view's region of interest: the previous models' projected box (``roi_margin_px``) joined with
   the foreground's box; one scale for all views, so that the widest of the models' boxes has
   ``grid_px`` pixels along its longer side. F_c enters eq. (20) as the foreground fraction of each grid cell
   (area average), and the energies are counted in full-resolution pixels (grid sums / scale^2).
-* The samples render a decimated proxy of every body (``proxy.py``, ``proxy_faces``). Per
-  sample only the rays through a body part's box are cast, and only those through two
-  persons' part boxes get the back-face search (``ray_footprints.py``): the labels are those
-  of casting and searching every ray, at ~0.7x the cost; all views' rays go in one cast.
+* The samples render a decimated proxy of every body (``proxy.py``, ``proxy_faces``). When
+  ray casting, per sample only the rays through a body part's box are cast, and only those
+  through two persons' part boxes get the back-face search (``ray_footprints.py``): the
+  labels are those of casting and searching every ray, at ~0.7x the cost.
 * beta of eq. (19): with beta = 1 per full-resolution pixel (``weighting="paper"``) the weights
   of 300 samples over 8 views collapse onto the single best sample (energies differ by
   thousands of pixels), which gives back a hard projection of one pose; the default
@@ -61,6 +66,7 @@ from worker.render import (
     SceneRenderer,
     region_of_interest,
 )
+from worker.render.raster import RasterGrid, rasterize_labels
 from worker.segmentation.blas import single_threaded_blas
 from worker.segmentation.labels import LabelSpace
 from worker.segmentation.prior_view import ViewPrior
@@ -488,6 +494,62 @@ class _SampleRenders:
             return self._render(samples)
 
     def _render(self, samples: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+        if self.settings.renderer == "raster":
+            return self._rasterize(samples)
+        return self._ray_cast(samples)
+
+    def _energies(self, flat: np.ndarray, sizes: list[int]) -> np.ndarray:
+        """Eq. (19)-(20) of every sample: (m,) float64 grid pixels of (m, N) labels."""
+        view_of_cell = np.repeat(np.arange(len(sizes)), sizes)
+        foreground = np.concatenate([f.ravel() for f in self.fractions])
+        return np.array(
+            [
+                views_energy(
+                    labels,
+                    foreground,
+                    view_of_cell,
+                    len(sizes),
+                    self.label_person_index,
+                    self.n_persons,
+                    self.settings.part_area_weighting,
+                )
+                for labels in flat
+            ]
+        )
+
+    def _rasterize(self, samples: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+        """The samples' label maps by z-buffer rasterisation (``worker.render.raster``)."""
+        grids = [
+            RasterGrid.of(c, self.scale, r) for c, r in zip(self.cameras, self.rois, strict=True)
+        ]
+        offsets = np.cumsum([0] + [p.vertices.shape[0] for p in self.previous[:-1]])
+        faces = np.concatenate([p.faces + o for p, o in zip(self.previous, offsets, strict=True)])
+        face_person = np.concatenate(
+            [np.full(p.n_faces, p.person_id, dtype=np.int64) for p in self.previous]
+        )
+        face_label = np.concatenate(
+            [self.part_offset[p.person_id] + p.parts_or_zero() for p in self.previous]
+        ).astype(np.int16)
+        flat = rasterize_labels(
+            self.cameras,
+            grids,
+            np.concatenate(samples, axis=1),
+            faces,
+            face_person,
+            face_label,
+            back_face_swap=self.settings.back_face_swap,
+            threads=self.nthreads,
+        )
+        sizes = [g.shape[0] * g.shape[1] for g in grids]
+        starts = np.cumsum([0] + sizes)
+        maps = [
+            flat[:, a:b].reshape((flat.shape[0],) + g.shape)
+            for a, b, g in zip(starts[:-1], starts[1:], grids, strict=True)
+        ]
+        return maps, self._energies(flat, sizes)
+
+    def _ray_cast(self, samples: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+        """The samples' label maps by ray casting (``SceneRenderer``, a BVH per sample)."""
         settings = self.settings
         swap = settings.back_face_swap
         m = samples[0].shape[0]

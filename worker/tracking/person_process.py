@@ -98,7 +98,11 @@ def _worker_main(
                     raise PersonProcessError(f"unknown call {method!r}")
                 if others is not None:
                     tracker.others = others
-                value = getattr(tracker, method)(*args, **kwargs)
+                # Again per call: threadpoolctl limits only the BLAS libraries loaded so far,
+                # and scipy's own OpenBLAS loads with the tracker's modules (unlimited, its
+                # threads round differently from the parent's single thread).
+                with threadpool_limits(limits=1, user_api="blas"):
+                    value = getattr(tracker, method)(*args, **kwargs)
                 conn.send(("ok", (value, tracker.theta, tracker.vertices)))
             except Exception:
                 conn.send(("error", traceback.format_exc()))
