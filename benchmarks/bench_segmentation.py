@@ -9,13 +9,15 @@ camera and overall, identity swaps, and wall-clock / CPU seconds of the stages: 
 shape prior (eq. (18)-(23)), and the views' unary + MRF + contours.
 
 Tables on request: --samples 25,50,100,200,300,400 (Fig. 13: accuracy and seconds against n),
---ablation (Fig. 14: appearance only, shape prior only, both), --grid 32,64,128,1000 [--grid-n
+--ablation (Fig. 14: appearance only, shape prior only, both), --renderers (the prior's
+samples rasterised, the default, or ray-cast), --grid 32,64,128,1000 [--grid-n
 50] (cost of rendering the prior at reduced resolution; a grid as large as the image is full
 resolution), --processes 1,2 (speed-up of the view pool, which then also runs the mixture fits
 and the prior's pose samples).
 
 Run: .venv/bin/python benchmarks/bench_segmentation.py [--motion hug] [--size 1000]
-     [--cameras 8] [--frames 4,8,11] [--degraded] [--samples ...] [--ablation] [--grid ...]
+     [--cameras 8] [--frames 4,8,11] [--degraded] [--samples ...] [--ablation] [--renderers]
+     [--grid ...]
      [--processes 1,2] [--json out.json] [--png out.png]
 Prints tables; asserts nothing.
 """
@@ -214,6 +216,9 @@ def main() -> None:
         "--grid-n", type=int, default=0, help="pose samples of the grid runs (0: default)"
     )
     ap.add_argument("--ablation", action="store_true", help="Fig. 14 table")
+    ap.add_argument(
+        "--renderers", action="store_true", help="the prior's samples rasterised vs ray-cast"
+    )
     ap.add_argument("--processes", default="", help="comma list of view-pool sizes")
     ap.add_argument("--cache", default=str(DEFAULT_CACHE))
     ap.add_argument("--json", default="", help="write the results here")
@@ -251,6 +256,11 @@ def main() -> None:
             out = run_frames(root, frames, s)
             results[label] = out
             print(row(label, out), flush=True)
+    if args.renderers:
+        for r in ("raster", "raycast"):
+            out = run_frames(root, frames, with_prior(base, renderer=r))
+            results[f"renderer={r}"] = out
+            print(row(f"prior renderer {r}", out), flush=True)
     for p in [int(x) for x in args.processes.split(",") if x]:
         if p == 1:
             out = run_frames(root, frames, base)
