@@ -8,6 +8,7 @@ from test_render import (
     EDGE_MISMATCH_FRACTION,
     edge_pixels,
     golden_cameras,
+    label_key,
     pinhole,
     pole_sphere_mesh,
     two_person_scene,
@@ -124,3 +125,22 @@ def test_bad_input_is_refused_with_the_field_named():
         rasterize_labels([cam], [grid], vertices, faces, persons[:-1], labels)
     with pytest.raises(RenderError, match="roi"):
         RasterGrid.of(cam, 0.5, (5, 5, 5, 9))
+
+
+def test_part_map_is_the_ray_cast_part_of_each_labelled_pixel():
+    """The appearance fit's part map (rasterised at full resolution): the part the ray caster
+    sees at every pixel labelled with the person it shows, off edges; -1 elsewhere."""
+    from worker.segmentation.appearance import _part_map_of_meshes
+
+    meshes = two_person_scene()
+    for cam in golden_cameras():
+        layers = SceneRenderer(meshes).render(cam)
+        persons_map = layers.person.copy()
+        persons_map[:, : cam.width // 3] = 0  # unlabelled pixels get no part
+        got = _part_map_of_meshes(cam, persons_map, meshes)
+        want = np.where(persons_map > 0, layers.part, -1)
+        differ = got != want
+        assert np.count_nonzero(want >= 0) > 0.1 * want.size
+        assert np.count_nonzero(differ) <= EDGE_MISMATCH_FRACTION * differ.size
+        edges = edge_pixels(label_key(layers.person, layers.part))
+        assert not np.any(differ & ~edges)

@@ -212,6 +212,68 @@ def _label_samples(vertices, faces, face_person, face_label, cams, grids, starts
         )  # fmt: skip
 
 
+@numba.njit(cache=True, nogil=True)
+def _front_view(vertices, faces, cam, grid, face_out, depth_out):
+    """The first triangle (index, -1 none) and its camera z (inf none) of every cell of one
+    view, (h*w,) each."""
+    h, w = int(grid[4]), int(grid[5])
+    n = h * w
+    back = np.empty(n, dtype=np.int64)
+    zback = np.empty(n)
+    gx = np.empty(vertices.shape[0])
+    gy = np.empty(vertices.shape[0])
+    pc = np.empty((vertices.shape[0], 3))
+    _draw_view(vertices, faces, cam, grid, h, w, face_out, back, depth_out, zback, gx, gy, pc)
+
+
+def rasterize_front(
+    cameras: Sequence[Camera],
+    grids: Sequence[RasterGrid],
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    threads: int = 0,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The nearest triangle and its depth in every cell of several views (a normal render).
+
+    vertices: (N, 3) float64, metres, world; faces: (F, 3) int vertex indices.
+    Returns per view ((h, w) int64 triangle index, -1 where none; (h, w) float64 depth along
+    the optical axis, metres, inf where none). threads: threads sharing the views (0: one
+    per core).
+    """
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise expect_shape("rasterize_front vertices", vertices.shape, "(N, 3)")
+    faces = _checked_faces(faces, vertices.shape[0], "rasterize_front")
+    cams = _camera_rows(cameras, grids)
+    out = [
+        (np.empty(g.shape, dtype=np.int64), np.empty(g.shape, dtype=np.float64)) for g in grids
+    ]
+
+    def run(v: int) -> None:
+        g = grids[v]
+        table = np.array([g.x0, g.y0, g.sx, g.sy, g.shape[0], g.shape[1]], dtype=np.float64)
+        _front_view(vertices, faces, cams[v], table, out[v][0].ravel(), out[v][1].ravel())
+
+    threads = available_cores() if threads <= 0 else int(threads)
+    if threads <= 1 or len(grids) <= 1:
+        for v in range(len(grids)):
+            run(v)
+    else:  # the kernel releases the GIL: plain threads share the views
+        with ThreadPoolExecutor(min(threads, len(grids))) as pool:
+            list(pool.map(run, range(len(grids))))
+    return out
+
+
+def _checked_faces(faces: np.ndarray, n_vertices: int, what: str) -> np.ndarray:
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise expect_shape(f"{what} faces", faces.shape, "(F, 3)")
+    if faces.size and (faces.min() < 0 or faces.max() >= n_vertices):
+        raise RenderError(f"{what} faces: vertex index out of range")
+    return faces
+
+
 def rasterize_labels(
     cameras: Sequence[Camera],
     grids: Sequence[RasterGrid],
@@ -237,11 +299,7 @@ def rasterize_labels(
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)
     if vertices.ndim != 3 or vertices.shape[2] != 3:
         raise expect_shape("rasterize_labels vertices", vertices.shape, "(m, N, 3)")
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
-    if faces.ndim != 2 or faces.shape[1] != 3:
-        raise expect_shape("rasterize_labels faces", faces.shape, "(F, 3)")
-    if faces.size and (faces.min() < 0 or faces.max() >= vertices.shape[1]):
-        raise RenderError("rasterize_labels faces: vertex index out of range")
+    faces = _checked_faces(faces, vertices.shape[1], "rasterize_labels")
     face_person = np.ascontiguousarray(face_person, dtype=np.int64)
     face_label = np.ascontiguousarray(face_label, dtype=np.int16)
     if face_person.shape != (faces.shape[0],) or face_label.shape != (faces.shape[0],):

@@ -244,37 +244,18 @@ def _part_map_star(job: tuple) -> np.ndarray:
     return _part_map_of_meshes(*job)
 
 
-#: Part-map rays are cached for boxes snapped outward to multiples of this, pixels, so that the
-#: next frame (persons moved a little) finds them; a full-resolution ray does not depend on
-#: the box it was computed for.
-PART_MAP_SNAP_PX = 64
-#: Bound on the part-map rays kept per process, bytes (a 500 x 500 box is 8 MB).
-PART_MAP_RAY_CACHE_BYTES = 128 * 2**20
-_part_map_rays = None
-
-
-def _snapped(camera, roi: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
-    x0, y0, x1, y1 = roi
-    step = PART_MAP_SNAP_PX
-    return (
-        x0 // step * step,
-        y0 // step * step,
-        min(-(-x1 // step) * step, int(camera.width)),
-        min(-(-y1 // step) * step, int(camera.height)),
-    )
-
-
 def _part_map_of_meshes(
     camera, persons_map: np.ndarray, meshes: list, nthreads: int = 0
 ) -> np.ndarray:
     """``part_map`` with the persons' surfaces given as RenderMeshes (with face parts).
 
-    Only the labelled pixels are cast (at full resolution), from a per-process ray cache;
-    nthreads: Open3D cast threads (1 in pool workers, which already fill the cores).
+    The meshes are rasterised at full resolution inside their projected box
+    (``worker.render.raster``: one pass over the triangles, no BVH to build); nthreads is
+    accepted for the pool's calls (one view is one thread here).
     """
-    from worker.render import RayCache, SceneRenderer, region_of_interest
+    from worker.render import region_of_interest
+    from worker.render.raster import RasterGrid, rasterize_front
 
-    global _part_map_rays
     persons_map = np.asarray(persons_map)
     if persons_map.shape != (camera.height, camera.width):
         raise expect_shape(
@@ -285,18 +266,19 @@ def _part_map_of_meshes(
     if roi is None:
         return out
     x0, y0, x1, y1 = roi
-    ys, xs = np.nonzero(persons_map[y0:y1, x0:x1])
-    if ys.size == 0:
-        return out
-    ys, xs = ys + y0, xs + x0
-    if _part_map_rays is None:
-        _part_map_rays = RayCache(PART_MAP_RAY_CACHE_BYTES)
-    box = _snapped(camera, roi)
-    grid = _part_map_rays.get(camera, 1.0, box)
-    rays = grid.rays[(ys - box[1]) * (box[2] - box[0]) + (xs - box[0])]
-    hits = SceneRenderer(meshes, nthreads=nthreads).trace_labels(rays)
-    own = hits.person == persons_map[ys, xs]
-    out[ys, xs] = np.where(own, hits.part, -1)
+    offsets = np.cumsum([0] + [m.vertices.shape[0] for m in meshes[:-1]])
+    faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets, strict=True)])
+    face_person = np.concatenate([np.full(m.n_faces, m.person_id) for m in meshes])
+    face_part = np.concatenate([m.parts_or_zero() for m in meshes])
+    vertices = np.concatenate([m.vertices for m in meshes])
+    ((face, _),) = rasterize_front(
+        [camera], [RasterGrid.of(camera, 1.0, roi)], vertices, faces, threads=1
+    )
+    hit = face >= 0
+    person = np.where(hit, face_person[np.maximum(face, 0)], 0)
+    crop = persons_map[y0:y1, x0:x1]
+    own = hit & (crop > 0) & (person == crop)
+    out[y0:y1, x0:x1] = np.where(own, face_part[np.maximum(face, 0)], -1)
     return out
 
 

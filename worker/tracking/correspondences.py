@@ -52,6 +52,7 @@ from scipy.spatial import cKDTree
 
 from worker.cameras import Camera
 from worker.render import RenderMesh, SceneRenderer
+from worker.render.raster import RasterGrid, rasterize_front
 from worker.render.roi import region_of_interest
 from worker.tracking.observations import ViewObservation
 from worker.tracking.settings import LocalOptimisationSettings
@@ -270,53 +271,56 @@ def outline_vertices(
     vertices: np.ndarray,
     generator: ContourGenerator,
     cameras: Sequence[Camera],
-    renderer: SceneRenderer | None = None,
     render_side_px: int | None = CONTOUR_RENDER_SIDE_PX,
 ) -> list[np.ndarray]:
     """The model contour vertices of the posed surface in each camera (module docstring).
 
     vertices: (V, 3) float64, metres, world frame, posed surface (topology of ``generator``).
-    cameras: the views. renderer: a SceneRenderer to reuse (its meshes are replaced by this
-        surface); a new one when None. render_side_px: pixels of the mask render along the
-        longer side of the largest projected box (capped at full resolution); None: full.
+    cameras: the views. render_side_px: pixels of the mask render along the longer side of
+        the largest projected box (capped at full resolution); None: full.
     Returns per camera a (K_c,) int64 array of vertex indices, sorted.
+    The mask and depth renders are rasterised (``worker.render.raster``): a pass over the
+    triangles costs a fraction of building a ray-casting BVH for every pose.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     if vertices.ndim != 2 or vertices.shape[1] != 3:
         raise CorrespondenceError(f"vertices: expected shape (V, 3), got {vertices.shape}")
     mesh = RenderMesh(vertices, generator.faces, person_id=1)
-    if renderer is None:
-        renderer = SceneRenderer([mesh])
-    else:
-        renderer.update([mesh])
     cameras = list(cameras)
     rois = [region_of_interest(c, [mesh], CONTOUR_RENDER_MARGIN_PX) for c in cameras]
     out: list[np.ndarray] = [np.zeros(0, dtype=np.int64) for _ in cameras]
     visible = [i for i, r in enumerate(rois) if r is not None]
-    # one scale for all views (render_many takes one), from the largest box
+    # one scale for all views, from the largest box
     scale = min((_render_scale(rois[i], render_side_px) for i in visible), default=1.0)
-    layers = renderer.render_many(
-        [cameras[i] for i in visible], scale=scale, rois=[rois[i] for i in visible]
-    )
+    grids = [RasterGrid.of(cameras[i], scale, rois[i]) for i in visible]
+    layers = [
+        (face >= 0, depth, rois[i], grid.shape)
+        for i, grid, (face, depth) in zip(
+            visible,
+            grids,
+            rasterize_front([cameras[i] for i in visible], grids, vertices, generator.faces),
+            strict=True,
+        )
+    ]
     planes = generator.face_planes(vertices)
-    for i, lay in zip(visible, layers, strict=True):
+    for i, (mask, depth_map, roi, shape) in zip(visible, layers, strict=True):
         camera = cameras[i]
         candidates = generator.candidate_vertices(vertices, camera.center, planes)
         if candidates.size == 0:
             continue
         pixels, depth = camera.project_with_depth(vertices[candidates])
         # pinholes where rays thread between touching limbs are not part of the outline
-        inside = _fill_pinholes(lay.person > 0).astype(np.uint8)
+        inside = _fill_pinholes(mask).astype(np.uint8)
         # distance of every mask pixel to the nearest background pixel (0 outside), render px
         to_outside = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        grid = np.rint(_grid_coordinates(pixels, lay.roi, lay.shape)).astype(np.int64)
-        h, w = lay.shape
+        grid = np.rint(_grid_coordinates(pixels, roi, shape)).astype(np.int64)
+        h, w = shape
         in_grid = (grid[:, 0] >= 0) & (grid[:, 0] < w) & (grid[:, 1] >= 0) & (grid[:, 1] < h)
         dist = np.zeros(len(candidates), dtype=np.float32)
         dist[in_grid] = to_outside[grid[in_grid, 1], grid[in_grid, 0]]
         # hidden: the surface seen at the vertex's pixel is clearly nearer than the vertex
         seen = np.full(len(candidates), np.inf, dtype=np.float64)
-        seen[in_grid] = lay.depth[grid[in_grid, 1], grid[in_grid, 0]]
+        seen[in_grid] = depth_map[grid[in_grid, 1], grid[in_grid, 0]]
         hidden = seen < depth - CONTOUR_OCCLUSION_DEPTH_M
         keep = (depth > 0) & (dist <= CONTOUR_BOUNDARY_TOLERANCE_PX) & ~hidden
         out[i] = candidates[keep]
@@ -412,7 +416,6 @@ def contour_correspondences(
     *,
     search_px: float,
     max_per_view: int | None = None,
-    renderer: SceneRenderer | None = None,
     tree_cache: dict | None = None,
     outline: Sequence[np.ndarray] | None = None,
     render_side_px: int | None = CONTOUR_RENDER_SIDE_PX,
@@ -424,9 +427,9 @@ def contour_correspondences(
     search_px: largest distance, pixels, from the projected vertex to its image contour point.
     max_per_view: keep at most this many per view, evenly spread over the outline vertices
         (in vertex order); None keeps all.
-    renderer: SceneRenderer to reuse. tree_cache: dict kept by the caller across calls of the
-        same frame so that each view's contour KD-tree is built once. outline: the model outline
-    vertices of ``vertices`` per view (``outline_vertices``), when the caller has them already.
+    tree_cache: dict kept by the caller across calls of the same frame so that each view's
+        contour KD-tree is built once. outline: the model outline vertices of ``vertices`` per
+        view (``outline_vertices``), when the caller has them already.
     render_side_px: resolution of the outline render when ``outline`` is None
         (``outline_vertices``). Matches need compatible contour orientations (module docstring).
     Vertices projecting onto ``observation.occluded`` pixels are skipped (hidden by another
@@ -435,7 +438,7 @@ def contour_correspondences(
     """
     cameras = [o.camera for o in observations]
     if outline is None:
-        outline = outline_vertices(vertices, generator, cameras, renderer, render_side_px)
+        outline = outline_vertices(vertices, generator, cameras, render_side_px)
     normals3d = vertex_normals(vertices, generator.faces)
     parts = []
     for c, (obs, idx) in enumerate(zip(observations, outline, strict=True)):

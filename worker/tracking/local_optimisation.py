@@ -65,7 +65,6 @@ from worker.body.skeleton import ROOT_DOF, Skeleton
 from worker.body.template import BodyTemplate
 from worker.body.twists import exp_twist, log_twist
 from worker.cameras import Camera
-from worker.render import RenderMesh, SceneRenderer
 from worker.tracking.correspondences import (
     CONTOUR,
     TEXTURE,
@@ -267,7 +266,6 @@ class _Problem:
         self.bones = template.dominant_bone
         self.chain_mask = chain_dof_mask(self.skeleton)
         self.generator = ContourGenerator(template.faces)
-        self.renderer: SceneRenderer | None = None
         self.tree_cache: dict = {}
         # outline vertices of the last surface asked for: (vertices, per-view indices)
         self._outline: tuple[np.ndarray, list[np.ndarray]] | None = None
@@ -306,16 +304,12 @@ class _Problem:
         return self.template.pose(theta, method=self.settings.skinning, vertices=self.surface)
 
     def contours(self, vertices: np.ndarray, search_px: float | None = None) -> Correspondences:
-        if self.renderer is None:
-            self.renderer = SceneRenderer([RenderMesh(vertices, self.template.faces, 1)])
         local = self.settings.local
         if self._outline is None or self._outline[0] is not vertices:
             cameras = [o.camera for o in self.observations]
             self._outline = (
                 vertices,
-                outline_vertices(
-                    vertices, self.generator, cameras, self.renderer, local.contour_render_side_px
-                ),
+                outline_vertices(vertices, self.generator, cameras, local.contour_render_side_px),
             )
         return contour_correspondences(
             vertices,
@@ -323,7 +317,6 @@ class _Problem:
             self.observations,
             search_px=local.contour_search_px if search_px is None else search_px,
             max_per_view=local.max_contour_points_per_view,
-            renderer=self.renderer,
             tree_cache=self.tree_cache,
             outline=self._outline[1],
             render_side_px=local.contour_render_side_px,
