@@ -60,13 +60,12 @@ from worker.body.skeleton import ROOT_DOF
 from worker.body.twists import exp_twist, rigid_transform
 from worker.cameras import Camera
 from worker.render import (
-    RayCache,
     RenderLayers,
     RenderMesh,
     SceneRenderer,
     region_of_interest,
 )
-from worker.render.raster import RasterGrid, rasterize_labels
+from worker.render.raster import RasterGrid, rasterize_front, rasterize_labels
 from worker.segmentation.blas import single_threaded_blas
 from worker.segmentation.labels import LabelSpace
 from worker.segmentation.prior_view import ViewPrior
@@ -327,17 +326,18 @@ def person_depths(
     scale: float,
 ) -> list[np.ndarray | None]:
     """Each person's surface S^t rendered alone per view: (K, h, w) float32 depth, metres
-    (inf where missed), over the view's roi at ``scale``; None for a view without roi."""
+    (inf where missed), over the view's roi at ``scale``; None for a view without roi.
+    Rasterised (``worker.render.raster``), the views sharing the cores."""
+    active = [c for c, roi in enumerate(rois) if roi is not None]
+    grids = [RasterGrid.of(cameras[c], scale, rois[c]) for c in active]
     out: list[list[np.ndarray]] = [[] for _ in cameras]
-    rays = RayCache()  # the persons share each view's grid
     for person in persons:
-        t = person.template
-        mesh = RenderMesh(person.surface(), t.faces, person.person_id)
-        renderer = SceneRenderer([mesh], ray_cache=rays)
-        for c, (cam, roi) in enumerate(zip(cameras, rois, strict=True)):
-            if roi is not None:
-                out[c].append(renderer.render(cam, scale=scale, roi=roi).depth)
-    return [np.stack(d).astype(np.float32) if d else None for d in out]
+        renders = rasterize_front(
+            [cameras[c] for c in active], grids, person.surface(), person.template.faces
+        )
+        for c, (_, depth) in zip(active, renders, strict=True):
+            out[c].append(depth.astype(np.float32))
+    return [np.stack(d) if d else None for d in out]
 
 
 def compute_shape_prior(

@@ -49,7 +49,11 @@ back-face swap (Sec. 5.2.2), contour relabelling (Sec. 5.3).
 What no setting controls, so that both profiles do it (listed so that a paper-profile number
 is read with it in mind):
 
-* the tracker reuses frame t's SIFT features (detected once per frame).
+* the tracker reuses frame t's SIFT features (detected once per frame);
+* the shape prior's samples, the per-person depth renders of Sec. 5.3, the appearance fit's
+  part maps and the model outline of Sec. 4.1.1 are rasterised with a z-buffer
+  (``worker.render.raster``), as the paper's OpenGL renders, not ray-cast
+  (``prior.renderer = "raycast"`` brings back ray casting for the samples).
 """
 
 from __future__ import annotations
