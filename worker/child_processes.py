@@ -14,6 +14,14 @@ import time
 PARENT_POLL_S = 1.0
 
 
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the system tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
 def process_exists(pid: int) -> bool:
     """Whether process ``pid`` exists and has not exited (a zombie, exited but not yet reaped
     by its parent, counts as gone; Linux /proc tells, elsewhere only the signal test)."""

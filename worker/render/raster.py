@@ -25,7 +25,6 @@ Conventions, matching the ray caster on the same grid (``Camera.pixel_grid``):
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -34,6 +33,7 @@ import numba
 import numpy as np
 
 from worker.cameras import Camera
+from worker.child_processes import available_cores
 from worker.render.errors import RenderError, expect_shape
 
 #: Triangles with a vertex nearer the camera than this, metres, are not drawn (as a ray
@@ -246,9 +246,7 @@ def rasterize_front(
         raise expect_shape("rasterize_front vertices", vertices.shape, "(N, 3)")
     faces = _checked_faces(faces, vertices.shape[0], "rasterize_front")
     cams = _camera_rows(cameras, grids)
-    out = [
-        (np.empty(g.shape, dtype=np.int64), np.empty(g.shape, dtype=np.float64)) for g in grids
-    ]
+    out = [(np.empty(g.shape, dtype=np.int64), np.empty(g.shape, dtype=np.float64)) for g in grids]
 
     def run(v: int) -> None:
         g = grids[v]
@@ -324,11 +322,3 @@ def rasterize_labels(
         with ThreadPoolExecutor(len(bounds) - 1) as pool:
             list(pool.map(run, bounds[:-1], bounds[1:]))
     return out
-
-
-def available_cores() -> int:
-    """Cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1

@@ -128,7 +128,15 @@ class _Worker:
 
     def ready(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Wait for the worker's trackers: pid -> (theta (D,), vertices (V, 3)) at the start."""
-        status, payload = self._receive()
+        try:
+            status, payload = self._receive()
+        except PersonProcessError as exc:
+            # The usual cause: a script without a main guard, which the forkserver's child
+            # re-runs on import (Python's multiprocessing rule).
+            raise PersonProcessError(
+                f"{exc} while starting. If this runs from a Python script, put the call under "
+                "`if __name__ == \"__main__\":`, or set tracking.processes = 1 (in-process)"
+            ) from exc
         if status != "ok":
             raise PersonProcessError(f"person worker failed to start:\n{payload}")
         return payload

@@ -1,7 +1,9 @@
 """`troupe track`: run the tracker in-process on a bundle and write tracks.json + surfaces.npz.
 
 The bundle's templates are posed at frame 0 (DESIGN.md), so every person starts at Theta = 0.
-Silhouettes come from the bundle's masks, else from background subtraction against its plates.
+Silhouettes come from the bundle's masks, else from background subtraction against its plates,
+else against the temporal median of the camera's frames (worker.initialisation.background, the
+same background person finding uses).
 With several persons, each person's silhouette is the multi-person segmentation's label map
 (worker.segmentation, paper Sec. 5) where that stage is available; until then the foreground is
 split by the persons' predicted models (a pixel goes to the nearest projected model).
@@ -41,17 +43,14 @@ class TrackProgress:
 
 
 def _silhouette(bundle: Bundle, cam: str, i: int, settings: TrackingSettings) -> np.ndarray:
+    from worker.initialisation.background import background_plate
     from worker.tracking.silhouettes import foreground_mask
 
     mask = bundle.mask(cam, i)
     if mask is not None:
         return mask
-    background = bundle.background(cam)
-    if background is None:
-        raise TrackError(
-            f"camera {cam!r}: neither masks/ nor backgrounds/{cam}.png in the bundle; "
-            "give masks or a background plate"
-        )
+    # The plate, or without one the (cached) temporal median: real footage rarely has plates.
+    background = background_plate(bundle, cam)
     return foreground_mask(bundle.image(cam, i), background, settings.silhouettes)
 
 
@@ -69,7 +68,7 @@ class SequenceTracker:
         settings: TrackingSettings | None = None,
         segmentation: SegmentationSettings | None = None,
     ):
-        from worker.body.gltf_template import load_template
+        from threadpoolctl import threadpool_limits
 
         self.settings = settings or TrackingSettings()
         self.bundle = bundle
@@ -83,10 +82,19 @@ class SequenceTracker:
             )
         self.cameras = list(bundle.calibration.cameras)
         self.names = [c.name for c in self.cameras]
+        # One BLAS thread, as in process() and in the person workers: the templates' and the
+        # trackers' set-up then rounds the same wherever it runs (processes 1 or more).
+        with threadpool_limits(limits=1, user_api="blas"):
+            self._set_up(bundle, segmentation)
+
+    def _set_up(self, bundle: Bundle, segmentation: SegmentationSettings | None) -> None:
+        from worker.body.gltf_template import load_template
+
         self.templates = {pid: load_template(bundle.templates[pid], name=pid) for pid in self.ids}
         # Algorithm 2: with several persons and processes > 1, every person's Algorithm 1 runs
         # in a worker process (person_process.py) and the views are segmented in a pool.
-        parallel = self.settings.processes > 1 and len(self.ids) > 1
+        processes = self.settings.worker_processes(len(self.ids))
+        parallel = processes > 1
         self._persons: PersonProcesses | None = None
         if parallel:
             self._persons = PersonProcesses(
@@ -94,7 +102,7 @@ class SequenceTracker:
                 {pid: k + 1 for k, pid in enumerate(self.ids)},
                 self.cameras,
                 self.settings,
-                self.settings.processes,
+                processes,
             )
             self.trackers = self._persons.trackers
         else:
@@ -110,7 +118,7 @@ class SequenceTracker:
                 self.cameras,
                 segmentation,
                 seed=self.settings.seed,
-                processes=self.settings.processes if parallel else 1,
+                processes=processes,
             )
         except BaseException:
             self.close()
@@ -348,13 +356,16 @@ def track_bundle(
     on_frame: Callable[[TrackProgress], None] | None = None,
     segmentation: SegmentationSettings | None = None,
     templates: dict[str, Path] | None = None,
+    size_mismatch: str = "error",
 ) -> TracksDocument:
     """Track the persons of a bundle; write ``out/tracks.json``, ``out/surfaces.npz`` and the
     person maps ``out/labels/<cam>/<frame>.png`` (0 background, k person k).
     ``segmentation``: settings of the multi-person segmentation (None: the defaults).
     ``templates``: person -> template path used instead of the bundle's templates/ (e.g. the
-    ones ``persons: auto`` found, worker.initialisation.auto)."""
-    bundle = load_bundle(bundle_path)
+    ones ``persons: auto`` found, worker.initialisation.auto).
+    ``size_mismatch``: ``load_bundle``'s ("crop": frames a few pixels larger than calibrated
+    are cropped)."""
+    bundle = load_bundle(bundle_path, size_mismatch=size_mismatch)
     if templates:
         bundle.templates = dict(templates)
     with SequenceTracker(bundle, persons, settings, segmentation) as seq:

@@ -7,6 +7,11 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from worker.child_processes import available_cores
+
+#: ``TrackingSettings.processes`` value that picks one process per core, at most one per person.
+AUTO_PROCESSES = 0
+
 
 class LocalOptimisationSettings(BaseModel):
     """Sec. 4.1.1: contour + SIFT correspondences, point-to-ray least squares eq. (3)-(4)."""
@@ -155,9 +160,17 @@ class TrackingSettings(BaseModel):
     )
     seed: int = Field(0, description="random seed of the particle optimiser")
     processes: int = Field(
-        1,
-        ge=1,
+        AUTO_PROCESSES,
+        ge=0,
         description="worker processes of a multi-person job: persons tracked in parallel "
-        "(round-robin over the processes) and views segmented in parallel; 1: all in-process "
-        "(the results are the same)",
+        "(round-robin over the processes) and views segmented in parallel; 1: all in-process; "
+        "0: one per core, at most one per person (the results are the same)",
     )
+
+    def worker_processes(self, n_persons: int) -> int:
+        """Processes a job of ``n_persons`` persons runs with (1: in-process)."""
+        if n_persons <= 1:
+            return 1
+        if self.processes == AUTO_PROCESSES:
+            return max(1, min(n_persons, available_cores()))
+        return self.processes
