@@ -18,6 +18,9 @@ from worker.render import RenderError, RenderMesh, SceneRenderer
 from worker.render.raster import RasterGrid, rasterize_labels
 from worker.segmentation.shape_prior import ray_labels
 
+#: Raster depths of the sphere's triangles (~8 cm) against ray-cast ones on the distorted
+#: golden camera, metres (measured 1.3e-4).
+RASTER_DEPTH_TOL_M = 5e-4
 #: Label offset of each person id (person 1: parts 0..7, person 2: parts 8..13 -> 8 + part).
 PART_OFFSET = np.zeros(256, dtype=np.int64)
 PART_OFFSET[2] = 100
@@ -144,3 +147,33 @@ def test_part_map_is_the_ray_cast_part_of_each_labelled_pixel():
         assert np.count_nonzero(differ) <= EDGE_MISMATCH_FRACTION * differ.size
         edges = edge_pixels(label_key(layers.person, layers.part))
         assert not np.any(differ & ~edges)
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.5])
+def test_raster_layers_are_the_ray_cast_front_layers(scale):
+    """person, part, face, mesh and depth of a two-person render equal the ray caster's off
+    label edges; depths agree where both hit (to RASTER_DEPTH_TOL_M: under lens distortion
+    the rasteriser interpolates depth across the straight image of a triangle)."""
+    from worker.render.raster import raster_layers
+
+    meshes = two_person_scene()
+    cams = golden_cameras()
+    rois = [None, (10, 5, 120, 100)]
+    for cam, roi, got in zip(cams, rois, raster_layers(cams, meshes, scale, rois), strict=True):
+        want = SceneRenderer(meshes).render(cam, scale=scale, roi=roi)
+        assert got.shape == want.shape and got.roi == want.roi
+        edges = edge_pixels(label_key(want.person, want.part))
+        for name in ("person", "part", "mesh", "face"):
+            a, b = getattr(got, name), getattr(want, name)
+            assert a.dtype == b.dtype, name
+            differ = a != b
+            if name != "face":  # neighbouring triangles of one part differ inside it
+                assert not np.any(differ & ~edges), name
+        both = np.isfinite(got.depth) & np.isfinite(want.depth) & ~edges
+        if not np.any(cam.dist):  # a pinhole: 1/z is linear in the image, exact
+            np.testing.assert_allclose(got.depth[both], want.depth[both], atol=1e-5)
+        else:  # the sphere's small triangles; the box's 12 huge ones bend by centimetres
+            both &= want.mesh == 0
+            np.testing.assert_allclose(got.depth[both], want.depth[both], atol=RASTER_DEPTH_TOL_M)
+    empty = raster_layers(cams[:1], [], 0.5)[0]
+    assert np.all(empty.person == 0) and np.all(empty.part == -1) and np.all(empty.mesh == -1)

@@ -18,7 +18,9 @@ Conventions, matching the ray caster on the same grid (``Camera.pixel_grid``):
   the curvature of an edge under lens distortion is far below a cell;
 - a cell is covered when its centre lies inside the projected triangle (edges included);
 - depth is the camera-frame z, interpolated as 1/z linearly in the image (exact for a pinhole),
-  so the nearest triangle along the cell's ray wins, as the first ray hit does;
+  so the nearest triangle along the cell's ray wins, as the first ray hit does; under lens
+  distortion the interpolation is across the triangle's straight image (0.13 mm off for the
+  ~8 cm triangles of tests/test_raster.py, centimetres for metre-sized ones);
 - a triangle faces away from the camera when its outward normal (counter-clockwise winding)
   points along the ray, ``n . (V0 - C) > 0``, as ``scene._Hits.back``.
 """
@@ -321,4 +323,59 @@ def rasterize_labels(
     else:  # the kernel releases the GIL: plain threads share the samples
         with ThreadPoolExecutor(len(bounds) - 1) as pool:
             list(pool.map(run, bounds[:-1], bounds[1:]))
+    return out
+
+
+def raster_layers(
+    cameras: Sequence[Camera],
+    meshes: Sequence,
+    scale: float = 1.0,
+    rois: Sequence[tuple[int, int, int, int] | None] | None = None,
+    *,
+    threads: int = 0,
+) -> list:
+    """Front layers of several persons' meshes in several views, rasterised: the
+    ``RenderLayers`` (depth, person, part, face, mesh) that ``SceneRenderer.render`` gives
+    without back faces, up to cell centres grazing a triangle edge.
+
+    meshes: RenderMeshes. scale: grid resolution factor. rois: per camera (x0, y0, x1, y1)
+    or None for the whole image. Returns one RenderLayers per camera.
+    """
+    from worker.render.layers import RenderLayers
+
+    meshes = list(meshes)
+    rois = [None] * len(cameras) if rois is None else list(rois)
+    boxes = [
+        (0, 0, int(c.width), int(c.height)) if r is None else tuple(int(v) for v in r)
+        for c, r in zip(cameras, rois, strict=True)
+    ]
+    grids = [RasterGrid.of(c, scale, b) for c, b in zip(cameras, boxes, strict=True)]
+    vertex_offsets = np.cumsum([0] + [m.vertices.shape[0] for m in meshes])
+    face_offsets = np.cumsum([0] + [m.n_faces for m in meshes])
+    vertices = np.concatenate([np.zeros((0, 3))] + [m.vertices for m in meshes])
+    faces = np.concatenate(
+        [np.zeros((0, 3), np.int64)]
+        + [m.faces + o for m, o in zip(meshes, vertex_offsets[:-1], strict=True)]
+    )
+    # Per-face lookups with one background entry at the end: index -1 (no face) finds it.
+    mesh_of_face = np.repeat(np.arange(len(meshes)), np.diff(face_offsets))
+    mesh_lut = np.append(mesh_of_face, -1).astype(np.int16)
+    person_lut = np.append([m.person_id for m in meshes], 0)[np.append(mesh_of_face, -1)]
+    part_lut = np.concatenate([m.parts_or_zero() for m in meshes] + [[-1]]).astype(np.int16)
+    first_face = np.append(face_offsets[:-1][mesh_of_face], 0)
+    out = []
+    renders = rasterize_front(cameras, grids, vertices, faces, threads=threads)
+    for cam, box, (face, depth) in zip(cameras, boxes, renders, strict=True):
+        out.append(
+            RenderLayers(
+                depth=depth.astype(np.float32),
+                person=person_lut[face].astype(np.uint8),
+                part=part_lut[face],
+                face=np.where(face >= 0, face - first_face[face], -1).astype(np.int32),
+                mesh=mesh_lut[face],
+                camera_name=cam.name,
+                scale=float(scale),
+                roi=box,
+            )
+        )
     return out

@@ -111,6 +111,7 @@ class PersonTracker:
         features: the SIFT features of these images if already detected (step() detects
         frame t+1's for the matching; they are frame t's of the next step), else None."""
         from worker.render import RenderMesh, SceneRenderer
+        from worker.render.raster import raster_layers
         from worker.tracking.correspondences import detect_features
         from worker.tracking.silhouette_energy import visible_parts_from_layers
 
@@ -127,17 +128,13 @@ class PersonTracker:
         if not self.others:
             self.visible_parts = None
             return
-        joint = SceneRenderer([mesh, *self.others])
         scale = self.settings.global_.render_scale
         n_parts = len(self.template.part_names)
+        everyone = raster_layers(self.cameras, [mesh, *self.others], scale)
+        alone = raster_layers(self.cameras, [mesh], scale)
         self.visible_parts = [
-            visible_parts_from_layers(
-                joint.render(cam, scale=scale),
-                self.person_id,
-                n_parts,
-                alone=self._renderer_t.render(cam, scale=scale),
-            )
-            for cam in self.cameras
+            visible_parts_from_layers(joint, self.person_id, n_parts, alone=own)
+            for joint, own in zip(everyone, alone, strict=True)
         ]
 
     # ----------------------------------------------------------------- frame t+1
