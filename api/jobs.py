@@ -95,6 +95,11 @@ class JobPublic(BaseModel):
     attempts: int = Field(default=0, ge=0, description="Times a worker started the job.")
     error: str | None = Field(default=None, description="Why it failed (last line).")
     results: list[str] = Field(default_factory=list, description="Main result file names.")
+    warnings: list[str] = Field(
+        default_factory=list,
+        description="What checking the sequence against the job's calibration tolerated "
+        "(e.g. frames cropped), one line each.",
+    )
 
 
 class JobsPublic(BaseModel):

@@ -9,8 +9,17 @@ optional ``calibration.json``, ``backgrounds/``, ``masks/``, ``templates/``.
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Literal
 
 from pydantic import BaseModel, Field
+
+SizeMismatch = Literal["error", "crop"]
+"""What ``POST /v1/sequences?size_mismatch=`` does with frames whose size is not the
+calibrated size: refuse them (``error``, the default), or crop frames at most a few pixels
+larger (worker.bundle.MAX_CROP_PX) to the calibrated size at the right and bottom (``crop``)."""
+
+SIZE_MISMATCH_PARAMETER = "size_mismatch"
+"""Query parameter of ``POST /v1/sequences`` that takes a SizeMismatch."""
 
 
 class SequencePublic(BaseModel):
@@ -34,6 +43,15 @@ class SequencePublic(BaseModel):
     templates: list[str] = Field(default_factory=list, description="Persons with a template.")
     size_bytes: int = Field(ge=0, description="Bytes uploaded (the zip or multipart body).")
     unpacked_bytes: int = Field(ge=0, description="Bytes of the files after unpacking.")
+    size_mismatch: SizeMismatch = Field(
+        default="error",
+        description="Frames of another size than calibrated: refused ('error') or cropped "
+        "('crop'); used wherever the sequence is read (jobs included).",
+    )
+    warnings: list[str] = Field(
+        default_factory=list,
+        description="What validation tolerated, one line each (e.g. frames cropped).",
+    )
 
 
 class SequencesPublic(BaseModel):

@@ -7,9 +7,14 @@ vision pipeline import ``worker`` inside the command function, never at module i
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
+
+from client.service_cli import SizeMismatchOpt
+
+if TYPE_CHECKING:
+    from worker.bundle import BundleError
 
 app = typer.Typer(
     name="troupe",
@@ -33,6 +38,20 @@ _register_service_commands()
 def _fail(message: str) -> None:
     typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
     raise typer.Exit(code=2)
+
+
+def _bundle_message(exc: BundleError) -> str:
+    """A BundleError's problems, with the command line's way to crop (not the Python one)
+    when cropping would have accepted the frames."""
+    from worker.bundle import MAX_CROP_PX
+
+    if not exc.croppable:
+        return str(exc)
+    plain = type(exc)(exc.problems, exc.root)  # without the Python-argument hint
+    return (
+        f"{plain}\nhint: frames at most {MAX_CROP_PX} px larger than calibrated are cropped "
+        "to the calibrated size with --size-mismatch crop"
+    )
 
 
 @app.command()
@@ -141,6 +160,7 @@ def track(
             "resolution, no speed shortcuts; worker/tracking/profiles.py)."
         ),
     ] = "default",
+    size_mismatch: SizeMismatchOpt = "error",
 ) -> None:
     """Track the persons of a bundle in-process (paper Algorithm 1 per person)."""
     import sys
@@ -178,8 +198,15 @@ def track(
 
         try:
             count = "auto" if persons[0] == "auto" else int(persons[0])
-            templates = initialise_bundle(bundle, persons=count, out_dir=out / "initialisation")
-        except (InitialisationError, BundleError, ValueError) as exc:
+            templates = initialise_bundle(
+                bundle,
+                persons=count,
+                out_dir=out / "initialisation",
+                size_mismatch=size_mismatch,
+            )
+        except BundleError as exc:
+            _fail(_bundle_message(exc))
+        except (InitialisationError, ValueError) as exc:
             _fail(str(exc))
         persons = None
     try:
@@ -192,8 +219,11 @@ def track(
             frames=frames,
             on_frame=on_frame,
             segmentation=chosen.segmentation,
+            size_mismatch=size_mismatch,
         )
-    except (TrackError, BundleError) as exc:
+    except BundleError as exc:
+        _fail(_bundle_message(exc))
+    except TrackError as exc:
         _fail(str(exc))
     finally:
         if bar is not None:

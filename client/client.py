@@ -39,7 +39,7 @@ from api.calibrations import CalibrationPublic, CalibrationsPublic
 from api.errors import ErrorDetail
 from api.jobs import JobCreate, JobPublic, JobsPublic, JobState
 from api.results import ResultsPublic
-from api.sequences import SequencePublic, SequencesPublic
+from api.sequences import SIZE_MISMATCH_PARAMETER, SequencePublic, SequencesPublic, SizeMismatch
 from api.templates import TemplatePublic, TemplatesPublic
 
 DEFAULT_URL = "http://127.0.0.1:8000"
@@ -370,32 +370,41 @@ class TroupeClient:
         *,
         name: str | None = None,
         calibration_id: str | None = None,
+        size_mismatch: SizeMismatch = "error",
         on_bytes: Callable[[int], None] | None = None,
     ) -> SequencePublic:
         """POST a sequence: a .zip as it is; a bundle folder (one with ``cameras/``) zipped
         first (to a temporary file); any other folder or file, or a list of files, as bare
         files in a multipart body (:func:`bare_files`: per-camera videos ``<cam>.mp4``,
-        per-frame images ``<cam>/<frame>.png``, ``calibration.json``). ``on_bytes(n)`` is
+        per-frame images ``<cam>/<frame>.png``, ``calibration.json``). ``size_mismatch``:
+        ``"crop"`` has the server crop frames a few pixels larger than calibrated (the
+        sequence's ``warnings`` say so) instead of refusing them. ``on_bytes(n)`` is
         called per chunk sent (progress bars). The read timeout grows with the size
         (:meth:`Timeouts.for_upload`)."""
+
+        def params(default_name: str) -> dict[str, str]:
+            query = {"name": name or default_name}
+            if calibration_id:
+                query["calibration_id"] = calibration_id
+            if size_mismatch != "error":
+                query[SIZE_MISMATCH_PARAMETER] = size_mismatch
+            return query
+
         if isinstance(path, (list, tuple)):
-            return self._upload_bare(list(path), name, calibration_id, on_bytes)
+            return self._upload_bare(list(path), params("sequence"), on_bytes)
         if Path(path).is_dir() and not is_bundle_folder(path):
-            return self._upload_bare(path, name, calibration_id, on_bytes)
+            return self._upload_bare(path, params(Path(path).name), on_bytes)
         if Path(path).is_file() and Path(path).suffix.lower() != ".zip":
-            return self._upload_bare([path], name, calibration_id, on_bytes)
+            return self._upload_bare([path], params("sequence"), on_bytes)
         path = Path(path)
         with tempfile.TemporaryDirectory() as tmp:
             if path.is_dir():
                 path = zip_bundle(path, Path(tmp) / "bundle.zip")
-            params = {"name": name or path.stem}
-            if calibration_id:
-                params["calibration_id"] = calibration_id
             size = path.stat().st_size
             response = self._send(
                 "POST",
                 self._v1("/sequences"),
-                params=params,
+                params=params(path.stem),
                 content=_file_chunks(path, on_bytes),
                 headers={"Content-Type": "application/zip", "Content-Length": str(size)},
                 timeout=self.timeouts.for_upload(size),
@@ -405,17 +414,12 @@ class TroupeClient:
     def _upload_bare(
         self,
         paths: Path | str | list[Path | str],
-        name: str | None,
-        calibration_id: str | None,
+        params: dict[str, str],
         on_bytes: Callable[[int], None] | None,
     ) -> SequencePublic:
         fields = bare_files(paths if isinstance(paths, (list, tuple)) else Path(paths))
         if not fields:
             raise TroupeError(f"{paths}: no files to upload")
-        default_name = Path(paths).name if isinstance(paths, (str, Path)) else "sequence"
-        params = {"name": name or default_name}
-        if calibration_id:
-            params["calibration_id"] = calibration_id
         files = [
             (field, (path.name, _LazyFile(path, on_bytes), "application/octet-stream"))
             for field, path in fields.items()

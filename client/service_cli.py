@@ -15,10 +15,19 @@ from typing import Annotated
 
 import typer
 
+from api.sequences import SizeMismatch
 from client.client import DEFAULT_URL, Timeouts, TroupeClient, TroupeError
 
 UrlOpt = Annotated[str, typer.Option("--url", envvar="TROUPE_URL", help="Server URL.")]
 KeyOpt = Annotated[str | None, typer.Option("--api-key", envvar="TROUPE_API_KEY", help="API key.")]
+SizeMismatchOpt = Annotated[
+    SizeMismatch,
+    typer.Option(
+        help="Frames whose size differs from the calibration: 'error' refuses them, 'crop' "
+        "crops frames a few pixels (at most 16) larger to the calibrated size (right and "
+        "bottom edges)."
+    ),
+]
 DataDirOpt = Annotated[
     Path | None,
     typer.Option("--data-dir", help="Data store folder (default TROUPE_DATA_DIR or ./data)."),
@@ -128,6 +137,7 @@ def upload(
         str | None, typer.Option(help="Validate the bundle against this calibration.")
     ] = None,
     name: Annotated[str | None, typer.Option(help="Name of the sequence.")] = None,
+    size_mismatch: SizeMismatchOpt = "error",
     upload_timeout: Annotated[
         float | None,
         typer.Option(
@@ -168,10 +178,13 @@ def upload(
                     paths[0] if len(paths) == 1 else list(paths),
                     name=name,
                     calibration_id=calibration_id,
+                    size_mismatch=size_mismatch,
                     on_bytes=lambda n: bar.advance(task, n),
                 )
     except TroupeError as exc:
         _fail(str(exc))
+    for warning in seq.warnings:
+        typer.echo(f"warning: {warning}", err=True)
     typer.echo(seq.id)
     typer.echo(f"{len(seq.cameras)} cameras, {seq.n_frames} frames", err=True)
 

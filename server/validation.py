@@ -11,8 +11,16 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from api.errors import INVALID_BUNDLE, INVALID_CALIBRATION, INVALID_TEMPLATE, UNSUPPORTED_FORMAT
+from api.sequences import SIZE_MISMATCH_PARAMETER
 from server.errors import ApiProblem
-from worker.bundle import IMAGE_SUFFIXES, VIDEO_SUFFIXES, Bundle, BundleError, load_bundle
+from worker.bundle import (
+    IMAGE_SUFFIXES,
+    MAX_CROP_PX,
+    VIDEO_SUFFIXES,
+    Bundle,
+    BundleError,
+    load_bundle,
+)
 from worker.calibration import Calibration, CalibrationError, read_calibration
 from worker.cameras import Camera
 
@@ -77,17 +85,35 @@ def provisional_calibration(root: Path) -> Calibration | None:
     return Calibration(tuple(cameras)) if cameras else None
 
 
+CROP_HINT = (
+    f"frames at most {MAX_CROP_PX} px wider or taller than calibrated are accepted, cropped "
+    f"to the calibrated size (right and bottom edges), when the sequence is uploaded with "
+    f"the query parameter {SIZE_MISMATCH_PARAMETER}=crop "
+    f"(POST /v1/sequences?{SIZE_MISMATCH_PARAMETER}=crop, troupe upload --size-mismatch crop)"
+)
+"""Last problem of a refused bundle whose frames the crop option would take."""
+
+
 def validate_bundle(
-    root: Path, calibration: Calibration | None, check_images: str, *, detail: str = INVALID_BUNDLE
+    root: Path,
+    calibration: Calibration | None,
+    check_images: str,
+    *,
+    detail: str = INVALID_BUNDLE,
+    size_mismatch: str = "error",
 ) -> Bundle:
-    """load_bundle with ``calibration`` (else the bundle's own, else stand-in cameras);
-    ApiProblem 422 listing every problem."""
+    """load_bundle with ``calibration`` (else the bundle's own, else stand-in cameras) and
+    ``size_mismatch`` (``api.sequences.SizeMismatch``); ApiProblem 422 listing every problem,
+    plus CROP_HINT when ``size_mismatch="crop"`` would accept the frames."""
     if calibration is None and not (root / "calibration.json").is_file():
         calibration = provisional_calibration(root)
     try:
-        return load_bundle(root, calibration, check_images=check_images)
+        return load_bundle(
+            root, calibration, check_images=check_images, size_mismatch=size_mismatch
+        )
     except BundleError as exc:
-        raise ApiProblem(422, detail, exc.problems) from None
+        hint = [f"hint: {CROP_HINT}"] if exc.croppable else []
+        raise ApiProblem(422, detail, exc.problems + hint) from None
 
 
 def _calibration_message(exc: CalibrationError) -> str:

@@ -79,14 +79,24 @@ decoding forward; further jumps, and jumps back, seek (``CAP_PROP_POS_FRAMES``).
 
 
 class BundleError(ValueError):
-    """A bundle that cannot be used; ``problems`` lists every problem found, one per entry."""
+    """A bundle that cannot be used; ``problems`` lists every problem found, one per entry.
+
+    croppable: some refused frame size is one that ``size_mismatch="crop"`` would accept
+    (callers that expose the option under another name word their own hint from it).
+    """
 
     def __init__(
-        self, problems: list[str], root: Path | str | None = None, hint: str | None = None
+        self,
+        problems: list[str],
+        root: Path | str | None = None,
+        hint: str | None = None,
+        *,
+        croppable: bool = False,
     ) -> None:
         self.problems = list(problems)
         self.root = None if root is None else Path(root)
         self.hint = hint
+        self.croppable = croppable
         where = f"bundle {self.root}" if self.root is not None else "bundle"
         count = len(self.problems)
         lines = "\n".join(f"  - {p}" for p in self.problems)
@@ -528,8 +538,10 @@ class _Loader:
         sources: dict[str, _CameraFrames],
         frames: list[str],
     ) -> None:
-        """Decode the first (or every) frame per camera and compare with the calibration size."""
-        if self.check_images == "none" or not frames:
+        """Decode the first (or every) frame per camera and compare with the calibration size.
+        With ``size_mismatch="crop"`` the first frame is decoded even for ``"none"``: the
+        crops are found there."""
+        if not frames or (self.check_images == "none" and self.size_mismatch != "crop"):
             return
         indices = range(len(frames)) if self.check_images == "all" else range(1)
         for cam in cameras:
@@ -668,7 +680,8 @@ def load_bundle(
     check_images: ``"first"`` decodes the first frame of every camera (and the first mask,
         and each background plate) and compares its size with the calibration; ``"all"``
         decodes every frame and mask (and counts video frames by decoding); ``"none"`` only
-        lists files.
+        lists files (with ``size_mismatch="crop"`` it still decodes each camera's first frame,
+        to find the crops).
     size_mismatch: ``"error"`` refuses frames whose size is not the calibrated size;
         ``"crop"`` accepts frames at most MAX_CROP_PX wider / taller than calibrated and crops
         them at the right and bottom (pixel coordinates and intrinsics unchanged; the
@@ -723,7 +736,7 @@ def load_bundle(
             if loader.croppable
             else None
         )
-        raise BundleError(loader.problems, root, hint)
+        raise BundleError(loader.problems, root, hint, croppable=loader.croppable)
 
     initial = root / INITIAL_POSES_FILE
     return Bundle(

@@ -74,6 +74,7 @@ def _initialise(
     request: str | int,
     options: dict,
     on_frame: Callable[[FrameProgress], None],
+    size_mismatch: str,
 ) -> dict[str, Path]:
     """Persons, templates and first poses from frame 0 (worker.initialisation.auto), once per
     job: the templates go to ``job_dir/initialisation`` before frame 0 and a resumed job reuses
@@ -92,6 +93,7 @@ def _initialise(
             fixed=dict(bundle.templates) or None,
             settings=settings,
             seed=_settings(options).seed,
+            size_mismatch=size_mismatch,
         )
     except InitialisationError as exc:
         raise CaptureError(str(exc)) from exc
@@ -107,6 +109,7 @@ def run_capture(
     checkpoint_dir: Path,
     on_frame: Callable[[FrameProgress], None],
     should_stop: Callable[[], bool],
+    size_mismatch: str = "error",
 ) -> dict:
     """Track frames ``start_frame..N-1`` of the bundle (see module docstring).
 
@@ -114,18 +117,22 @@ def run_capture(
         entries, "auto" or a person count (see ``_persons_request``; persons found in frame 0
         are initialised once, progress stage "initialising").
     options: job options; ``options["tracking"]`` overrides TrackingSettings fields.
+    size_mismatch: the sequence's ``load_bundle`` option ("crop": frames a few pixels larger
+        than calibrated are cropped).
     Returns result names under ``job_dir/results`` or {} when stopped early.
     """
     job_dir, bundle_dir, checkpoint_dir = Path(job_dir), Path(bundle_dir), Path(checkpoint_dir)
     request, paths = _persons_request(persons)
     cal_path = job_dir / "calibration.json"
     calibration = read_calibration(cal_path) if cal_path.is_file() else None
-    bundle = load_bundle(bundle_dir, calibration, check_images="none")
+    bundle = load_bundle(bundle_dir, calibration, check_images="none", size_mismatch=size_mismatch)
     if paths:
         bundle.templates = {Path(p).stem: Path(p) for p in paths}
     if request is not None:
         bundle.templates = bundle.templates if paths else {}
-        bundle.templates |= _initialise(job_dir, bundle_dir, bundle, request, options, on_frame)
+        bundle.templates |= _initialise(
+            job_dir, bundle_dir, bundle, request, options, on_frame, size_mismatch
+        )
     seq = SequenceTracker(bundle, None, _settings(options))
     n = bundle.n_frames
     arrays_dir = checkpoint_dir / ARRAYS_DIR

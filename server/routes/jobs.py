@@ -51,10 +51,12 @@ def _check_options(options: dict) -> None:
         raise ApiProblem(422, REQUEST_VALIDATION, problems)
 
 
-def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: str) -> None:
-    """Check the ids and the sequence against the calibration; write ``jobs/<id>/``."""
+def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: str) -> list[str]:
+    """Check the ids and the sequence against the calibration (with the sequence's
+    ``size_mismatch``); write ``jobs/<id>/``. Returns what the check tolerated (warnings)."""
     layout, resources = services.layout, services.resources
-    if resources.get("sequences", body.sequence_id, owner, SequencePublic) is None:
+    sequence = resources.get("sequences", body.sequence_id, owner, SequencePublic)
+    if sequence is None:
         raise ApiProblem(404, SEQUENCE_NOT_FOUND)
     bundle_dir = layout.bundle_dir(body.sequence_id)
     if body.calibration_id is not None:
@@ -70,9 +72,14 @@ def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: st
         if resources.get("templates", template_id, owner, TemplatePublic) is None:
             raise ApiProblem(404, TEMPLATE_NOT_FOUND, [template_id])
     calibration = read_calibration(cal_file)
-    validate_bundle(
-        bundle_dir, calibration, CHECK_IMAGES_ON_SUBMIT, detail=BUNDLE_CALIBRATION_MISMATCH
-    ).close()
+    with validate_bundle(
+        bundle_dir,
+        calibration,
+        CHECK_IMAGES_ON_SUBMIT,
+        detail=BUNDLE_CALIBRATION_MISMATCH,
+        size_mismatch=sequence.size_mismatch,
+    ) as bundle:
+        warnings = list(bundle.warnings)
     job_dir = layout.job_dir(job_id)
     job_dir.mkdir(parents=True)
     try:
@@ -87,10 +94,12 @@ def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: st
             calibration_id=body.calibration_id,
             persons=body.persons,
             options=body.options,
+            size_mismatch=sequence.size_mismatch,
         ).write(job_dir)
     except BaseException:
         shutil.rmtree(job_dir, ignore_errors=True)
         raise
+    return warnings
 
 
 @router.post(
@@ -104,7 +113,7 @@ async def create_job(body: JobCreate, owner: OwnerDep, services: ServicesDep) ->
     calibration or template ids; 422 when the sequence does not fit the calibration."""
     _check_options(body.options)
     job_id = new_id("jobs")
-    await run_in_threadpool(_prepare_job_dir, services, owner, body, job_id)
+    warnings = await run_in_threadpool(_prepare_job_dir, services, owner, body, job_id)
     record = JobRecord(
         id=job_id,
         state=JobState.queued,
@@ -115,6 +124,7 @@ async def create_job(body: JobCreate, owner: OwnerDep, services: ServicesDep) ->
         options=body.options,
         owner=owner,
         job_timeout_s=services.settings.job_timeout_s,
+        warnings=warnings,
     )
     try:
         record = services.jobs.create(record, services.queue)

@@ -10,7 +10,7 @@ from fastapi.concurrency import run_in_threadpool
 
 from api.calibrations import CalibrationPublic
 from api.errors import CALIBRATION_NOT_FOUND, RESOURCE_IN_USE, SEQUENCE_NOT_FOUND
-from api.sequences import SequencePublic, SequencesPublic
+from api.sequences import SequencePublic, SequencesPublic, SizeMismatch
 from server.bare_files import NAMING_RULE, is_multipart, unpack_multipart
 from server.deps import JobsDep, OwnerDep, ResourcesDep, ServicesDep, SettingsDep
 from server.errors import ApiProblem, error_responses
@@ -18,6 +18,7 @@ from server.storage import new_id, utcnow
 from server.uploads import check_declared_length, receive_body
 from server.validation import validate_bundle
 from server.zip_safety import ArchiveError, ZipLimits, bundle_root, safe_extract
+from worker.bundle import MAX_CROP_PX
 from worker.calibration import read_calibration
 
 router = APIRouter(prefix="/sequences", tags=["sequences"])
@@ -60,12 +61,20 @@ async def create_sequence(
     calibration_id: str | None = Query(
         None, description="Validate against this calibration (image sizes, camera names)."
     ),
+    size_mismatch: SizeMismatch = Query(
+        "error",
+        description="Frames whose size is not the calibrated size: 'error' refuses them "
+        f"(422); 'crop' accepts frames at most {MAX_CROP_PX} px wider or taller and crops "
+        "them to the calibrated size (right and bottom edges) wherever the sequence is read; "
+        "the sequence's warnings say so.",
+    ),
 ) -> SequencePublic:
     """Upload a bundle: a zip, or bare files (per-camera videos, per-frame images) as
     multipart/form-data parts named by their path. Either way the body is streamed to the
     data store under the same size limit and the bundle validated the same way: every camera
     must have the same frames, every image and video frame must decode and, against the
-    bundle's or the named calibration, have the calibrated size."""
+    bundle's or the named calibration, have the calibrated size (or, with
+    ``size_mismatch=crop``, be at most a few pixels larger)."""
     resources = services.resources
     calibration = None
     if calibration_id is not None:
@@ -92,7 +101,11 @@ async def create_sequence(
         body.unlink()
         root = bundle_root(staging / "unpacked")
         bundle = await run_in_threadpool(
-            validate_bundle, root, calibration, settings.upload_check_images
+            validate_bundle,
+            root,
+            calibration,
+            settings.upload_check_images,
+            size_mismatch=size_mismatch,
         )
         with bundle:
             root.rename(staging / "bundle")
@@ -113,6 +126,8 @@ async def create_sequence(
                 templates=sorted(bundle.templates),
                 size_bytes=size,
                 unpacked_bytes=unpacked.bytes,
+                size_mismatch=size_mismatch,
+                warnings=bundle.warnings,
             )
         shutil.rmtree(staging / "unpacked", ignore_errors=True)  # wrapper folder, __MACOSX
         resources.commit(staging, KIND, seq_id, owner, public)

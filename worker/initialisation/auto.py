@@ -262,18 +262,20 @@ def initialise_bundle(
     fixed: Mapping[str, Path] | None = None,
     settings: FirstPoseSettings | None = None,
     seed: int = 0,
+    size_mismatch: str = "error",
 ) -> dict[str, Path]:
     """Find, size and pose the persons of frame 0 and write their templates (module
     docstring). An ``out_dir`` that already holds a finished initialisation is reused as it
     is (a resumed job does not redo it). fixed: person name -> uploaded template path (posed
-    at frame 0). Returns pid -> template path of the initialised persons."""
+    at frame 0). size_mismatch: ``load_bundle``'s ("crop": frames a few pixels larger than
+    calibrated are cropped). Returns pid -> template path of the initialised persons."""
     out_dir = Path(out_dir)
     done = load_initialisation(out_dir)
     if done is not None:
         return done
     from worker.body.gltf_template import load_template
 
-    bundle = load_bundle(bundle_dir, calibration, check_images="first")
+    bundle = load_bundle(bundle_dir, calibration, check_images="first", size_mismatch=size_mismatch)
     fixed_templates = {n: load_template(p, name=n) for n, p in (fixed or {}).items()}
     found = initialise_persons(
         bundle, persons=persons, fixed=fixed_templates, settings=settings, seed=seed

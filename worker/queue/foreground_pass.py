@@ -87,6 +87,7 @@ def run_foreground_pass(
     checkpoint_dir: Path,
     on_frame: Callable[[FrameProgress], None],
     should_stop: Callable[[], bool],
+    size_mismatch: str = "error",
 ) -> dict:
     """Segment frames ``start_frame..N-1`` into foreground / background (see module doc).
 
@@ -94,6 +95,7 @@ def run_foreground_pass(
     persons: reported in the progress only (this pass does not track anyone).
     options: not used (the summary does not depend on them, so runs that differ only in
         pacing give the same bytes).
+    size_mismatch: the sequence's ``load_bundle`` option.
     Returns {"foreground": "foreground.json", "labels": "labels"} (names under
     ``job_dir/results``), or {} when should_stop() answered True before the last frame.
     """
@@ -102,7 +104,9 @@ def run_foreground_pass(
     cal_path = job_dir / "calibration.json"
     calibration = read_calibration(cal_path) if cal_path.is_file() else None
     names = list(persons or [])
-    with load_bundle(bundle_dir, calibration, check_images="none") as bundle:
+    with load_bundle(
+        bundle_dir, calibration, check_images="none", size_mismatch=size_mismatch
+    ) as bundle:
         n = bundle.n_frames
         backgrounds: dict[str, np.ndarray | None] = {}
         for cam in bundle.cameras:

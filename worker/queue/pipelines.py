@@ -4,7 +4,10 @@ stand-in foreground pass, chosen by the job option ``pipeline``.
 Both have the seam signature::
 
     run(job_dir, bundle_dir, *, persons, options, start_frame, checkpoint_dir, on_frame,
-        should_stop) -> dict   # result file names under job_dir/results; {} when stopped
+        should_stop, size_mismatch="error") -> dict   # result file names under
+                                                      # job_dir/results; {} when stopped
+
+``size_mismatch`` is the sequence's (``api.sequences.SizeMismatch``), for ``load_bundle``.
 """
 
 from __future__ import annotations

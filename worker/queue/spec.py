@@ -10,6 +10,7 @@ from typing import Any
 from pydantic import BaseModel, Field
 
 from api.jobs import AUTO_PERSON
+from api.sequences import SizeMismatch
 from worker.queue.checkpoints import write_atomic
 
 JOB_FILE = "job.json"
@@ -30,6 +31,11 @@ class JobSpec(BaseModel):
     calibration_id: str | None = None
     persons: list[str] = Field(default_factory=list, description="Template ids or 'auto'.")
     options: dict[str, Any] = Field(default_factory=dict)
+    size_mismatch: SizeMismatch = Field(
+        default="error",
+        description="The sequence's size_mismatch (api.sequences.SizeMismatch), passed to "
+        "worker.bundle.load_bundle wherever the job reads the bundle.",
+    )
 
     def person_args(self, job_dir: Path) -> list[str] | None:
         """``persons`` for the pipeline: the absolute path of the job's copy of each template

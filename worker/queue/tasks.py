@@ -194,6 +194,7 @@ def _run_leased(
             checkpoint_dir=checkpoint_dir,
             on_frame=on_frame,
             should_stop=stop,
+            size_mismatch=spec.size_mismatch,
         )
     except Exception as exc:
         if heartbeat.lost.is_set():

@@ -135,7 +135,7 @@ class _Worker:
             # re-runs on import (Python's multiprocessing rule).
             raise PersonProcessError(
                 f"{exc} while starting. If this runs from a Python script, put the call under "
-                "`if __name__ == \"__main__\":`, or set tracking.processes = 1 (in-process)"
+                '`if __name__ == "__main__":`, or set tracking.processes = 1 (in-process)'
             ) from exc
         if status != "ok":
             raise PersonProcessError(f"person worker failed to start:\n{payload}")
