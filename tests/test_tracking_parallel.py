@@ -162,3 +162,24 @@ def test_workers_exit_when_their_parent_is_killed(hug_bundle):
     pids = [int(p) for p in line.split()]
     assert len(pids) == 2
     assert _wait_gone(pids) == []
+
+
+@pytest.fixture(scope="module")
+def three_person_bundle(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("parallel3") / "crossing"
+    synthesize(
+        out,
+        SynthOptions(
+            persons=3, cameras=4, frames=2, width=128, height=128, motion="crossing", seed=1
+        ),
+    )
+    return out
+
+
+def test_three_persons_on_two_processes_track_like_one(three_person_bundle):
+    """Two persons share a worker: their calls go out one at a time (a worker writing a large
+    answer reads nothing, so a second frame sent meanwhile would never arrive)."""
+    serial = _run(three_person_bundle, 1, range(2))
+    parallel = _run(three_person_bundle, 2, range(2))
+    for a, b in zip(serial, parallel, strict=True):
+        _same(a, b)

@@ -151,6 +151,10 @@ class _Worker:
             ) from exc
 
     def send(self, message) -> int:
+        # One call in flight per worker: a worker blocked writing a large answer (vertices)
+        # reads nothing, so sending it a second person's frame (images) would wait forever.
+        while self.order:
+            self.answers[self.order.popleft()] = self._receive()
         self.counter += 1
         try:
             self.conn.send(message)
