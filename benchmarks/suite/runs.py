@@ -91,7 +91,8 @@ class TrackRun:
     """One measured tracking run (frames 1.. timed).
 
     frame_s: (F-1,) wall seconds per frame; frame_cpu_s: (F-1,) CPU seconds of this process
-    (all threads, user + system) per frame, which a busy machine inflates less; stage_s:
+    and its worker processes (all threads, user + system) per frame, which a busy machine
+    inflates less; stage_s:
     stage -> (F-1,) seconds summed over the persons (plus SEGMENTATION_STAGE); joint_error_mm:
     mean over persons, frames 1.., joints;
     joint_error_p95_mm: 95th percentile of the per-person, per-frame mean joint errors;
@@ -177,6 +178,22 @@ def _label_accuracy(bundle: Path, out: Path) -> float | None:
     return accuracy_report(stack(preds), stack(gts), stack(fgs)).overall
 
 
+def tree_cpu_s() -> float:
+    """CPU seconds (user + system, all threads) of this process and of its live descendants
+    (the person and view workers of ``tracking.processes``), so far."""
+    import psutil
+
+    me = psutil.Process()
+    total = 0.0
+    for proc in [me, *me.children(recursive=True)]:
+        try:
+            times = proc.cpu_times()
+        except psutil.Error:  # ended in between
+            continue
+        total += times.user + times.system
+    return total
+
+
 def track_run(
     bundle: Path,
     out: Path,
@@ -190,12 +207,12 @@ def track_run(
     (see TrackRun)."""
     frame_s: list[float] = []
     frame_cpu_s: list[float] = []
-    cpu_last = [time.process_time()]
+    cpu_last = [tree_cpu_s()]
     global_ran: list[bool] = []
     stage_s: dict[str, list[float]] = {}
 
     def on_frame(p: TrackProgress) -> None:
-        cpu_now = time.process_time()
+        cpu_now = tree_cpu_s()
         cpu_s, cpu_last[0] = cpu_now - cpu_last[0], cpu_now
         if p.frame == 0:
             return

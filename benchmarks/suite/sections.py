@@ -8,7 +8,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -58,14 +58,25 @@ class Context:
         return path
 
     def run(
-        self, spec: BundleSpec, profile_name: str = "default", persons: tuple[str, ...] = ()
+        self,
+        spec: BundleSpec,
+        profile_name: str = "default",
+        persons: tuple[str, ...] = (),
+        processes: int | None = None,
     ) -> TrackRun:
-        """Track ``spec``'s bundle with a profile (and only ``persons``), once per suite run."""
-        key = (spec.name, profile_name, persons)
+        """Track ``spec``'s bundle with a profile (and only ``persons``; ``processes``
+        overriding the profile's ``tracking.processes``), once per suite run."""
+        key = (spec.name, profile_name, persons, processes)
         if key not in self.runs:
             bundle = self.bundle(spec)
             chosen = profile(profile_name)
             label = f"{profile_name}{' ' + '+'.join(persons) if persons else ''}"
+            if processes is not None:
+                chosen = replace(
+                    chosen,
+                    tracking=chosen.tracking.model_copy(update={"processes": processes}),
+                )
+                label += f" processes={processes}"
             out = self.work / "tracks" / spec.name / label.replace(" ", "_")
             self.runs[key] = track_run(
                 bundle,
@@ -343,7 +354,8 @@ def profiles(ctx: Context) -> Section:
 def stages(ctx: Context) -> Section:
     sec = ctx.section("stages", "Seconds per frame per stage")
     chosen = list(ctx.config.stages)
-    runs = {spec.name: ctx.run(spec) for spec in chosen}
+    # In-process: with worker processes the persons' stages overlap in time.
+    runs = {spec.name: ctx.run(spec, processes=1) for spec in chosen}
     names = sorted({s for r in runs.values() for s in r.stage_s})
     rows = []
     for stage in names:
@@ -356,7 +368,9 @@ def stages(ctx: Context) -> Section:
     rows.append(["frame (wall)", *(f"{r.median_s:.3f}" for r in runs.values())])
     sec.text(
         "Median seconds per frame of each stage of Algorithm 1 (summed over the persons) and its "
-        f"share of the frame time, default profile. `{SEGMENTATION_STAGE}`: the frame's time "
+        "share of the frame time, default profile run in-process (`tracking.processes` = 1, "
+        "so that the persons' stages do not overlap in time; the other sections run the "
+        f"default, one worker process per core). `{SEGMENTATION_STAGE}`: the frame's time "
         "outside the persons' Algorithm 1 (the multi-person segmentation of Sec. 5, reading the "
         "images). Bundles: " + "; ".join(f"`{s.name}` ({s.describe()})" for s in chosen) + "."
     )
