@@ -303,13 +303,14 @@ def test_label_space_layout():
 
 
 def test_prior_is_the_same_when_its_samples_are_split_over_workers():
-    """compute_shape_prior(executor=...) renders runs of samples elsewhere: same prior."""
+    """compute_shape_prior(executor=...) renders runs of samples elsewhere (ray casting; the
+    rasteriser's threads share them in-process): the same prior."""
     from concurrent.futures import ThreadPoolExecutor
 
     down, _, board = _arm_scene()
     cam = _camera()
     fg = _foreground(cam, [down, board])
-    settings = ShapePriorSettings(n_samples=7, grid_px=32, roi_margin_px=4)
+    settings = ShapePriorSettings(n_samples=7, grid_px=32, roi_margin_px=4, renderer="raycast")
     serial = compute_shape_prior([cam], [fg], [down, board], settings)
     with ThreadPoolExecutor(3) as pool:
         pooled = compute_shape_prior([cam], [fg], [down, board], settings, executor=pool)

@@ -353,8 +353,9 @@ def compute_shape_prior(
     cameras: the views. foregrounds: per view (H, W) bool unlabelled silhouette F_c of frame
     t+1. persons: every person at frame t. rng: source of the pose samples (default: seeded
     by ``settings.seed``). executor: a process pool (e.g. ``segment.view_pool``) that renders
-    the samples in as many contiguous runs as it has workers; the samples are drawn here, so
-    the prior is the same with or without it.
+    the samples in as many contiguous runs as it has workers when ray casting (rasterised
+    samples share threads in-process instead); the samples are drawn here, so the prior is
+    the same with or without it.
     """
     settings = ShapePriorSettings() if settings is None else settings
     rng = np.random.default_rng(settings.seed) if rng is None else rng
@@ -421,9 +422,12 @@ def _compute_shape_prior(
         labels.n_persons,
         settings,
     )
-    chunks = _chunks(n, 1 if executor is None else executor_size(executor))
+    # The rasteriser shares the samples between threads in-process (its kernel releases the
+    # GIL): cheaper than sending them to the pool's processes. The ray caster uses the pool.
+    pooled = executor is not None and settings.renderer == "raycast"
+    chunks = _chunks(n, executor_size(executor) if pooled else 1)
     parts = [[v[a:b] for v in samples] for a, b in chunks]
-    if executor is None or len(chunks) == 1:
+    if not pooled or len(chunks) == 1:
         done = [job(p) for p in parts]
     else:
         job.nthreads = 1  # one process per core already
