@@ -82,7 +82,7 @@ def write_report(
         "## Time budget",
         "",
         "Wall seconds per section, the synthesis of bundles within them (cached bundles cost "
-        "nothing), and the CPU seconds of the suite and its child processes (user + system, all "
+        "nothing), and the CPU seconds of the suite and all its descendant processes (user + system, all "
         "threads; on a busy machine the wall seconds overstate what a quiet one takes).",
         "",
         markdown_table(("section", "wall s", "of which synthesis s", "CPU s"), budget_rows),

@@ -179,18 +179,19 @@ def _label_accuracy(bundle: Path, out: Path) -> float | None:
 
 
 def tree_cpu_s() -> float:
-    """CPU seconds (user + system, all threads) of this process and of its live descendants
-    (the person and view workers of ``tracking.processes``), so far."""
+    """CPU seconds (user + system, all threads) of this process and of all its descendants
+    so far: the live ones' own (the person and view workers of ``tracking.processes``) and
+    the ended ones', which their reapers hold as children's time (one place at a time)."""
     import psutil
 
     me = psutil.Process()
     total = 0.0
     for proc in [me, *me.children(recursive=True)]:
         try:
-            times = proc.cpu_times()
+            t = proc.cpu_times()
         except psutil.Error:  # ended in between
             continue
-        total += times.user + times.system
+        total += t.user + t.system + t.children_user + t.children_system
     return total
 
 

@@ -4,7 +4,6 @@ others measure tracking runs (suite.runs), cached per bundle and settings within
 
 from __future__ import annotations
 
-import os
 import tempfile
 import time
 from collections.abc import Callable
@@ -20,7 +19,14 @@ from .config import PAPER_HEIGHT_PX, PAPER_WIDTH_PX, SuiteConfig
 from .fit import FitError, PowerFit, power_fit
 from .machine import Machine
 from .report import Section
-from .runs import SEGMENTATION_STAGE, BundleSpec, TrackRun, ensure_bundle, track_run
+from .runs import (
+    SEGMENTATION_STAGE,
+    BundleSpec,
+    TrackRun,
+    ensure_bundle,
+    track_run,
+    tree_cpu_s,
+)
 from .scripts import run_script
 from .service import worker_counts
 
@@ -327,7 +333,7 @@ def profiles(ctx: Context) -> Section:
         "eq. (21) weights as written); `default`: the speed shortcuts (see the profiles "
         "module). Frame 0 left out; "
         "labelling accuracy over the foreground pixels of the label maps the persons were "
-        "tracked on. CPU s: this process's CPU seconds per frame (all threads), which a busy "
+        "tracked on. CPU s: CPU seconds per frame of the tracking process and its worker processes (all threads), which a busy "
         "machine inflates less than the wall seconds."
     )
     d = runs["default"]
@@ -492,9 +498,8 @@ SECTIONS: dict[str, Callable[[Context], Section]] = {
 
 
 def cpu_seconds() -> float:
-    """CPU seconds of this process and its waited-for children (all threads), user + system."""
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
+    """CPU seconds of this process and all its descendants (all threads), user + system."""
+    return tree_cpu_s()
 
 
 def run_section(ctx: Context, key: str) -> tuple[Section, float, float]:
