@@ -250,11 +250,11 @@ def _part_map_of_meshes(
     """``part_map`` with the persons' surfaces given as RenderMeshes (with face parts).
 
     The meshes are rasterised at full resolution inside their projected box
-    (``worker.render.raster``: one pass over the triangles, no BVH to build); nthreads is
-    accepted for the pool's calls (one view is one thread here).
+    (``worker.render.raster.raster_layers``: one pass over the triangles, no BVH to build);
+    nthreads is accepted for the pool's calls (one view is one thread here).
     """
     from worker.render import region_of_interest
-    from worker.render.raster import RasterGrid, rasterize_front
+    from worker.render.raster import raster_layers
 
     persons_map = np.asarray(persons_map)
     if persons_map.shape != (camera.height, camera.width):
@@ -266,19 +266,10 @@ def _part_map_of_meshes(
     if roi is None:
         return out
     x0, y0, x1, y1 = roi
-    offsets = np.cumsum([0] + [m.vertices.shape[0] for m in meshes[:-1]])
-    faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets, strict=True)])
-    face_person = np.concatenate([np.full(m.n_faces, m.person_id) for m in meshes])
-    face_part = np.concatenate([m.parts_or_zero() for m in meshes])
-    vertices = np.concatenate([m.vertices for m in meshes])
-    ((face, _),) = rasterize_front(
-        [camera], [RasterGrid.of(camera, 1.0, roi)], vertices, faces, threads=1
-    )
-    hit = face >= 0
-    person = np.where(hit, face_person[np.maximum(face, 0)], 0)
+    (layers,) = raster_layers([camera], meshes, 1.0, [roi], threads=1)
     crop = persons_map[y0:y1, x0:x1]
-    own = hit & (crop > 0) & (person == crop)
-    out[y0:y1, x0:x1] = np.where(own, face_part[np.maximum(face, 0)], -1)
+    own = (crop > 0) & (layers.person == crop)
+    out[y0:y1, x0:x1] = np.where(own, layers.part, -1)
     return out
 
 
