@@ -20,6 +20,7 @@ from worker.segmentation.appearance import LabelledView, fit_appearance, part_ma
 from worker.segmentation.labels import LabelSpace
 from worker.segmentation.model_labels import label_foreground
 from worker.segmentation.segment import segment_frame, view_pool
+from worker.segmentation.separation import label_by_boxes, separated_views
 from worker.segmentation.settings import SegmentationSettings
 from worker.segmentation.shape_prior import compute_shape_prior
 from worker.segmentation.state import PersonState
@@ -57,7 +58,9 @@ class FrameSegmenter:
     and ``settings.processes``); 1: in-process. The labels do not depend on it. ``close()``
     (or a ``with`` block) stops the pool. ``timings``: wall seconds of the last ``segment``
     ("appearance": part maps and mixture fits, "prior": the shape prior, "views": unary, MRF
-    and contours of all views, "total").
+    and contours of all views, "total"). A frame whose persons stand apart in every view is
+    labelled by nearest box instead (``worker.segmentation.separation``; counted in
+    ``separated_frames``).
     """
 
     def __init__(
@@ -72,6 +75,7 @@ class FrameSegmenter:
         self.seed = seed
         self.first_views: list[LabelledView] | None = None
         self.timings: dict[str, float] = {}
+        self.separated_frames = 0  # frames labelled by nearest box (separation.py)
         n = max(int(processes), self.settings.processes)
         self._pool = view_pool(min(n, len(self.cameras))) if n > 1 else None
         if self._pool is not None:  # start the workers and their imports now, not at frame 1
@@ -117,6 +121,14 @@ class FrameSegmenter:
         if self.first_views is None:
             raise RuntimeError("FrameSegmenter.start (frame 0) must run before segment")
         t0 = time.perf_counter()
+        apart = separated_views(self.cameras, persons, self.settings.separation_margin_fraction)
+        if apart is not None:  # nothing contested in any view (separation.py)
+            ids = [p.person_id for p in persons]
+            labels = [label_by_boxes(fg, b, ids) for fg, b in zip(foregrounds, apart, strict=True)]
+            total = time.perf_counter() - t0
+            self.timings = {"appearance": 0.0, "prior": 0.0, "views": total, "total": total}
+            self.separated_frames += 1
+            return labels
         views = self.first_views + self._labelled(previous_images, previous_labels, persons)
         appearance = fit_appearance(
             views, LabelSpace.of(list(persons)), self.settings.appearance, executor=self._pool

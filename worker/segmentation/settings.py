@@ -157,3 +157,11 @@ class SegmentationSettings(BaseModel):
     processes: int = Field(
         1, ge=1, description="worker processes segmenting views in parallel (1: in-process)"
     )
+    separation_margin_fraction: float | None = Field(
+        0.1,
+        ge=0,
+        description="a frame whose persons' previous projected boxes, widened on every side by "
+        "this fraction of each box's longer side, meet in no view is labelled by nearest box "
+        "without the MRF (worker.segmentation.separation); None: every frame segmented (the "
+        "paper)",
+    )

@@ -39,6 +39,9 @@ Segmentation (worker/segmentation/settings.py)
   fitted to 1500 pixels drawn at random; the paper fits the labelled pixels.
 * ``mrf.max_cycles`` 8 -> PAPER_MRF_CYCLES: alpha-expansion stops after 8 cycles over the
   labels at most; the paper runs it to convergence (it stops earlier when no move helps).
+* ``separation_margin_fraction`` 0.1 -> None: a frame whose persons' widened boxes meet in no
+  view is labelled by nearest box without the appearance fit, the prior and the MRF
+  (``worker.segmentation.separation``); the paper segments every frame.
 * ``prior.n_samples`` is 300 in both (paper Sec. 6.2.2, Fig. 13).
 
 Parameters that already are the paper's in both profiles: 15 annealing iterations, 20 h
@@ -128,6 +131,7 @@ def _paper() -> Profile:
                     "weighting": "paper",
                 }
             ),
+            "separation_margin_fraction": None,  # every frame segmented
         }
     )
     return Profile("paper", tracking, segmentation)
