@@ -102,6 +102,7 @@ def test_paper_profile_switches_every_settable_shortcut_off() -> None:
     assert prior.weighting == "paper"
     assert p.segmentation.appearance.max_samples >= 10**7  # every labelled pixel
     assert p.segmentation.mrf.max_cycles >= 100  # until convergence
+    assert p.segmentation.separation_margin_fraction is None  # every frame segmented
     # the paper's own parameters are kept (Sec. 4.1.2, 4.2)
     assert p.tracking.global_.iterations == 15 and p.tracking.global_.max_particles == 300
     assert p.tracking.refinement.iterations == 8

@@ -29,7 +29,10 @@ class SuiteConfig:
     paper's resolution (the default's shortcuts only pay off on bodies larger than their
     fixed render sides).
     stages: the bundles of the per-stage table (runs shared with the other sections).
-    cameras / persons / resolution: the scaling sweeps (one bundle per point).
+    cameras / persons / resolution: the scaling sweeps (one bundle per point); persons: walkers
+    apart in every view (their frames are labelled without the MRF,
+    worker/segmentation/separation.py); persons_crossing: persons crossing in front of each
+    other (every frame segmented).
     service: the bundle of the worker-count jobs; jobs queued per worker count; worker counts.
     """
 
@@ -41,6 +44,7 @@ class SuiteConfig:
     stages: tuple[BundleSpec, ...]
     cameras: tuple[BundleSpec, ...]
     persons: tuple[BundleSpec, ...]
+    persons_crossing: tuple[BundleSpec, ...]
     resolution: tuple[BundleSpec, ...]
     service: BundleSpec
     service_jobs: int
@@ -84,6 +88,9 @@ def full() -> SuiteConfig:
         stages=(single, pair),
         cameras=_sweep(single, cameras=[4, 8, 12]),
         persons=_sweep(crowd, persons=[1, 2, 3]),
+        persons_crossing=_sweep(
+            BundleSpec(**{**crowd.__dict__, "motion": "crossing"}), persons=[1, 2, 3]
+        ),
         resolution=_sweep(single, resolution=[(500, 500), (1000, 1000), (1296, 972)]),
         service=BundleSpec(persons=1, cameras=4, width=200, height=200, frames=5, seed=SUITE_SEED),
         service_jobs=4,
@@ -114,6 +121,9 @@ def quick() -> SuiteConfig:
         stages=(single,),
         cameras=_sweep(single, cameras=[4, 6]),
         persons=_sweep(single, persons=[1, 2]),
+        persons_crossing=_sweep(
+            BundleSpec(**{**single.__dict__, "motion": "crossing"}), persons=[1, 2]
+        ),
         resolution=_sweep(single, resolution=[(240, 240), (320, 240)]),
         service=BundleSpec(persons=1, cameras=4, width=200, height=200, frames=2, seed=SUITE_SEED),
         service_jobs=2,

@@ -386,11 +386,18 @@ def stages(ctx: Context) -> Section:
 
 
 # ---------------------------------------------------------------------- scaling
-_SWEEPS: dict[str, tuple[str, Callable[[BundleSpec], float], str]] = {
-    "cameras": ("cameras", lambda s: float(s.cameras), "cameras"),
-    "persons": ("persons", lambda s: float(s.persons), "persons"),
-    "resolution": ("resolution", lambda s: s.pixels / 1e6, "megapixels per image"),
-}
+#: name -> (SuiteConfig attribute, size of a bundle, size axis label, table label of a bundle)
+_SWEEPS: dict[str, tuple[str, Callable[[BundleSpec], float], str, Callable[[BundleSpec], str]]] = {
+    "cameras": ("cameras", lambda s: float(s.cameras), "cameras", lambda s: str(s.cameras)),
+    "persons": ("persons", lambda s: float(s.persons), "persons", lambda s: str(s.persons)),
+    "persons, crossing": (
+        "persons_crossing", lambda s: float(s.persons), "persons", lambda s: str(s.persons)
+    ),
+    "resolution": (
+        "resolution", lambda s: s.pixels / 1e6, "megapixels per image",
+        lambda s: f"{s.width}x{s.height}",
+    ),
+}  # fmt: skip
 
 
 def scaling(ctx: Context) -> Section:
@@ -399,11 +406,15 @@ def scaling(ctx: Context) -> Section:
         "Seconds per frame (median of the frames after frame 0, default profile) with one "
         "quantity varied at a time, and the exponent k of seconds ~ size^k fitted by least "
         "squares on log-log axes (resolution: size = pixels per image). The issue asks that "
-        "time grow no faster than linearly, i.e. k <= 1."
+        "time grow no faster than linearly, i.e. k <= 1. Two persons sweeps: `walk`, persons "
+        "on a circle who stay apart in every view, so that their frames are labelled by nearest "
+        "person without the appearance fit, the shape prior and the MRF "
+        "(`worker/segmentation/separation.py`); `crossing`, persons who cross in front of "
+        "each other, so that every frame is segmented in full."
     )
     fits = []
     data = {}
-    for key, (attr, size_of, xlabel) in _SWEEPS.items():
+    for key, (attr, size_of, xlabel, label) in _SWEEPS.items():
         specs = getattr(ctx.config, attr)
         runs = [ctx.run(s) for s in specs]
         x = [size_of(s) for s in specs]
@@ -412,14 +423,10 @@ def scaling(ctx: Context) -> Section:
             fit: PowerFit | None = power_fit(x, y)
         except FitError:
             fit = None
-        label = {
-            "cameras": lambda s: str(s.cameras),
-            "persons": lambda s: str(s.persons),
-            "resolution": lambda s: f"{s.width}x{s.height}",
-        }[key]
         sec.table(
             f"Seconds per frame against {key}",
-            (key, "bundle", "s/frame (median)", "joint mm mean", "label accuracy %"),
+            (xlabel if key != "resolution" else key, "bundle", "s/frame (median)",
+             "joint mm mean", "label accuracy %"),
             [
                 (label(s), f"`{s.name}`", _f(r.median_s, 3), _f(r.joint_error_mm, 1),
                  _pct(r.label_accuracy))
@@ -431,10 +438,10 @@ def scaling(ctx: Context) -> Section:
              _f(fit.stderr) if fit else "n/a",
              ("yes" if fit.at_most_linear else "no") if fit else "n/a")
         )  # fmt: skip
-        path, rel = ctx.plot_path(f"scaling_{key}.png")
+        path, rel = ctx.plot_path(f"scaling_{attr}.png")
         plots.loglog(path, {"default": (x, y, fit)}, xlabel, f"seconds per frame against {key}")
         sec.plot(rel, f"seconds per frame against {key}")
-        data[key] = {"x": x, "seconds": y, "exponent": fit.exponent if fit else None}
+        data[attr] = {"x": x, "seconds": y, "exponent": fit.exponent if fit else None}
     sec.table(
         "Fitted growth exponents (log-log least squares)",
         ("varied", "size", "exponent k", "std. error", "k <= 1 (at most linear)"),
