@@ -36,6 +36,13 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+# the suite's helpers (benchmarks/suite/), importable as ``suite`` from this folder
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from suite.machine import command_line, load_average  # noqa: E402
+from suite.machine import machine as this_machine  # noqa: E402
+from suite.runs import BundleSpec, ensure_bundle  # noqa: E402
+
 DEFAULT_CACHE = Path("/tmp/troupe-bench-memory")
 MB = 1e6
 #: Issue target for 12 cameras x 1296 x 972 x 300 frames, bytes.
@@ -90,30 +97,21 @@ class TreeRssSampler:
 
 
 def bundle_for(args) -> Path:
-    """The bundle of the options, synthesised once into the cache."""
-    from worker.synth.bundle_writer import SynthOptions, synthesize
-
-    name = (
-        f"{args.motion}_p{args.persons}_c{args.cameras}_{args.width}x{args.height}"
-        f"_f{args.frames}_s{args.seed}"
+    """The bundle of the options, synthesised once into the cache (the suite's BundleSpec
+    names and caches it)."""
+    spec = BundleSpec(
+        persons=args.persons,
+        cameras=args.cameras,
+        width=args.width,
+        height=args.height,
+        frames=args.frames,
+        motion=args.motion,
+        seed=args.seed,
     )
-    root = Path(args.cache) / name
-    if not (root / "synth.json").is_file():
-        print(f"synthesising {root} ...", flush=True)
-        t0 = time.perf_counter()
-        synthesize(
-            root,
-            SynthOptions(
-                persons=args.persons,
-                cameras=args.cameras,
-                frames=args.frames,
-                width=args.width,
-                height=args.height,
-                motion=args.motion,
-                seed=args.seed,
-            ),
-        )
-        print(f"synthesised in {time.perf_counter() - t0:.0f} s", flush=True)
+    print(f"bundle {spec.name} (synthesised unless cached) ...", flush=True)
+    root, synth_s = ensure_bundle(Path(args.cache), spec)
+    if synth_s:
+        print(f"synthesised in {synth_s:.0f} s", flush=True)
     return root
 
 
@@ -219,11 +217,6 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.width}x{args.height}, {len(per_frame)} frames, seed {args.seed}"
     )
     plot(docs / "benchmarks" / "memory_rss.png", per_frame, describe)
-    # the suite's helpers (benchmarks/suite/machine.py), importable as ``suite`` from here
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from suite.machine import command_line, load_average
-    from suite.machine import machine as this_machine
-
     command = command_line(None if argv is None else ["benchmarks/bench_memory.py", *argv])
     machine = f"{this_machine(ROOT).describe()}; load at the end {load_average()}"
     verdict = "yes" if sampler.peak(1) <= TARGET_PEAK_BYTES else "no"
