@@ -12,13 +12,21 @@
    those floor points. With K unknown, K is the smallest count (1..``MAX_PERSONS``) whose
    k-means clusters all fit one person: every cluster's radius (the ``RADIUS_QUANTILE``
    quantile of its core columns' distances to the centre) is at most ``MAX_TRUNK_RADIUS_M``.
+   Core columns in floor groups (8-connected) smaller than ``MIN_TRUNK_AREA_M2`` are left out
+   first: no trunk is that thin, and on real footage such specks are ghosts, where the cones of
+   unrelated background changes (moved cables, curtains, a plate shot at another time) happen
+   to meet in every view (real studio frame, 6 cameras on one side: 2 core columns 4 m from the
+   person made a second "person").
    Measured (synthetic hug bundles of 2 and 3 persons, frames apart and touching, and the
    exact silhouettes of the tests): with the right count every cluster's radius is
    0.12-0.16 m, with one count less the largest is 0.23-0.27 m (two hugging persons taken
    as one). The number of separate floor blobs is no lower bound: hanging hands are blobs.
 4. A person's centre is his k-means centre (the weighted mean of his core columns: the
-   trunk axis, close to the pelvis); every hull voxel goes to the nearest centre on the
-   floor; a person's height is the top of his voxels.
+   trunk axis, close to the pelvis); every hull voxel within ``MAX_REACH_M`` of a centre on
+   the floor goes to the nearest one, and of those a person keeps the 26-connected hull
+   components that hold his trunk (band voxels within ``MAX_TRUNK_RADIUS_M`` of his centre):
+   ghosts far away and clutter on the floor beside him (an object that was not in the plate)
+   are no part of his height or volume. A person's height is the top of his voxels.
 
 Candidates are sorted by centre x, then y (world metres), so the order is stable for a scene
 and does not depend on the clustering's random start.
@@ -47,6 +55,12 @@ CORE_FRACTION = 0.7
 #: A cluster fits one person when this quantile of its floor distances is <= the radius, m.
 RADIUS_QUANTILE = 0.9
 MAX_TRUNK_RADIUS_M = 0.19
+#: Floor groups of core columns smaller than this are no trunk (step 3), square metres (a
+#: child's trunk: ~0.02 m^2; the hull is larger than the body).
+MIN_TRUNK_AREA_M2 = 0.01
+#: A person's voxels lie within this floor distance of his trunk axis, metres (A-pose hands:
+#: 0.72 m; arms stretched out sideways: ~0.9 m).
+MAX_REACH_M = 1.0
 #: k-means restarts (k-means++ seeding) and its fixed random state.
 KMEANS_INIT = 8
 KMEANS_SEED = 0
@@ -92,6 +106,47 @@ def drop_small_components(hull: VisualHull, min_volume_m3: float = MIN_COMPONENT
     )
 
 
+def _in_large_groups(cols: np.ndarray, selected: np.ndarray, min_columns: float) -> np.ndarray:
+    """(C,) bool: the ``selected`` columns (of ``cols`` (C, 2) int floor indices) that lie in an
+    8-connected floor group of selected columns with at least ``min_columns`` members."""
+    if not np.any(selected):
+        return selected
+    lo = cols[selected].min(axis=0)
+    rel = cols - lo
+    inside = selected & np.all(rel >= 0, axis=1)
+    grid = np.zeros(rel[inside].max(axis=0) + 1, dtype=bool)
+    grid[tuple(rel[inside].T)] = True
+    labels, _ = ndimage.label(grid, structure=np.ones((3, 3), dtype=bool))
+    sizes = np.bincount(labels.ravel())
+    out = np.zeros(len(cols), dtype=bool)
+    out[inside] = sizes[labels[tuple(rel[inside].T)]] >= min_columns
+    return out
+
+
+def _component_labels(hull: VisualHull) -> np.ndarray:
+    """(N,) int: the 26-connected component of every hull voxel (1..n)."""
+    idx = hull.indices - hull.indices.min(axis=0)
+    grid = np.zeros(idx.max(axis=0) + 1, dtype=bool)
+    grid[tuple(idx.T)] = True
+    labels, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
+    return labels[tuple(idx.T)]
+
+
+def _person_voxels(
+    hull: VisualHull, d: np.ndarray, owner: np.ndarray, labels: np.ndarray, j: int
+) -> np.ndarray:
+    """(N,) bool: the voxels of person ``j`` (step 4): nearest to his centre and within
+    MAX_REACH_M, in the components that hold his trunk. d: (N, K) floor distances to the
+    centres, metres; owner: (N,) nearest centre; labels: (N,) components."""
+    mine = (owner == j) & (d[:, j] <= MAX_REACH_M)
+    z = hull.points[:, 2]
+    trunk = mine & (z >= TRUNK_BAND_M[0]) & (z <= TRUNK_BAND_M[1])
+    trunk &= d[:, j] <= MAX_TRUNK_RADIUS_M
+    if not np.any(trunk):
+        return mine
+    return mine & np.isin(labels, np.unique(labels[trunk]))
+
+
 def _band_columns(hull: VisualHull) -> tuple[np.ndarray, np.ndarray]:
     """Floor points (C, 2) m of the core voxel columns in the trunk band (all its columns when
     none is core) and their voxel counts (C,)."""
@@ -101,6 +156,8 @@ def _band_columns(hull: VisualHull) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros((0, 2)), np.zeros(0)
     cols, counts = np.unique(hull.indices[band, :2], axis=0, return_counts=True)
     core = counts >= CORE_FRACTION * (TRUNK_BAND_M[1] - TRUNK_BAND_M[0]) / hull.voxel_m
+    trunk = core & _in_large_groups(cols, core, MIN_TRUNK_AREA_M2 / hull.voxel_m**2)
+    core = trunk if np.any(trunk) else core
     if np.any(core):
         cols, counts = cols[core], counts[core]
     xy = hull.origin[:2] + (cols + 0.5) * hull.voxel_m
@@ -147,9 +204,10 @@ def split_hull(hull: VisualHull, count: int | None = None) -> list[PersonCandida
     centres, _ = _kmeans(xy, weights, int(count))
     d = np.linalg.norm(hull.points[:, None, :2] - centres[None, :, :], axis=2)
     owner = np.argmin(d, axis=1)
+    labels = _component_labels(hull)
     persons = []
     for j in range(len(centres)):
-        pts = hull.points[owner == j]
+        pts = hull.points[_person_voxels(hull, d, owner, labels, j)]
         persons.append(
             PersonCandidate(
                 centre_xy=np.asarray(centres[j], dtype=np.float64),

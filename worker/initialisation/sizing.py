@@ -5,8 +5,12 @@ tolerates one view missing the foreground (``max_misses = 1``): background subtr
 loses a head or a hand in one view (skin against a plate of similar hue), and the strict hull
 of ``find_persons`` then has no head; the tolerant hull is fatter but its top is right. Only
 voxels above the person's own floor footprint (his strict-hull columns, dilated by
-``FOOTPRINT_DILATION_VOX``) count, so a neighbour's head does not. The stature is that top
-plus half a voxel; a person who stands bent (leaning into a hug) measures shorter.
+``FOOTPRINT_DILATION_VOX``) count, so a neighbour's head does not, and only as far up as they
+stack without a gap from the strict hull's top: on real footage the tolerant hull also holds
+clutter above the person (plates shot at another time: moved cables and curtains whose cones
+meet in all views but one), which made a 1.78 m person 2.08 m tall (real studio frame, six
+cameras on one side). The stature is that top plus half a voxel; a person who stands bent
+(leaning into a hug) measures shorter.
 
 Girth. From the volume of the person's strict hull: the template's volume is
 ``REFERENCE_VOLUME_M3`` at girth 1 and 1.75 m (``BodyShape`` docstring) and scales about as
@@ -81,8 +85,18 @@ def measure_height(
         inside = np.all((cols >= 0) & (cols < grid.shape), axis=1)
         inside[inside] = grid[tuple(cols[inside].T)]
         if np.any(inside):
-            top = max(top, float(hull.points[inside, 2].max()))
+            top = _contiguous_top(top, hull.points[inside, 2], v)
     return float(np.clip(top + 0.5 * v, MIN_HEIGHT_M, MAX_HEIGHT_M))
+
+
+def _contiguous_top(top: float, z: np.ndarray, voxel_m: float) -> float:
+    """The highest of the voxel heights ``z`` (N,) m reached from ``top`` m upwards without an
+    empty voxel layer (``top`` when none is higher)."""
+    for level in np.unique(z[z > top]):
+        if level - top > 1.5 * voxel_m:
+            break
+        top = float(level)
+    return top
 
 
 def measure_shape(

@@ -1,0 +1,797 @@
+"""Benchmark: first-frame initialisation on a real studio frame (issue 8), with mask IoU.
+
+Run: .venv/bin/python benchmarks/real_studio.py [--persons auto|N] [--in-process]
+     [--data DIR] [--work DIR] [--docs DIR] [--reuse]
+Writes ``docs/REAL_STUDIO.md`` and overlays ``docs/real_studio/<cam>_<mesh>.png``; prints the
+table; asserts nothing.
+
+The data is ``zhu-lebin__trackmesh_gui`` (``../shared/testdata``, read in place, see
+SOURCES.md there): an EasyMocap calibration (``intri.yml`` 32 cameras, ``extri.yml`` 11), 11
+views of one frame of one person (``train/<cam>_0001_00001.jpg``, 1923 x 1080: 3 px wider than
+the 1920 x 1080 the intrinsics are estimated for) and empty-studio plates for six of those
+cameras (``train/<cam>.jpg``). No masks, no 3D ground truth. The script
+
+1. assembles a one-frame bundle in ``WORK/bundle``: the six cameras with a plate (the other
+   five views have no background at all: in a one-frame sequence the temporal median is the
+   frame itself, so their foreground would be empty and would carve the whole visual hull
+   away), their views as frame ``00001`` (the JPEG bytes as they are), the plates as
+   ``backgrounds/<cam>.png`` (decoded, lossless), ``calibration.json`` converted from the
+   EasyMocap pair by ``worker.calibration.read_calibration`` and kept to those six cameras;
+2. records what the size check says about the 3 px: ``load_bundle`` in-process and the
+   service's 422 to an upload without ``size_mismatch``;
+3. initialises the persons (default ``persons: auto``): through the HTTP service (the default,
+   as ``benchmarks/real_footage.py``: ``troupe serve --workers 1``, the bundle uploaded as a zip
+   with ``size_mismatch=crop``, a job, its one frame tracked too) or, with ``--in-process``,
+   ``worker.initialisation.auto.initialise_bundle`` (the code the job's ``initialising`` stage
+   calls, same default settings and seed) with ``size_mismatch="crop"``;
+4. in every view projects the initialised mesh (``initialisation/templates/<pid>.glb``, posed
+   at frame 0; with the service also the frame tracked from it, surfaces.npz + result.glb) with
+   the calibration's lens model, fills its triangles (``real_footage.mesh_mask``) and compares
+   it with the foreground of background subtraction against the plate
+   (``worker.tracking.silhouettes.foreground_mask``, default ``SilhouetteSettings``): IoU,
+   precision (mesh pixels on the foreground) and recall (foreground pixels covered); the same
+   inside the person's cylinder (radius ``ROI_RADIUS_M`` about the centre the finder
+   returned, floor to stature + ``ROI_HEADROOM_M``), which leaves out what the plates differ
+   in far from the person.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from PIL import Image
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
+
+from real_footage import iou, machine, mesh_mask, result_faces, write_overlay  # noqa: E402
+
+from worker.bundle import Bundle, BundleError, load_bundle  # noqa: E402
+from worker.calibration import Calibration, read_calibration, write_calibration_json  # noqa: E402
+from worker.cameras import Camera  # noqa: E402
+from worker.tracking.settings import SilhouetteSettings  # noqa: E402
+from worker.tracking.silhouettes import foreground_mask  # noqa: E402
+
+DEFAULT_DATA = REPO_ROOT.parent / "shared/testdata/zhu-lebin__trackmesh_gui"
+DEFAULT_WORK = Path("/tmp/troupe-real-studio")
+VIEW_SUFFIX = "_0001_00001.jpg"
+"""Name ending of the views in ``train/``: ``<cam>_0001_00001.jpg``, <cam> zero-padded or not."""
+
+FRAME_ID = "00001"
+"""Frame id of the one frame in the bundle (the source's frame number)."""
+
+TARGET_IOU = 0.8
+"""The acceptance target of issue 8 for the mean IoU over the views with plates."""
+
+ROI_RADIUS_M = 0.6
+"""Radius of the person's cylinder about his found centre, metres (arms hanging or a little
+out: ~0.35 m; a step: ~0.4 m)."""
+
+ROI_HEADROOM_M = 0.15
+"""The cylinder reaches this far above the stature the finder measured, metres."""
+
+ROI_SAMPLES = (48, 12)
+"""Points of the cylinder projected for its outline: (around, up)."""
+
+LEG_PARTS = ("thigh_l", "thigh_r", "shank_l", "shank_r", "foot_l", "foot_r")
+"""Template parts scored apart as the legs (the rest: the upper body)."""
+
+SAME_MESH_M = 1e-4
+"""Tracked and initialised meshes whose vertices all agree this well are one, metres."""
+
+JOB_TIMEOUT_S = 3 * 3600.0
+POLL_S = 2.0
+RUN_FILE = "run.json"
+"""What the run recorded in the work folder (timings, messages, persons, command)."""
+
+OVERLAY_DIR = "real_studio"
+REPORT_NAME = "REAL_STUDIO.md"
+
+
+# ---------------------------------------------------------------------- the bundle
+def source_files(data: Path) -> tuple[dict[str, Path], dict[str, Path]]:
+    """({camera: view}, {camera: plate}) under ``data/train``; camera names as the calibration
+    writes them ("7", not "007")."""
+    train = data / "train"
+    views = {str(int(p.name[: -len(VIEW_SUFFIX)])): p for p in train.glob(f"*{VIEW_SUFFIX}")}
+    plates = {str(int(p.stem)): p for p in train.glob("*.jpg") if p.stem.isdigit()}
+    if not views or not plates:
+        raise SystemExit(f"{train}: expected <cam>{VIEW_SUFFIX} views and <cam>.jpg plates")
+    return views, plates
+
+
+def plate_calibration(data: Path, cameras: set[str]) -> tuple[Calibration, list[str]]:
+    """The EasyMocap calibration in ``data`` kept to ``cameras``, and the reader's notes
+    (cameras it skipped, image sizes it had to estimate)."""
+    full = read_calibration(data)
+    kept = tuple(c for c in full.cameras if c.name in cameras)
+    missing = sorted(cameras - {c.name for c in kept})
+    if missing:
+        raise SystemExit(f"{data}: no calibration for the plate cameras {missing}")
+    notes = list(full.warnings)
+    if full.skipped:
+        notes.append(f"cameras only in intri.yml, skipped: {', '.join(full.skipped)}")
+    return Calibration(kept, up=full.up), notes
+
+
+def assemble_bundle(data: Path, bundle: Path) -> tuple[Calibration, list[str]]:
+    """Step 1 of the module docstring: ``bundle`` with calibration.json, cameras/<cam>/00001.jpg
+    and backgrounds/<cam>.png for the cameras with a plate. Returns (calibration, reader
+    notes)."""
+    views, plates = source_files(data)
+    cams = set(plates) & set(views)
+    cal, notes = plate_calibration(data, cams)
+    bundle.mkdir(parents=True)
+    write_calibration_json(cal, bundle)
+    for cam in cal.names:
+        folder = bundle / "cameras" / cam
+        folder.mkdir(parents=True)
+        shutil.copyfile(views[cam], folder / f"{FRAME_ID}.jpg")
+        (bundle / "backgrounds").mkdir(exist_ok=True)
+        with Image.open(plates[cam]) as plate:
+            plate.convert("RGB").save(bundle / "backgrounds" / f"{cam}.png")
+    return cal, notes
+
+
+def size_check_message(bundle: Path) -> str:
+    """What ``load_bundle`` says about the bundle without ``size_mismatch`` ("" if nothing)."""
+    try:
+        load_bundle(bundle)
+    except BundleError as exc:
+        return str(exc)
+    return ""
+
+
+# ---------------------------------------------------------------------- initialisation
+@dataclass
+class Run:
+    """What one initialisation run recorded (seconds; paths as strings for run.json)."""
+
+    mode: str
+    persons: str
+    init_dir: str
+    bundle_message: str
+    calibration_notes: list[str]
+    initialising_s: float
+    service_message: str = ""
+    sequence_warnings: list[str] = field(default_factory=list)
+    job_id: str = ""
+    state: str = "succeeded"
+    error: str | None = None
+    results: str = ""
+    upload_s: float = 0.0
+    tracking_s: float = 0.0
+    download_s: float = 0.0
+    attempts: int = 1
+
+
+def persons_request(persons: str) -> str | int:
+    """``--persons`` as initialise_bundle takes it: "auto" or a count."""
+    return persons if persons == "auto" else int(persons)
+
+
+def job_persons(persons: str) -> list[str]:
+    """``--persons`` as a job's ``persons`` list: one "auto" entry per person; a count of 1 is
+    the same request as "auto" (``worker.pipeline._persons_request``: counted, not forced)."""
+    return ["auto"] * (1 if persons == "auto" else int(persons))
+
+
+def run_in_process(bundle: Path, persons: str, work: Path) -> tuple[str, float]:
+    """Step 3 in-process: ``initialise_bundle`` with crop. Returns (out dir, seconds)."""
+    from worker.initialisation.auto import initialise_bundle
+
+    out = work / "initialisation"
+    t0 = time.monotonic()
+    initialise_bundle(bundle, persons=persons_request(persons), out_dir=out, size_mismatch="crop")
+    return str(out), time.monotonic() - t0
+
+
+def _progress_printer(stages: dict[str, float]):
+    """An ``on_update`` for ``TroupeClient.wait`` that prints stage changes and records when
+    each stage was first seen (monotonic seconds) in ``stages``."""
+    last = [""]
+
+    def update(job) -> None:
+        if job.progress is None:
+            return
+        p = job.progress
+        stages.setdefault(p.stage, time.monotonic())
+        line = f"{p.stage} {p.frame}/{p.n_frames}"
+        if line != last[0]:
+            print(f"  [{p.elapsed_s:7.1f} s] {line}", flush=True)
+            last[0] = line
+
+    return update
+
+
+def run_service(bundle: Path, persons: str, work: Path, run: Run) -> None:
+    """Step 3 through the service: the 422 without crop, then upload with crop, a job, wait,
+    download. Fills the service fields of ``run``."""
+    from client.client import ApiError, TroupeClient
+    from server.auth import create_key
+    from worker.demo import _free_port, _start_service, _stop, _wait_healthy
+    from worker.pipeline import INITIALISATION_DIR
+    from worker.queue.layout import DataLayout
+
+    data = work / "data"
+    data.mkdir()
+    key = create_key(DataLayout(data).keys_file, "real-studio")[1]
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    log = work / "service.log"
+    service = _start_service(data, port, log)
+    try:
+        _wait_healthy(url, service, log)
+        print(f"service: {url} (embedded Redis, 1 worker; log {log})", flush=True)
+        with TroupeClient(url, key) as client:
+            try:
+                client.upload_sequence(bundle, name="trackmesh-studio")
+            except ApiError as exc:
+                run.service_message = str(exc)
+            t0 = time.monotonic()
+            seq = client.upload_sequence(bundle, name="trackmesh-studio", size_mismatch="crop")
+            run.upload_s = time.monotonic() - t0
+            run.sequence_warnings = list(seq.warnings)
+            job = client.submit(
+                seq.id,
+                persons=job_persons(persons),
+                # One process: another benchmark may share the machine.
+                options={"tracking": {"processes": 1}},
+            )
+            stages: dict[str, float] = {}
+            started = time.monotonic()
+            done = client.wait(
+                job.id, timeout_s=JOB_TIMEOUT_S, poll_s=POLL_S, on_update=_progress_printer(stages)
+            )
+            finished = time.monotonic()
+            track_start = stages.get("tracking", finished)
+            run.initialising_s = track_start - stages.get("initialising", started)
+            run.tracking_s = finished - track_start
+            run.job_id, run.state, run.error = job.id, done.state.value, done.error
+            run.attempts = done.attempts
+            print(f"job {job.id}: {done.state.value} {done.error or ''}", flush=True)
+            results = work / "results"
+            t1 = time.monotonic()
+            if done.state.value == "succeeded":
+                client.download_all(job.id, results)
+                run.results = str(results)
+            run.download_s = time.monotonic() - t1
+            run.init_dir = str(DataLayout(data).job_dir(job.id) / INITIALISATION_DIR)
+    finally:
+        _stop(service)
+
+
+# ---------------------------------------------------------------------- meshes
+def initialised_meshes(init_dir: Path) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], dict]:
+    """({pid: (vertices (V, 3) m world, faces (T, 3) int)} of the templates posed at frame 0,
+    the initialisation record)."""
+    from worker.body.gltf_template import load_template
+    from worker.initialisation.auto import RECORD_NAME
+
+    record = json.loads((init_dir / RECORD_NAME).read_text())
+    meshes = {}
+    for pid, p in record["persons"].items():
+        template = load_template(init_dir / p["template"], name=pid)
+        meshes[pid] = (template.vertices, template.faces)
+        legs = np.isin(template.face_parts, [template.part_names.index(n) for n in LEG_PARTS])
+        record["persons"][pid]["leg_faces"] = legs
+    return meshes, record
+
+
+def tracked_meshes(results: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{pid: (vertices (V, 3) m, faces (T, 3))} of the job's tracked frame 0."""
+    faces = result_faces(results / "result.glb")
+    with np.load(results / "surfaces.npz") as npz:
+        return {pid: (npz[pid][0], faces[pid]) for pid in npz.files}
+
+
+def drop_if_same(tracked: dict, meshes: dict) -> tuple[dict | None, str]:
+    """(None, a note) when the tracked frame 0 is the initialised mesh (the tracker starts
+    from the first pose as given), else (tracked, "")."""
+    if set(tracked) != set(meshes):
+        return tracked, ""
+    diff = max(float(np.abs(tracked[p][0] - meshes[p][0]).max()) for p in meshes)
+    if diff > SAME_MESH_M:
+        return tracked, ""
+    return None, (
+        f"The job's tracked frame 0 (`surfaces.npz`) is the initialised mesh itself (largest "
+        f"vertex difference {diff:.1e} m), so it is not scored again."
+    )
+
+
+def cylinder_mask(camera: Camera, centre_xy: np.ndarray, top_m: float) -> np.ndarray:
+    """Pixels inside the projected outline of a vertical cylinder (radius ROI_RADIUS_M about
+    ``centre_xy`` (2,) m, z from 0 to ``top_m``): (H, W) bool, lens distortion included."""
+    around, up = ROI_SAMPLES
+    a = np.linspace(0.0, 2.0 * np.pi, around, endpoint=False)
+    z = np.linspace(0.0, top_m, up)
+    ring = centre_xy + ROI_RADIUS_M * np.stack([np.cos(a), np.sin(a)], axis=1)  # (A, 2)
+    pts = np.concatenate([np.column_stack([ring, np.full(around, h)]) for h in z])
+    pixels, depth = camera.project_with_depth(pts)
+    out = np.zeros((camera.height, camera.width), np.uint8)
+    hull = cv2.convexHull(np.round(pixels[depth > 0]).astype(np.int32))
+    cv2.fillConvexPoly(out, hull, 1)
+    return out.astype(bool)
+
+
+SHIFT_ROWS = 0.3
+"""Top share of the image rows (curtains, no person) the frame-plate shift is measured on."""
+
+
+def plate_shift(image: np.ndarray, plate: np.ndarray) -> tuple[float, float]:
+    """(dx, dy) pixels that the (cropped) frame is displaced by against its plate, by phase
+    correlation of the grey top rows. image, plate: (H, W, 3) uint8 RGB."""
+    rows = int(SHIFT_ROWS * image.shape[0])
+    grey = [cv2.cvtColor(a[:rows], cv2.COLOR_RGB2GRAY).astype(np.float64) for a in (plate, image)]
+    (dx, dy), _ = cv2.phaseCorrelate(grey[0], grey[1])
+    return float(dx), float(dy)
+
+
+def camera_span_deg(cameras: list[Camera], centre_xy: np.ndarray) -> float:
+    """Angle, degrees, of the smallest sector about ``centre_xy`` (2,) m, seen from above, that
+    holds every camera's position: 360 minus the largest gap between their azimuths."""
+    az = np.sort([np.arctan2(*(c.center[:2] - centre_xy)[::-1]) for c in cameras])
+    gaps = np.diff(np.concatenate([az, az[:1] + 2.0 * np.pi]))
+    return float(np.degrees(2.0 * np.pi - gaps.max()))
+
+
+def union_mask(camera: Camera, meshes: dict[str, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """(H, W) bool: the union of the persons' filled projected meshes."""
+    masks = [mesh_mask(camera, v, f) for v, f in meshes.values()]
+    return np.logical_or.reduce(masks)
+
+
+# ---------------------------------------------------------------------- scoring
+@dataclass
+class Scores:
+    """IoU / precision / recall of one mesh mask against one foreground (dimensionless)."""
+
+    iou: float
+    precision: float
+    recall: float
+
+    @classmethod
+    def of(cls, mesh: np.ndarray, fg: np.ndarray) -> Scores:
+        """mesh, fg: (H, W) bool."""
+        inter = np.count_nonzero(mesh & fg)
+        return cls(
+            iou(mesh, fg),
+            inter / max(1, np.count_nonzero(mesh)),
+            inter / max(1, np.count_nonzero(fg)),
+        )
+
+
+@dataclass
+class ViewScores:
+    """One camera: scores of the initialised (and tracked) mesh, whole view and inside the
+    person's cylinder; the share of the foreground outside the cylinder; pixel counts."""
+
+    cam: str
+    init: Scores
+    init_roi: Scores
+    outside_share: float
+    foreground_px: int
+    plate_shift_px: tuple[float, float] = (0.0, 0.0)
+    legs_precision: float = float("nan")
+    upper_precision: float = float("nan")
+    tracked: Scores | None = None
+    tracked_roi: Scores | None = None
+
+
+def part_precisions(camera: Camera, meshes: dict, leg_faces: dict, fg: np.ndarray):
+    """(legs, upper body): the share of the pixels of each one's filled triangles that are
+    foreground, fg (H, W) bool; leg_faces: {pid: (T,) bool, the leg triangles}."""
+    legs, upper = [], []
+    for pid, (v, f) in meshes.items():
+        leg = leg_faces[pid]
+        legs.append(mesh_mask(camera, v, f[leg]))
+        upper.append(mesh_mask(camera, v, f[~leg]))
+    legs, upper = np.logical_or.reduce(legs), np.logical_or.reduce(upper)
+    return Scores.of(legs, fg).precision, Scores.of(upper, fg).precision
+
+
+def score_view(
+    bundle: Bundle,
+    cam: str,
+    meshes: dict,
+    tracked: dict | None,
+    roi_centres: list[tuple[np.ndarray, float]],
+    leg_faces: dict,
+) -> tuple[ViewScores, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """Scores of one view and its (image (H, W, 3), foreground, tracked mask or None, mesh
+    mask) for the overlays. roi_centres: (centre (2,) m, top m) per person; leg_faces:
+    {pid: (T,) bool}."""
+    camera = bundle.calibration.camera(cam)
+    image = bundle.image(cam, 0)
+    fg = foreground_mask(image, bundle.background(cam), SilhouetteSettings())
+    roi = np.logical_or.reduce([cylinder_mask(camera, c, top) for c, top in roi_centres])
+    mesh = union_mask(camera, meshes)
+    view = ViewScores(
+        cam=cam,
+        init=Scores.of(mesh, fg),
+        init_roi=Scores.of(mesh & roi, fg & roi),
+        outside_share=np.count_nonzero(fg & ~roi) / max(1, np.count_nonzero(fg)),
+        foreground_px=int(np.count_nonzero(fg)),
+        plate_shift_px=plate_shift(image, bundle.background(cam)),
+    )
+    view.legs_precision, view.upper_precision = part_precisions(camera, meshes, leg_faces, fg)
+    track = None
+    if tracked:
+        track = union_mask(camera, tracked)
+        view.tracked = Scores.of(track, fg)
+        view.tracked_roi = Scores.of(track & roi, fg & roi)
+    return view, image, fg, track, mesh
+
+
+def evaluate(
+    bundle: Bundle, meshes: dict, tracked: dict | None, record: dict, overlay_dir: Path
+) -> tuple[list[ViewScores], list[Path]]:
+    """Step 4 in every view with a plate; overlays ``<cam>_init.png`` (and
+    ``<cam>_tracked.png``). Returns (scores per view, overlay paths)."""
+    roi_centres = [
+        (np.asarray(p["centre_xy_m"], np.float64), float(p["height_m"]) + ROI_HEADROOM_M)
+        for p in record["persons"].values()
+    ]
+    leg_faces = {pid: p["leg_faces"] for pid, p in record["persons"].items()}
+    views, overlays = [], []
+    for cam in bundle.cameras:
+        if bundle.background(cam) is None:
+            continue
+        view, image, fg, track, mesh = score_view(
+            bundle, cam, meshes, tracked, roi_centres, leg_faces
+        )
+        views.append(view)
+        overlays.append(overlay_dir / f"{cam}_init.png")
+        write_overlay(overlays[-1], image, fg, [mesh])
+        if track is not None:
+            overlays.append(overlay_dir / f"{cam}_tracked.png")
+            write_overlay(overlays[-1], image, fg, [track])
+        print(
+            f"  {cam}: IoU {view.init.iou:.3f} (in the person's cylinder {view.init_roi.iou:.3f})",
+            flush=True,
+        )
+    return views, overlays
+
+
+# ---------------------------------------------------------------------- report
+def _cells(s: Scores | None) -> list[str]:
+    return ["n/a"] * 3 if s is None else [f"{s.iou:.3f}", f"{s.precision:.3f}", f"{s.recall:.3f}"]
+
+
+def _mean(values: list[Scores | None]) -> Scores | None:
+    if not values or any(v is None for v in values):
+        return None
+    return Scores(
+        *(float(np.mean([getattr(v, k) for v in values])) for k in Scores.__annotations__)
+    )
+
+
+PART_KEYS = ("legs_precision", "upper_precision")
+
+
+def table(views: list[ViewScores]) -> list[str]:
+    """Markdown rows: per view the initialised (and tracked) mesh against the whole foreground
+    and inside the person's cylinder, and the share of the foreground outside it."""
+    tracked = any(v.tracked is not None for v in views)
+    head = ["view", "IoU", "precision", "recall", "IoU in cylinder", "prec. in cyl.",
+            "recall in cyl.", "foreground outside cylinder", "frame-plate shift px",
+            "legs on fg.", "upper body on fg."]  # fmt: skip
+    if tracked:
+        head += ["tracked IoU", "tracked prec.", "tracked recall", "tracked IoU in cyl."]
+    rows = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+
+    def row(name, init, roi, outside, shift, parts, track, track_roi) -> str:
+        cells = [name, *_cells(init), *_cells(roi), outside, shift, *parts]
+        if tracked:
+            cells += [*_cells(track), _cells(track_roi)[0]]
+        return "| " + " | ".join(cells) + " |"
+
+    for v in views:
+        rows.append(
+            row(
+                v.cam,
+                v.init,
+                v.init_roi,
+                f"{v.outside_share:.2f}",
+                f"{v.plate_shift_px[0]:+.1f}, {v.plate_shift_px[1]:+.1f}",
+                (f"{v.legs_precision:.3f}", f"{v.upper_precision:.3f}"),
+                v.tracked,
+                v.tracked_roi,
+            )
+        )
+    mean_outside = f"{np.mean([v.outside_share for v in views]):.2f}"
+    rows.append(
+        row(
+            "**mean**",
+            _mean([v.init for v in views]),
+            _mean([v.init_roi for v in views]),
+            mean_outside,
+            "",
+            tuple(f"{np.mean([getattr(v, k) for v in views]):.3f}" for k in PART_KEYS),
+            _mean([v.tracked for v in views]),
+            _mean([v.tracked_roi for v in views]),
+        )
+    )
+    return rows
+
+
+def persons_lines(record: dict) -> list[str]:
+    """One markdown bullet per initialised person: centre, stature, shape, E_S."""
+    lines = []
+    for pid, p in record["persons"].items():
+        shape = p.get("shape") or {}
+        extra = ", ".join(f"{k} {v:.3g}" for k, v in shape.items() if isinstance(v, float))
+        lines.append(
+            f"  - {pid}: centre ({p['centre_xy_m'][0]:+.3f}, {p['centre_xy_m'][1]:+.3f}) m, "
+            f"stature {p['height_m']:.3f} m, silhouette energy E_S {p['silhouette_energy']:.4g}"
+            + (f"; shape: {extra}" if extra else "")
+        )
+    return lines
+
+
+def verdict(views: list[ViewScores]) -> str:
+    """The sentence on the target: the whole-foreground mean IoU is what the target names."""
+    m = _mean([v.init for v in views])
+    r = _mean([v.init_roi for v in views])
+    ok = "meets" if m.iou >= TARGET_IOU else "misses"
+    return (
+        f"**Mean IoU of the initialised mesh with the foreground over the {len(views)} views "
+        f"with plates: {m.iou:.3f}: it {ok} the target of {TARGET_IOU}.** Inside the person's "
+        f"cylinder (what the plates differ in away from the person left out): {r.iou:.3f}."
+    )
+
+
+def finder_note(bundle: Bundle) -> str:
+    """What ``find_persons`` alone makes of frame 0 with the count estimated (the merge of
+    close candidates in ``auto.initialise_persons`` comes after it)."""
+    from worker.initialisation.auto import MIN_PERSON_SEPARATION_M, _closest_pair_m
+    from worker.initialisation.background import foreground_masks
+    from worker.initialisation.find_persons import find_persons
+
+    found = find_persons(bundle.calibration, foreground_masks(bundle, 0))
+    if len(found) < 2:
+        return f"The finder's own count estimate: {len(found)} person."
+    return (
+        f"The finder's own count estimate: {len(found)} candidates, the closest two "
+        f"{_closest_pair_m(found):.2f} m apart (the long trunk section fails the one-trunk "
+        f"radius test); closer than MIN_PERSON_SEPARATION_M = {MIN_PERSON_SEPARATION_M} m, "
+        "`persons: auto` merges them into one."
+    )
+
+
+def failure_paragraph(
+    views: list[ViewScores], record: dict, cameras: list[Camera], finder: str
+) -> str:
+    """'Where it fails', from the measured numbers (which views, which error dominates)."""
+    m = _mean([v.init for v in views])
+    r = _mean([v.init_roi for v in views])
+    worst = min(views, key=lambda v: v.init_roi.iou)
+    best = max(views, key=lambda v: v.init_roi.iou)
+    outside = np.mean([v.outside_share for v in views])
+    shift = np.max([np.abs(v.plate_shift_px) for v in views], axis=0)
+    persons = list(record["persons"].values())
+    span = camera_span_deg(cameras, np.asarray(persons[0]["centre_xy_m"])) if persons else 0.0
+    legs, upper = (float(np.mean([getattr(v, k) for v in views])) for k in PART_KEYS)
+    girth = ", ".join(f"{(p.get('shape') or {}).get('girth', float('nan')):.2f}" for p in persons)
+    lines = [
+        f"- **The foreground is not the person alone.** On average {outside:.0%} of the "
+        "foreground pixels lie outside the person's cylinder. The plates were shot at another "
+        "time than the frame, and what changed in between is foreground too: the calibration "
+        "checkerboard lies on the floor in every plate and not in the frame, cables, light "
+        "stands and curtain folds moved, and the cropped frames sit up to "
+        f"{shift[0]:.1f} px (x) and {shift[1]:.1f} px (y) off their plates (phase correlation "
+        "of the top rows, column 'frame-plate shift px'), which turns every sharp edge of the "
+        "studio into a thin line of foreground. No mesh of one person covers that: against "
+        f"the whole foreground the recall is {m.recall:.3f} at a precision of "
+        f"{m.precision:.3f}. The toy at the person's feet is in the frame and not in the "
+        "plates, inside the cylinder: foreground no body mesh explains either.",
+        f"- **Inside the cylinder** the mesh reaches IoU {r.iou:.3f} (precision "
+        f"{r.precision:.3f}, recall {r.recall:.3f}); best view {best.cam} "
+        f"({best.init_roi.iou:.3f}), worst {worst.cam} ({worst.init_roi.iou:.3f}). The mesh "
+        "misses mostly below the hips: of the pixels of its leg triangles "
+        f"{legs:.0%} are foreground, of the rest of the body {upper:.0%}. The light grey "
+        "trousers on the light grey floor come out of the subtraction as background except "
+        "their dark side stripes, so the strict visual hull has no legs (the finder found the "
+        "person from the trunk) and the pose search had next to no leg silhouette to fit: the "
+        "legs' pose is the least constrained part, and what is left near them is the board's "
+        "difference and the toy. The white shirt on the white curtains has holes in some views "
+        "too. Recall below 1 inside the cylinder is that clutter next to the feet, which no "
+        "body explains.",
+        f"- **Six cameras on one side.** Seen from above, the cameras with plates span "
+        f"{span:.0f} degrees about the person: the visual hull is long in depth, which inflates "
+        f"its volume (the girth of the sized template: {girth}). {finder}",
+        f"- Persons initialised: {len(persons)}.",
+    ]
+    return "\n".join(lines)
+
+
+def write_report(
+    path: Path,
+    command: str,
+    run: Run,
+    views: list[ViewScores],
+    record: dict,
+    overlays: list[Path],
+    eval_s: float,
+    cameras: list[Camera],
+    tracked_note: str = "",
+    finder: str = "",
+) -> None:
+    """docs/REAL_STUDIO.md (module docstring), everything from the run's own records."""
+    if run.mode == "service":
+        seconds = (
+            f"upload {run.upload_s:.1f}, initialisation {run.initialising_s:.1f}, tracking of "
+            f"the frame {run.tracking_s:.1f}, download {run.download_s:.1f}, evaluation "
+            f"{eval_s:.1f} (wall clock seen by the client, polling every {POLL_S:.0f} s: the "
+            "frame's tracking can end between two polls)"
+        )
+        if run.attempts > 1:
+            seconds += (
+                f"; the job ran {run.attempts} times: the queue lost the worker's lease during "
+                "the initialisation (the machine was loaded) and re-enqueued the job, whose "
+                "next generation reused the finished initialisation"
+            )
+        how = (
+            "through the HTTP service (`troupe serve --workers 1`, embedded Redis): the bundle "
+            "uploaded as a zip with `size_mismatch=crop`, a job with `persons: "
+            f"{job_persons(run.persons)}` (one `auto` entry: found and counted) and `options.tracking.processes: 1`; job `{run.job_id}` "
+            f"{run.state}. The initialised mesh is the job's `initialisation/templates/<pid>.glb` "
+            "(posed at frame 0); the tracked one is the job's frame 0 (`surfaces.npz`), "
+            "tracked from it."
+        )
+    else:
+        seconds = f"initialisation {run.initialising_s:.1f}, evaluation {eval_s:.1f}"
+        how = (
+            "in-process: `worker.initialisation.auto.initialise_bundle(..., persons="
+            f"{run.persons!r}, size_mismatch='crop')`, the code the job's `initialising` "
+            "stage calls, default settings, seed 0."
+        )
+    messages = [f"```\n{run.bundle_message}\n```"]
+    if run.service_message:
+        messages.append(
+            "The service's answer to the same bundle uploaded without the option:\n\n"
+            f"```\n{run.service_message}\n```"
+        )
+    if run.sequence_warnings:
+        warnings = "\n".join(f"  - {w}" for w in run.sequence_warnings)
+        messages.append(f"With `size_mismatch=crop` the sequence's warnings:\n\n{warnings}")
+    notes = "\n".join(f"  - {n}" for n in run.calibration_notes)
+    images = "\n".join(f"![{p.stem}]({OVERLAY_DIR}/{p.name})" for p in overlays)
+    text = f"""# Real studio frame: first-frame initialisation (zhu-lebin/trackmesh_gui)
+
+Written by `{command}` (`.venv/bin/python` from the repository root); nothing here is typed
+by hand.
+
+- Machine: {machine()}; shared with other work, so the seconds vary.
+- Data: `../shared/testdata/zhu-lebin__trackmesh_gui` (read in place): one frame, the
+  {len(views)} cameras with an empty-studio plate ({", ".join(v.cam for v in views)}), 1923 x
+  1080 views, EasyMocap calibration. The five views without a plate are left out: with one
+  frame the temporal median is the frame itself, so they would have an empty foreground.
+- Calibration (`read_calibration` on the EasyMocap pair, kept to those cameras); the
+  reader's notes:
+{notes}
+- Run: {how}
+- Seconds: {seconds}.
+
+## The 3 px: what the size check says
+
+`load_bundle` on the bundle without `size_mismatch`:
+
+{(chr(10) * 2).join(messages)}
+
+## Scores
+
+Per view: the initialised mesh projected with the lens model, every triangle filled, against
+the foreground of background subtraction against the plate (`foreground_mask`, default
+`SilhouetteSettings`). Precision: share of the mesh pixels on the foreground; recall: share of
+the foreground the mesh covers. "In cylinder": both masks cut to the projected outline of a
+vertical cylinder of radius {ROI_RADIUS_M} m about the person's found centre, floor to stature
++ {ROI_HEADROOM_M} m. "Foreground outside cylinder": share of the foreground pixels outside it.
+
+{chr(10).join(table(views))}
+
+{verdict(views)} {tracked_note}
+
+Persons found:
+{chr(10).join(persons_lines(record))}
+
+## Where it fails
+
+{failure_paragraph(views, record, list(cameras), finder)}
+
+Overlays (white: foreground outline; red, filled and outlined: the projected mesh; `_init`
+the initialised mesh{", `_tracked` the job's frame 0" if any("_tracked" in p.name for p in overlays) else ""}):
+
+{images}
+"""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+
+
+# ---------------------------------------------------------------------- main
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    parser.add_argument("--work", type=Path, default=DEFAULT_WORK, help="emptied first")
+    parser.add_argument("--docs", type=Path, default=REPO_ROOT / "docs")
+    parser.add_argument("--persons", default="auto", help="auto or a count")
+    parser.add_argument(
+        "--in-process", action="store_true", help="initialise_bundle here, no service"
+    )
+    parser.add_argument(
+        "--reuse", action="store_true", help="evaluate the run kept in --work again"
+    )
+    return parser.parse_args(argv)
+
+
+def initialise(args: argparse.Namespace, command: str) -> Run:
+    """Steps 1-3 into an emptied ``args.work``; the run is recorded in WORK/run.json."""
+    work = args.work
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    bundle = work / "bundle"
+    _, notes = assemble_bundle(args.data, bundle)
+    run = Run(
+        mode="in-process" if args.in_process else "service",
+        persons=args.persons,
+        init_dir="",
+        bundle_message=size_check_message(bundle),
+        calibration_notes=notes,
+        initialising_s=0.0,
+    )
+    print(run.bundle_message, flush=True)
+    if args.in_process:
+        run.init_dir, run.initialising_s = run_in_process(bundle, args.persons, work)
+    else:
+        run_service(bundle, args.persons, work, run)
+    (work / RUN_FILE).write_text(json.dumps(asdict(run) | {"command": command}, indent=1))
+    return run
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    args_text = " ".join(argv if argv is not None else sys.argv[1:])
+    command = f"benchmarks/real_studio.py {args_text}".strip()
+    if args.reuse:
+        recorded = json.loads((args.work / RUN_FILE).read_text())
+        command = recorded.pop("command").strip() + f" (evaluated again with {command})"
+        run = Run(**recorded)
+    else:
+        run = initialise(args, command)
+    if run.state != "succeeded":
+        print(f"the job did not succeed: {run.error}; see {args.work / 'service.log'}")
+        return 1
+    t0 = time.monotonic()
+    bundle = load_bundle(args.work / "bundle", size_mismatch="crop")
+    meshes, record = initialised_meshes(Path(run.init_dir))
+    tracked = tracked_meshes(Path(run.results)) if run.results else None
+    tracked_note = ""
+    if tracked is not None:
+        tracked, tracked_note = drop_if_same(tracked, meshes)
+    overlay_dir = args.docs / OVERLAY_DIR
+    shutil.rmtree(overlay_dir, ignore_errors=True)
+    views, overlays = evaluate(bundle, meshes, tracked, record, overlay_dir)
+    eval_s = time.monotonic() - t0
+    print("\n".join(table(views)))
+    print(verdict(views))
+    report = args.docs / REPORT_NAME
+    cameras = list(bundle.calibration.cameras)
+    finder = finder_note(bundle)
+    write_report(
+        report, command, run, views, record, overlays, eval_s, cameras, tracked_note, finder
+    )
+    print(f"wrote {report} and {len(overlays)} overlays; run kept in {args.work}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
