@@ -12,7 +12,8 @@ import cv2
 import numpy as np
 
 from worker.cameras import Camera
-from worker.render import RenderMesh, SceneRenderer
+from worker.render import RenderMesh
+from worker.render.raster import raster_layers
 
 
 class ModelLabelError(ValueError):
@@ -27,9 +28,10 @@ def label_foreground(
     distance_mask: int = cv2.DIST_MASK_PRECISE,
 ) -> list[np.ndarray]:
     """Split each view's foreground between ``meshes``: a foreground pixel goes to the
-    front-most mesh that covers it (one joint render), a foreground pixel no mesh covers to the
-    mesh whose projection is nearest (Euclidean distance transform, full-resolution pixels;
-    ``distance_mask`` is OpenCV's mask size, 3 for the fast approximation).
+    front-most mesh that covers it (one joint z-buffer render), a foreground pixel no mesh
+    covers to the mesh whose projection is nearest (Euclidean distance transform,
+    full-resolution pixels; ``distance_mask`` is OpenCV's mask size, 3 for the fast
+    approximation).
 
     cameras: C views; masks: C (H, W) bool foregrounds; meshes: K >= 1 posed meshes.
     Returns C (H, W) int16 maps: 0 background, k + 1 the pixels of meshes[k].
@@ -38,15 +40,18 @@ def label_foreground(
         raise ModelLabelError(f"masks: {len(masks)} for {len(cameras)} cameras")
     if not meshes:
         raise ModelLabelError("meshes: need at least one")
-    renderer = SceneRenderer(list(meshes))
-    out = []
     for cam, mask in zip(cameras, masks, strict=True):
-        mask = np.asarray(mask, dtype=bool)
-        if mask.shape != (cam.height, cam.width):
+        if np.shape(mask) != (cam.height, cam.width):
             raise ModelLabelError(
-                f"camera {cam.name!r}: mask is {mask.shape}, expected {(cam.height, cam.width)}"
+                f"camera {cam.name!r}: mask is {np.shape(mask)}, expected {(cam.height, cam.width)}"
             )
-        front = renderer.render(cam).mesh.astype(np.int16) + 1  # 0 where nothing is hit
+    # z-buffer rasterised (worker.render.raster): full-resolution ray casts held the GIL for
+    # tens of seconds per call on large views, starving the job's lease heartbeat
+    renders = raster_layers(cameras, list(meshes))
+    out = []
+    for mask, layers in zip(masks, renders, strict=True):
+        mask = np.asarray(mask, dtype=bool)
+        front = layers.mesh.astype(np.int16) + 1  # 0 where nothing is hit
         labels = np.where(mask, front, 0).astype(np.int16)
         loose = mask & (front == 0)
         if loose.any():
