@@ -54,7 +54,8 @@ is read with it in mind):
 
 * the tracker reuses frame t's SIFT features (detected once per frame);
 * the shape prior's samples, the per-person depth renders of Sec. 5.3, the appearance fit's
-  part maps and the model outline of Sec. 4.1.1 are rasterised with a z-buffer
+  part maps, the model outline of Sec. 4.1.1 and the first frame's labels from the templates
+  (``model_labels.label_foreground``) are rasterised with a z-buffer
   (``worker.render.raster``), as the paper's OpenGL renders, not ray-cast
   (``prior.renderer = "raycast"`` brings back ray casting for the samples).
 """
