@@ -407,10 +407,11 @@ def scaling(ctx: Context) -> Section:
         "quantity varied at a time, and the exponent k of seconds ~ size^k fitted by least "
         "squares on log-log axes (resolution: size = pixels per image). The issue asks that "
         "time grow no faster than linearly, i.e. k <= 1. Two persons sweeps: `walk`, persons "
-        "on a circle who stay apart in every view, so that their frames are labelled by nearest "
-        "person without the appearance fit, the shape prior and the MRF "
-        "(`worker/segmentation/separation.py`); `crossing`, persons who cross in front of "
-        "each other, so that every frame is segmented in full."
+        "on a circle (two of them stay apart in every view, so that their frames are labelled "
+        "by nearest person without the appearance fit, the shape prior and the MRF, "
+        "`worker/segmentation/separation.py`; three overlap in the views and are segmented "
+        "in full); `crossing`, persons who cross in front of each other, so that every frame "
+        "is segmented in full."
     )
     fits = []
     data = {}
