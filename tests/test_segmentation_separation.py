@@ -50,9 +50,7 @@ def _segment(root, settings: SegmentationSettings):
     first = ground_truth_person_states(root, 0, templates)
     previous = ground_truth_person_states(root, FRAME - 1, templates)
     segmenter = FrameSegmenter(cameras, settings)
-    segmenter.start(
-        [bundle.image(c, 0) for c in names], [bundle.mask(c, 0) for c in names], first
-    )
+    segmenter.start([bundle.image(c, 0) for c in names], [bundle.mask(c, 0) for c in names], first)
     labels = segmenter.segment(
         FRAME,
         [bundle.image(c, FRAME) for c in names],
@@ -95,7 +93,9 @@ def test_walkers_apart_are_labelled_without_the_mrf(walk):
     )
     assert full.separated_frames == 0
     assert _accuracy(mrf_labels, truth) >= MIN_ACCURACY
-    agree = _accuracy(labels, [np.where(t > 0, m, 0) for t, m in zip(truth, mrf_labels)])
+    agree = _accuracy(
+        labels, [np.where(t > 0, m, 0) for t, m in zip(truth, mrf_labels, strict=True)]
+    )
     assert agree >= MIN_ACCURACY
 
 
