@@ -13,14 +13,19 @@ from __future__ import annotations
 
 from datetime import datetime
 from enum import StrEnum
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, Field, field_validator
 
 from api.progress import Progress
 
 AUTO_PERSON = "auto"
-"""A ``persons`` entry asking for a parametric template sized from the first frame."""
+"""A ``persons`` entry asking for a parametric template sized from the first frame; as the
+whole of ``persons`` (the string, not a list), the persons are also counted."""
+
+Persons = list[str] | Literal["auto"]
+"""A job's persons: a list with one entry per person (a template id, or "auto" for a template
+sized from frame 0), or the string "auto" (persons found and counted in frame 0)."""
 
 MAX_PERSONS = 8
 """Most persons one job may track."""
@@ -54,13 +59,12 @@ class JobCreate(BaseModel):
         max_length=64,
         description="Calibration to use; omitted: the bundle's own calibration.json.",
     )
-    persons: list[str] = Field(
+    persons: Persons = Field(
         default_factory=list,
-        max_length=MAX_PERSONS,
-        description="Template ids, or 'auto', one per person; empty: the bundle's templates/. "
-        "'auto' alone (or the string \"auto\"): the persons are found, counted, sized and posed "
-        "from frame 0; a number N (or N entries, 'auto' for each person without a template): "
-        "N persons.",
+        description="One entry per person: a template id, or 'auto' for a template sized and "
+        'posed from frame 0; empty: the bundle\'s templates/. The string "auto" (not a list): '
+        "the persons are found and counted in frame 0. A number N: N persons, each 'auto' "
+        "(1 is one person, never counted).",
     )
     options: dict[str, Any] = Field(
         default_factory=dict, description="Pipeline options (recorded with the job)."
@@ -69,13 +73,18 @@ class JobCreate(BaseModel):
     @field_validator("persons", mode="before")
     @classmethod
     def _persons_shorthand(cls, value: Any) -> Any:
-        """``"auto"`` -> ``["auto"]``; a count N -> N times ``"auto"``."""
-        if value == AUTO_PERSON:
-            return [AUTO_PERSON]
+        """A count N -> N times ``"auto"``; at most MAX_PERSONS entries."""
         if isinstance(value, int) and not isinstance(value, bool):
             if not 1 <= value <= MAX_PERSONS:
                 raise ValueError(f"persons: a count must be 1..{MAX_PERSONS}, got {value}")
             return [AUTO_PERSON] * value
+        if isinstance(value, list) and len(value) > MAX_PERSONS:
+            raise ValueError(f"persons: at most {MAX_PERSONS} entries, got {len(value)}")
+        if isinstance(value, str) and value != AUTO_PERSON:
+            raise ValueError(
+                f"persons: a list of template ids / 'auto', the string 'auto' or a count; "
+                f"got the string {value!r}"
+            )
         return value
 
 
@@ -89,7 +98,7 @@ class JobPublic(BaseModel):
     finished_at: datetime | None = None
     sequence_id: str
     calibration_id: str | None = None
-    persons: list[str] = Field(default_factory=list)
+    persons: Persons = Field(default_factory=list)
     options: dict[str, Any] = Field(default_factory=dict)
     progress: Progress | None = None
     attempts: int = Field(default=0, ge=0, description="Times a worker started the job.")

@@ -179,10 +179,10 @@ def persons_request(persons: str) -> str | int:
     return persons if persons == "auto" else int(persons)
 
 
-def job_persons(persons: str) -> list[str]:
-    """``--persons`` as a job's ``persons`` list: one "auto" entry per person; a count of 1 is
-    the same request as "auto" (``worker.pipeline._persons_request``: counted, not forced)."""
-    return ["auto"] * (1 if persons == "auto" else int(persons))
+def job_persons(persons: str) -> str | list[str]:
+    """``--persons`` as a job's ``persons``: "auto" (found and counted) or one "auto" entry
+    per person (the count given)."""
+    return persons if persons == "auto" else ["auto"] * int(persons)
 
 
 def run_in_process(bundle: Path, persons: str, work: Path) -> tuple[str, float]:
@@ -640,10 +640,12 @@ def write_report(
                 "the initialisation (the machine was loaded) and re-enqueued the job, whose "
                 "next generation reused the finished initialisation"
             )
+        counted = "found and counted" if run.persons == "auto" else "the count given"
         how = (
             "through the HTTP service (`troupe serve --workers 1`, embedded Redis): the bundle "
             "uploaded as a zip with `size_mismatch=crop`, a job with `persons: "
-            f"{job_persons(run.persons)}` (one `auto` entry: found and counted) and `options.tracking.processes: 1`; job `{run.job_id}` "
+            f"{job_persons(run.persons)!r}` ({counted}) and `options.tracking.processes: 1`; "
+            f"job `{run.job_id}` "
             f"{run.state}. The initialised mesh is the job's `initialisation/templates/<pid>.glb` "
             "(posed at frame 0); the tracked one is the job's frame 0 (`surfaces.npz`), "
             "tracked from it."

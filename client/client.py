@@ -474,10 +474,11 @@ class TroupeClient:
         sequence_id: str,
         *,
         calibration_id: str | None = None,
-        persons: list[str] | None = None,
+        persons: list[str] | str | int | None = None,
         options: dict[str, Any] | None = None,
     ) -> JobPublic:
-        """POST /v1/jobs."""
+        """POST /v1/jobs. persons: template ids / "auto" per person, "auto" (found and
+        counted) or a count N (N persons); None: the bundle's templates."""
         body = JobCreate(
             sequence_id=sequence_id,
             calibration_id=calibration_id,

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from pydantic import ValidationError
 
 from api.sequences import SizeMismatch
 from client.client import DEFAULT_URL, Timeouts, TroupeClient, TroupeError
@@ -195,6 +196,13 @@ def submit(
     person: Annotated[
         list[str] | None, typer.Option(help="Template id or 'auto', once per person.")
     ] = None,
+    persons: Annotated[
+        str | None,
+        typer.Option(
+            help="'auto': find and count the persons in frame 0; N: N persons, each 'auto' "
+            "(instead of --person)."
+        ),
+    ] = None,
     option: Annotated[
         list[str] | None, typer.Option(help="Pipeline option KEY=VALUE (VALUE as JSON).")
     ] = None,
@@ -202,6 +210,13 @@ def submit(
     api_key: KeyOpt = None,
 ) -> None:
     """Create a job; prints its id."""
+    request: list[str] | str | int | None = person
+    if persons is not None:
+        if person:
+            _fail("--persons and --person: give one of them")
+        if persons != "auto" and not persons.isdigit():
+            _fail(f"--persons {persons!r}: expected 'auto' or a count")
+        request = persons if persons == "auto" else int(persons)
     options = {}
     for item in option or []:
         key, sep, value = item.partition("=")
@@ -214,9 +229,9 @@ def submit(
     try:
         with _client(url, api_key) as client:
             job = client.submit(
-                sequence_id, calibration_id=calibration_id, persons=person, options=options
+                sequence_id, calibration_id=calibration_id, persons=request, options=options
             )
-    except TroupeError as exc:
+    except (TroupeError, ValidationError) as exc:
         _fail(str(exc))
     typer.echo(job.id)
 

@@ -42,6 +42,20 @@ def test_job_create_constraints() -> None:
     assert body.persons == [] and body.options == {} and body.calibration_id is None
 
 
+def test_job_create_person_forms() -> None:
+    """The string "auto" asks for the persons to be counted; a count N, or a list, gives the
+    number of persons (1 included: one person, not counted)."""
+    assert JobCreate(sequence_id="s", persons="auto").persons == "auto"
+    assert JobCreate(sequence_id="s", persons=1).persons == ["auto"]
+    assert JobCreate(sequence_id="s", persons=3).persons == ["auto"] * 3
+    assert JobCreate(sequence_id="s", persons=["t1", "auto"]).persons == ["t1", "auto"]
+    body = JobCreate(sequence_id="s", persons="auto").model_dump(mode="json")
+    assert JobCreate.model_validate(body).persons == "auto"
+    for bad in (0, MAX_PERSONS + 1, "tpl_1", "2"):
+        with pytest.raises(ValidationError, match="persons"):
+            JobCreate(sequence_id="s", persons=bad)
+
+
 def test_job_public_round_trip() -> None:
     progress = Progress(
         stage="tracking",

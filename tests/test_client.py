@@ -198,6 +198,12 @@ def test_cli_upload_submit_status_download(live_api, api_key: str, cli, tmp_path
     ).is_file()
     listed = runner.invoke(cli, ["status"], env=env)
     assert job_id in listed.stdout
+    counted = runner.invoke(cli, ["submit", seq_id, "--persons", "auto"], env=env)
+    assert counted.exit_code == 0, counted.output
+    with TroupeClient(live_api.url, api_key) as client:
+        assert client.job(counted.stdout.strip()).persons == "auto"
+    both = runner.invoke(cli, ["submit", seq_id, "--persons", "2", "--person", "auto"], env=env)
+    assert both.exit_code != 0 and "--persons and --person" in both.output
     missing = runner.invoke(cli, ["status", "job_0123456789abcdef"], env=env)
     assert missing.exit_code == 2 and errors.JOB_NOT_FOUND in missing.output
 

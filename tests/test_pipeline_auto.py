@@ -49,7 +49,7 @@ def _run(bundle: Path, job: Path, persons, start: int = 0, stop_after: int | Non
 def test_persons_request_forms():
     assert _persons_request(None) == (None, [])
     assert _persons_request("auto") == ("auto", [])
-    assert _persons_request(["auto"]) == ("auto", [])
+    assert _persons_request(["auto"]) == (1, [])  # one person, given: not counted
     assert _persons_request(3) == (3, [])
     assert _persons_request(["a.glb", "auto"]) == (2, ["a.glb"])
     assert _persons_request(["a.glb", "b.glb"]) == (None, ["a.glb", "b.glb"])

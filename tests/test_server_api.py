@@ -130,6 +130,21 @@ def test_job_with_template_and_separate_calibration(
     assert [p["person"] for p in done["progress"]["persons"]][1] == "auto"
 
 
+def test_job_persons_counted_or_given(http: httpx.Client, live_api, tmp_path: Path) -> None:
+    """``persons: "auto"`` (counted) stays the string through the API and the job file; a
+    count of 1 is a list of one "auto" entry (one person, not counted)."""
+    seq = _upload_bundle(http, tmp_path, frames=2)
+    counted = http.post("/v1/jobs", json={"sequence_id": seq["id"], "persons": "auto"})
+    assert counted.status_code == 201, counted.text
+    assert counted.json()["persons"] == "auto"
+    spec = json.loads((live_api.layout.job_dir(counted.json()["id"]) / "job.json").read_text())
+    assert spec["persons"] == "auto"
+    one = http.post("/v1/jobs", json={"sequence_id": seq["id"], "persons": 1}).json()
+    assert one["persons"] == ["auto"]
+    bad = http.post("/v1/jobs", json={"sequence_id": seq["id"], "persons": "everyone"})
+    assert bad.status_code == 422 and "persons" in bad.text
+
+
 def test_cancel_queued_then_delete(http: httpx.Client, live_api, tmp_path: Path) -> None:
     seq = _upload_bundle(http, tmp_path, frames=2)
     job = http.post("/v1/jobs", json={"sequence_id": seq["id"]}).json()

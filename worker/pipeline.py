@@ -57,14 +57,15 @@ def _settings(options: dict) -> TrackingSettings:
 def _persons_request(persons: list[str] | str | int | None) -> tuple[str | int | None, list[str]]:
     """(what to initialise: None, "auto" or a person count; the template paths given).
 
-    "auto", or a list that is just ["auto"]: persons counted and found; a count N, or a list
-    with "auto" entries: N = the list's length persons, templates for the non-"auto" ones."""
+    "auto" (the string): persons counted and found; a count N, or a list with "auto" entries:
+    N = the list's length persons (["auto"]: one person, not counted), templates for the
+    non-"auto" ones."""
     if persons is None or isinstance(persons, str | int):
         return (None if persons is None or persons == "" else persons), []
     paths = [p for p in persons if p != AUTO_PERSON]
     if len(paths) == len(persons):
         return None, paths
-    return ("auto" if len(persons) == 1 else len(persons)), paths
+    return len(persons), paths
 
 
 def _initialise(
@@ -114,7 +115,7 @@ def run_capture(
     """Track frames ``start_frame..N-1`` of the bundle (see module docstring).
 
     persons: None (the bundle's templates/), a list of template .glb paths and/or "auto"
-        entries, "auto" or a person count (see ``_persons_request``; persons found in frame 0
+        entries, "auto" (counted) or a person count (see ``_persons_request``; persons found in frame 0
         are initialised once, progress stage "initialising").
     options: job options; ``options["tracking"]`` overrides TrackingSettings fields.
     size_mismatch: the sequence's ``load_bundle`` option ("crop": frames a few pixels larger

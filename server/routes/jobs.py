@@ -67,7 +67,7 @@ def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: st
         cal_file = bundle_dir / "calibration.json"
         if not cal_file.is_file():
             raise ApiProblem(422, NO_CALIBRATION)
-    templates = [p for p in body.persons if p != AUTO_PERSON]
+    templates = [] if body.persons == AUTO_PERSON else [p for p in body.persons if p != AUTO_PERSON]
     for template_id in templates:
         if resources.get("templates", template_id, owner, TemplatePublic) is None:
             raise ApiProblem(404, TEMPLATE_NOT_FOUND, [template_id])

@@ -81,7 +81,7 @@ def run_foreground_pass(
     job_dir: Path,
     bundle_dir: Path,
     *,
-    persons: list[str] | None,
+    persons: list[str] | str | None,
     options: dict,
     start_frame: int,
     checkpoint_dir: Path,
@@ -103,7 +103,7 @@ def run_foreground_pass(
     results = job_dir / "results"
     cal_path = job_dir / "calibration.json"
     calibration = read_calibration(cal_path) if cal_path.is_file() else None
-    names = list(persons or [])
+    names = [persons] if isinstance(persons, str) else list(persons or [])
     with load_bundle(
         bundle_dir, calibration, check_images="none", size_mismatch=size_mismatch
     ) as bundle:

@@ -9,7 +9,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from api.jobs import AUTO_PERSON
+from api.jobs import AUTO_PERSON, Persons
 from api.sequences import SizeMismatch
 from worker.queue.checkpoints import write_atomic
 
@@ -29,7 +29,9 @@ class JobSpec(BaseModel):
     id: str
     sequence_id: str
     calibration_id: str | None = None
-    persons: list[str] = Field(default_factory=list, description="Template ids or 'auto'.")
+    persons: Persons = Field(
+        default_factory=list, description="Template ids or 'auto' per person, or 'auto' (counted)."
+    )
     options: dict[str, Any] = Field(default_factory=dict)
     size_mismatch: SizeMismatch = Field(
         default="error",
@@ -37,12 +39,15 @@ class JobSpec(BaseModel):
         "worker.bundle.load_bundle wherever the job reads the bundle.",
     )
 
-    def person_args(self, job_dir: Path) -> list[str] | None:
+    def person_args(self, job_dir: Path) -> list[str] | str | None:
         """``persons`` for the pipeline: the absolute path of the job's copy of each template
-        (``job_dir/templates/<id>.glb``), or 'auto'; None when the job names none (the
-        pipeline then uses the bundle's templates/)."""
+        (``job_dir/templates/<id>.glb``), or 'auto', per person; the string 'auto' (persons
+        counted) as it is; None when the job names none (the pipeline then uses the bundle's
+        templates/)."""
         if not self.persons:
             return None
+        if self.persons == AUTO_PERSON:
+            return AUTO_PERSON
         return [p if p == AUTO_PERSON else str(template_copy(job_dir, p)) for p in self.persons]
 
     def write(self, job_dir: Path) -> Path:
