@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from datetime import datetime
 from enum import StrEnum
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, Field, field_validator
 
@@ -23,12 +23,15 @@ AUTO_PERSON = "auto"
 """A ``persons`` entry asking for a parametric template sized from the first frame; as the
 whole of ``persons`` (the string, not a list), the persons are also counted."""
 
-Persons = list[str] | Literal["auto"]
+MAX_PERSONS = 8
+"""Most persons one job may track."""
+
+Persons = Annotated[list[str], Field(max_length=MAX_PERSONS)] | Literal["auto"]
 """A job's persons: a list with one entry per person (a template id, or "auto" for a template
 sized from frame 0), or the string "auto" (persons found and counted in frame 0)."""
 
-MAX_PERSONS = 8
-"""Most persons one job may track."""
+PersonsRequest = Persons | Annotated[int, Field(ge=1, le=MAX_PERSONS)]
+"""What a job request may say of its persons: ``Persons``, or a count N (N "auto" entries)."""
 
 
 class JobState(StrEnum):
@@ -59,7 +62,7 @@ class JobCreate(BaseModel):
         max_length=64,
         description="Calibration to use; omitted: the bundle's own calibration.json.",
     )
-    persons: Persons = Field(
+    persons: PersonsRequest = Field(
         default_factory=list,
         description="One entry per person: a template id, or 'auto' for a template sized and "
         'posed from frame 0; empty: the bundle\'s templates/. The string "auto" (not a list): '
@@ -73,13 +76,13 @@ class JobCreate(BaseModel):
     @field_validator("persons", mode="before")
     @classmethod
     def _persons_shorthand(cls, value: Any) -> Any:
-        """A count N -> N times ``"auto"``; at most MAX_PERSONS entries."""
-        if isinstance(value, int) and not isinstance(value, bool):
+        """A count N -> N times ``"auto"``; any other string than "auto" refused."""
+        if isinstance(value, bool):
+            raise ValueError(f"persons: a list, the string 'auto' or a count; got {value}")
+        if isinstance(value, int):
             if not 1 <= value <= MAX_PERSONS:
                 raise ValueError(f"persons: a count must be 1..{MAX_PERSONS}, got {value}")
             return [AUTO_PERSON] * value
-        if isinstance(value, list) and len(value) > MAX_PERSONS:
-            raise ValueError(f"persons: at most {MAX_PERSONS} entries, got {len(value)}")
         if isinstance(value, str) and value != AUTO_PERSON:
             raise ValueError(
                 f"persons: a list of template ids / 'auto', the string 'auto' or a count; "

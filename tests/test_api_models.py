@@ -51,7 +51,7 @@ def test_job_create_person_forms() -> None:
     assert JobCreate(sequence_id="s", persons=["t1", "auto"]).persons == ["t1", "auto"]
     body = JobCreate(sequence_id="s", persons="auto").model_dump(mode="json")
     assert JobCreate.model_validate(body).persons == "auto"
-    for bad in (0, MAX_PERSONS + 1, "tpl_1", "2"):
+    for bad in (0, MAX_PERSONS + 1, True, "tpl_1", "2", ["auto"] * (MAX_PERSONS + 1)):
         with pytest.raises(ValidationError, match="persons"):
             JobCreate(sequence_id="s", persons=bad)
 
