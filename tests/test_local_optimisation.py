@@ -19,7 +19,6 @@ from worker.tracking.correspondences import (
     ContourGenerator,
     Correspondences,
     Features,
-    _hidden,
     contour_correspondences,
     detect_features,
     match_features,
@@ -33,7 +32,7 @@ from worker.tracking.local_optimisation import (
     point_jacobian,
     point_to_ray_residuals,
 )
-from worker.tracking.observations import OCCLUSION_MARGIN_PX, observe
+from worker.tracking.observations import observe
 from worker.tracking.prediction import PredictionError, fit_autoregression, predict_pose
 from worker.tracking.settings import TrackingSettings
 
@@ -49,7 +48,6 @@ SIFT_CORRECT_SHARE = 0.8  # share of texture correspondences that must be right 
 SIFT_MIN_MATCHES = 30
 TEXTURE_SPEEDUP = 0.5  # contour energy after 3 iterations, with / without texture  # matches over all views of the textured pair
 CONTOUR_MATCH_PX = 1.5  # at the true pose, matched contour points lie this close
-CLEAR_KEPT_SHARE = 0.9  # outline vertices beside an occluder that keep their match
 PREDICTION_EXACT = 1e-9  # AR prediction of exactly quadratic / screw motions
 AR_FIT_TOL = 1e-6  # least-squares AR fit of noise-free AR(3) data
 
@@ -159,52 +157,6 @@ def test_returned_correspondences_are_at_the_final_pose(template, scene):
     contour = result.correspondences.contour
     assert len(contour) > 0 and np.all(contour.kind == CONTOUR)
     assert set(np.unique(contour.camera)) == set(range(N_CAMERAS))
-
-
-def test_hidden_rule_next_to_another_person():
-    """A projected outline vertex on another person's pixels or within OCCLUSION_MARGIN_PX
-    of them is hidden when its matched contour point is farther than that (its own contour
-    runs under him); with its own contour right there it is seen."""
-    silhouette = np.zeros((60, 80), dtype=bool)
-    silhouette[10:50, 20:49] = True
-    occluded = np.zeros_like(silhouette)
-    occluded[:, 50:] = True  # another person, touching from x = 50 on
-    obs = observe(synthetic_ring(1, 80, 60).cameras[0], silhouette, None, occluded)
-    contour = {tuple(p) for p in obs.contour.astype(int)}
-    assert (48, 30) in contour and (20, 40) in contour
-    index = {p: i for i, p in enumerate(map(tuple, obs.contour.astype(int)))}
-    pixels = np.array(
-        [[48.4, 30.0], [48.6, 40.0], [49.6, 25.0], [55.0, 30.0], [40.0, 30.0], [47.5, 20.0]]
-    )
-    nearest = np.array(
-        [index[48, 30], index[20, 40], index[48, 25], index[48, 30], index[20, 30], -1]
-    )
-    hidden = _hidden(obs, pixels, nearest)
-    # beside, own edge; beside, matched far; rounds onto him, own edge; on him, 7 px in;
-    # clear of him, matched far (the search radius decides); beside, unmatched
-    assert hidden.tolist() == [False, True, False, True, False, True]
-
-
-def test_contour_vertices_beside_another_person_keep_their_own_contour(template, scene):
-    """Another person touches the body from outside (a ring around its right half): the
-    outline vertices there keep their correspondences, matched as closely as without him."""
-    vertices = template.pose(scene["theta_true"])
-    obs = scene["observations"][0]
-    generator = ContourGenerator(template.faces)
-    search = TrackingSettings().local.contour_search_px
-    free = contour_correspondences(vertices, generator, [obs], search_px=search)
-    x = obs.camera.project(vertices[free.vertex])[:, 0]
-    column = int(np.median(x))
-    ring = cv2.dilate(obs.silhouette.view(np.uint8), np.ones((11, 11), np.uint8)).view(bool)
-    occluded = ring & ~obs.silhouette
-    occluded[:, :column] = False
-    beside = observe(obs.camera, obs.silhouette, obs.image, occluded)
-    corr = contour_correspondences(
-        vertices, generator, [beside], search_px=search, near_occluders=True
-    )
-    right = free.vertex[x > column + 2 * OCCLUSION_MARGIN_PX]
-    assert right.size > 0
-    assert np.isin(right, corr.vertex).mean() >= CLEAR_KEPT_SHARE
 
 
 def test_contour_correspondences_at_the_true_pose_are_close(template, scene):

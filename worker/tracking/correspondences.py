@@ -54,7 +54,7 @@ from worker.cameras import Camera
 from worker.render import RenderMesh, SceneRenderer
 from worker.render.raster import RasterGrid, rasterize_front
 from worker.render.roi import region_of_interest
-from worker.tracking.observations import OCCLUSION_MARGIN_PX, ViewObservation
+from worker.tracking.observations import ViewObservation
 from worker.tracking.settings import LocalOptimisationSettings
 
 #: Value of ``Correspondences.kind`` for contour correspondences.
@@ -409,31 +409,6 @@ def match_contour(
     return out
 
 
-def _hidden(
-    obs: ViewObservation, pixels: np.ndarray, nearest: np.ndarray, near_occluders: bool = True
-) -> np.ndarray:
-    """(N,) bool: projected outline vertices ``pixels`` (N, 2) hidden by another person.
-
-    On his pixels; with ``near_occluders``, on them or within OCCLUSION_MARGIN_PX of them
-    (``obs.near_occluded``) and with their matched contour sample ``nearest`` (index into
-    ``obs.contour``, -1 none) farther than that. In front of him, a vertex's own contour runs
-    along his pixels and is matched right there (its projection may round onto his side of
-    the edge); behind him, its contour is under him, and the nearest contour point its
-    person shows is elsewhere."""
-    px = np.rint(pixels).astype(np.int64)
-    h, w = obs.occluded.shape
-    on = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
-    hidden = np.zeros(len(pixels), dtype=bool)
-    if not near_occluders:
-        hidden[on] = obs.occluded[px[on, 1], px[on, 0]]
-        return hidden
-    hidden[on] = obs.near_occluded[px[on, 1], px[on, 0]]
-    matched = nearest >= 0
-    gap = np.full(len(pixels), np.inf)
-    gap[matched] = np.linalg.norm(obs.contour[nearest[matched]] - pixels[matched], axis=1)
-    return hidden & (gap > OCCLUSION_MARGIN_PX)
-
-
 def contour_correspondences(
     vertices: np.ndarray,
     generator: ContourGenerator,
@@ -444,7 +419,6 @@ def contour_correspondences(
     tree_cache: dict | None = None,
     outline: Sequence[np.ndarray] | None = None,
     render_side_px: int | None = CONTOUR_RENDER_SIDE_PX,
-    near_occluders: bool = False,
 ) -> Correspondences:
     """Contour correspondences of the posed surface in every view.
 
@@ -458,9 +432,8 @@ def contour_correspondences(
         view (``outline_vertices``), when the caller has them already.
     render_side_px: resolution of the outline render when ``outline`` is None
         (``outline_vertices``). Matches need compatible contour orientations (module docstring).
-    Vertices hidden by another person (``_hidden``: on his pixels; with ``near_occluders``,
-    on or next to them with no contour point of their own there) are skipped: their true
-    contour is not seen.
+    Vertices projecting onto ``observation.occluded`` pixels are skipped (hidden by another
+    person: their true contour is not seen).
     Returns a Correspondences table of kind CONTOUR.
     """
     cameras = [o.camera for o in observations]
@@ -479,7 +452,12 @@ def contour_correspondences(
         nearest = match_contour(pixels, normals, index[0], index[1], search_px)
         keep = nearest >= 0
         if obs.occluded is not None:
-            keep &= ~_hidden(obs, pixels, nearest, near_occluders)
+            px = np.rint(pixels).astype(np.int64)
+            h, w = obs.occluded.shape
+            on = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
+            hidden = np.zeros(len(idx), dtype=bool)
+            hidden[on] = obs.occluded[px[on, 1], px[on, 0]]
+            keep &= ~hidden
         n = int(keep.sum())
         matched = nearest[keep]
         normal = index[1][matched]

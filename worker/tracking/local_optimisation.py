@@ -303,9 +303,7 @@ class _Problem:
     def pose(self, theta: np.ndarray) -> np.ndarray:
         return self.template.pose(theta, method=self.settings.skinning, vertices=self.surface)
 
-    def contours(
-        self, vertices: np.ndarray, search_px: float | None = None, near_occluders: bool = False
-    ) -> Correspondences:
+    def contours(self, vertices: np.ndarray, search_px: float | None = None) -> Correspondences:
         local = self.settings.local
         if self._outline is None or self._outline[0] is not vertices:
             cameras = [o.camera for o in self.observations]
@@ -322,7 +320,6 @@ class _Problem:
             tree_cache=self.tree_cache,
             outline=self._outline[1],
             render_side_px=local.contour_render_side_px,
-            near_occluders=near_occluders,
         )
 
     def texture_inliers(self, vertices: np.ndarray, threshold_px: float) -> np.ndarray:
@@ -546,9 +543,7 @@ def local_optimisation(
     alpha = local.alpha_after if accepted else local.alpha_first
     objectives.append(_objective(problem, state, final_inliers, alpha, beta))
     corr = Correspondences.concatenate([state.contour, problem.texture.select(final_inliers)])
-    detection = problem.contours(
-        state.vertices, settings.global_.misalignment_search_px, near_occluders=True
-    )
+    detection = problem.contours(state.vertices, settings.global_.misalignment_search_px)
     return LocalResult(
         theta=state.theta,
         energies=energies,

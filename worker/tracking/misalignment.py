@@ -11,10 +11,7 @@ at the local optimum (LocalResult.detection), searched within
 ``settings.global_.misalignment_search_px`` (1000 px, the whole image) rather than the local
 optimisation's ``contour_search_px`` (40 px): with the narrow radius a limb that the local
 optimisation lost keeps only its few vertices that still lie near some contour, and its E_m
-stays small exactly when it should be large. With the whole image searched, a vertex whose
-contour another person hides would find some far contour point: vertices on or within
-``OCCLUSION_MARGIN_PX`` of another person's pixels with no contour point of their own that
-close are left out (``contour_correspondences(near_occluders=True)``). A limb with E_m above E_bar
+stays small exactly when it should be large. A limb with E_m above E_bar
 (``settings.global_.misalignment_threshold_mm2``, 400 mm^2 = 20 mm RMSE) is misaligned. The
 kinematic chain is then walked towards the root: when the joint of a labelled limb has fewer
 than three DoF (elbow, knee, wrist, ...), its parent limb is labelled too, and so on from the

@@ -8,25 +8,11 @@ refinement (eq. (10)-(11)).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import cv2
 import numpy as np
 
 from worker.cameras import Camera
-
-#: Pixels: in the misalignment test (eq. (5)), a model contour vertex projecting this close to
-#: another person's pixels (``ViewObservation.near_occluded``), with no contour point of its
-#: own person as close, counts as hidden (``correspondences._hidden``). An occluded person's
-#: outline runs along the occluder's edge, where its own contour is not seen; a pose a pixel
-#: or two off puts those vertices just outside the occluder, and the closest contour point
-#: the person shows is far away. Measured, crossing, 3 persons, 4 cameras, 300 x 300, frames
-#: 1-5: 1-4 such vertices, 1-3 px from the occluder and matched 10-50 px away, raised a limb's
-#: eq. (5) energy to 2000-300000 mm^2 and set off the global optimisation in 6 of 15 person
-#: frames (1 with the margin). The local optimisation keeps the plain rule (on his pixels
-#: only): with the margin there too, wrestle (2 persons, 8 cameras, 1000 x 1000, 40 frames)
-#: tracked at 4.8 mm instead of 3.6 mm.
-OCCLUSION_MARGIN_PX = 3
 
 
 @dataclass(eq=False)
@@ -49,16 +35,6 @@ class ViewObservation:
     contour: np.ndarray
     distance: np.ndarray
     occluded: np.ndarray | None = None
-
-    @cached_property
-    def near_occluded(self) -> np.ndarray | None:
-        """(H, W) bool or None: ``occluded`` grown by OCCLUSION_MARGIN_PX (a disc), where a
-        model contour vertex is taken as hidden by another person (contour correspondences)."""
-        if self.occluded is None or not self.occluded.any():
-            return self.occluded
-        side = 2 * OCCLUSION_MARGIN_PX + 1
-        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (side, side))
-        return cv2.dilate(self.occluded.view(np.uint8), disc).view(bool)
 
     @property
     def silhouette_area(self) -> int:
