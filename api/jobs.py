@@ -30,6 +30,12 @@ Persons = Annotated[list[str], Field(max_length=MAX_PERSONS)] | Literal["auto"]
 """A job's persons: a list with one entry per person (a template id, or "auto" for a template
 sized from frame 0), or the string "auto" (persons found and counted in frame 0)."""
 
+
+def template_ids(persons: Persons) -> list[str]:
+    """The template ids a job's ``persons`` names (none for "auto" and its "auto" entries)."""
+    return [] if persons == AUTO_PERSON else [p for p in persons if p != AUTO_PERSON]
+
+
 PersonsRequest = Persons | Annotated[int, Field(ge=1, le=MAX_PERSONS)]
 """What a job request may say of its persons: ``Persons``, or a count N (N "auto" entries)."""
 

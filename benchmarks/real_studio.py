@@ -179,12 +179,6 @@ def persons_request(persons: str) -> str | int:
     return persons if persons == "auto" else int(persons)
 
 
-def job_persons(persons: str) -> str | list[str]:
-    """``--persons`` as a job's ``persons``: "auto" (found and counted) or one "auto" entry
-    per person (the count given)."""
-    return persons if persons == "auto" else ["auto"] * int(persons)
-
-
 def run_in_process(bundle: Path, persons: str, work: Path) -> tuple[str, float]:
     """Step 3 in-process: ``initialise_bundle`` with crop. Returns (out dir, seconds)."""
     from worker.initialisation.auto import initialise_bundle
@@ -243,7 +237,7 @@ def run_service(bundle: Path, persons: str, work: Path, run: Run) -> None:
             run.sequence_warnings = list(seq.warnings)
             job = client.submit(
                 seq.id,
-                persons=job_persons(persons),
+                persons=persons_request(persons),
                 # One process: another benchmark may share the machine.
                 options={"tracking": {"processes": 1}},
             )
@@ -644,7 +638,7 @@ def write_report(
         how = (
             "through the HTTP service (`troupe serve --workers 1`, embedded Redis): the bundle "
             "uploaded as a zip with `size_mismatch=crop`, a job with `persons: "
-            f"{job_persons(run.persons)!r}` ({counted}) and `options.tracking.processes: 1`; "
+            f"{persons_request(run.persons)!r}` ({counted}) and `options.tracking.processes: 1`; "
             f"job `{run.job_id}` "
             f"{run.state}. The initialised mesh is the job's `initialisation/templates/<pid>.glb` "
             "(posed at frame 0); the tracked one is the job's frame 0 (`surfaces.npz`), "

@@ -115,8 +115,8 @@ def run_capture(
     """Track frames ``start_frame..N-1`` of the bundle (see module docstring).
 
     persons: None (the bundle's templates/), a list of template .glb paths and/or "auto"
-        entries, "auto" (counted) or a person count (see ``_persons_request``; persons found in frame 0
-        are initialised once, progress stage "initialising").
+        entries, "auto" (counted) or a person count (see ``_persons_request``; persons found
+        in frame 0 are initialised once, progress stage "initialising").
     options: job options; ``options["tracking"]`` overrides TrackingSettings fields.
     size_mismatch: the sequence's ``load_bundle`` option ("crop": frames a few pixels larger
         than calibrated are cropped).

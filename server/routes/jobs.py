@@ -20,7 +20,7 @@ from api.errors import (
     SEQUENCE_NOT_FOUND,
     TEMPLATE_NOT_FOUND,
 )
-from api.jobs import AUTO_PERSON, JobCreate, JobPublic, JobsPublic, JobState
+from api.jobs import JobCreate, JobPublic, JobsPublic, JobState, template_ids
 from api.sequences import SequencePublic
 from api.templates import TemplatePublic
 from server.deps import JobsDep, OwnerDep, Services, ServicesDep, queue_unavailable
@@ -67,7 +67,7 @@ def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: st
         cal_file = bundle_dir / "calibration.json"
         if not cal_file.is_file():
             raise ApiProblem(422, NO_CALIBRATION)
-    templates = [] if body.persons == AUTO_PERSON else [p for p in body.persons if p != AUTO_PERSON]
+    templates = template_ids(body.persons)
     for template_id in templates:
         if resources.get("templates", template_id, owner, TemplatePublic) is None:
             raise ApiProblem(404, TEMPLATE_NOT_FOUND, [template_id])
