@@ -515,8 +515,8 @@ def test_recovers_a_limb_twisted_into_a_wrong_minimum(
 
 def test_both_estimates_recover_the_arm(scene):
     """The weighted mean and the best particle both land near the truth (over 6 seeds each,
-    arm / leg scenes above: mean limb error 10.4 / 8.8 mm for "best", the default, 11.0 /
-    11.3 mm for "mean"; see worker.tracking.global_optimisation)."""
+    arm / leg scenes above: mean limb error 13.4 / 11.3 mm for "best", the default, 10.1 /
+    8.2 mm for "mean"; see worker.tracking.global_optimisation)."""
     template, skeleton, truth = scene["template"], scene["skeleton"], scene["truth"]
     joints = ("shoulder_r", "elbow_r", "wrist_r")
     dofs = joint_dofs(skeleton, *joints)

@@ -76,7 +76,12 @@ class GlobalOptimisationSettings(BaseModel):
     lambda_f: float = Field(80.0, description="lambda of g_F = lambda / Z_F, eq. (8)")
     gamma: float = Field(0.01, ge=0, description="weight of E_R, eq. (6)")
     diffusion_rad: float = Field(
-        0.05, gt=0, description="std of the initial Gaussian diffusion, rad"
+        0.2,
+        gt=0,
+        description="std of the initial Gaussian diffusion of the angles, rad (the paper's "
+        "'Gaussian kernel', its width not given; wrestle, 2 persons x 8 cameras x 1000x1000, "
+        "200 frames: joint error 17.8 / 19.7 mm at 0.05, 15.2 / 18.6 at 0.2, 16.9 / 18.9 at "
+        "0.3)",
     )
     render_scale: float = Field(
         0.25,
