@@ -14,6 +14,7 @@ from worker.tracking.correspondences import (
     ContourGenerator,
     Correspondences,
     contour_correspondences,
+    outline_vertices,
 )
 from worker.tracking.misalignment import (
     MisalignmentError,
@@ -28,6 +29,7 @@ from worker.tracking.settings import GlobalOptimisationSettings, TrackingSetting
 # Tolerances and scene sizes, all in one place.
 ENERGY_RTOL = 1e-9  # eq. (5) on hand-made correspondences, relative
 ALIGNED_MAX_MM2 = 200.0  # every limb of the true pose stays well below E_bar = 400 mm^2
+COVERAGE_THRESHOLD_MM2 = 400.0  # the coverage test, switched on (it is off by default)
 N_CAMERAS = 8
 SIZE_PX = 200
 DEG = np.pi / 180.0
@@ -225,3 +227,83 @@ def test_a_limb_far_from_every_contour_keeps_its_correspondences(template):
     assert wide.misaligned[forearm]
     assert wide.counts[forearm] > narrow.counts[forearm]
     assert wide.energies_mm2[forearm] > np.nan_to_num(narrow.energies_mm2[forearm])
+
+
+# ----------------------------------------------------------------------------- coverage test
+def _coverage(template, theta_true, theta_model, occluded_of=None, **settings):
+    """The misalignment test at theta_model, on silhouettes of theta_true, with the coverage
+    test; occluded_of(camera, true_pixels, model_pixels) -> the view's occluded mask."""
+    cameras = _ring()
+    truth = SceneRenderer([RenderMesh(template.pose(theta_true), template.faces, 1)])
+    vertices = template.pose(theta_model)
+    model = SceneRenderer([RenderMesh(vertices, template.faces, 1)])
+    observations = []
+    for c in cameras:
+        true_px, model_px = truth.render(c).person > 0, model.render(c).person > 0
+        occluded = None if occluded_of is None else occluded_of(c, true_px, model_px)
+        observations.append(observe(c, true_px, occluded=occluded))
+    defaults = TrackingSettings()
+    settings = {"coverage_threshold_mm2": COVERAGE_THRESHOLD_MM2, **settings}
+    generator = ContourGenerator(template.faces)
+    corr = contour_correspondences(
+        vertices,
+        generator,
+        observations,
+        search_px=defaults.global_.misalignment_search_px,
+        max_per_view=defaults.local.max_contour_points_per_view,
+    )
+    outline = outline_vertices(vertices, generator, cameras, defaults.local.contour_render_side_px)
+    strict = defaults.global_.model_copy(update=settings)
+    return detect_misalignment(template, vertices, corr, observations, strict, outline)
+
+
+def test_coverage_of_the_true_pose_is_small(template):
+    assert GlobalOptimisationSettings().coverage_threshold_mm2 is None  # off by default
+    theta = _pose(template.skeleton, [("elbow_l", 0, 100.0)])
+    result = _coverage(template, theta, theta)
+    assert not result.any
+    assert np.nanmax(result.coverage_mm2) < ALIGNED_MAX_MM2
+
+
+def test_coverage_labels_an_arm_that_leaves_its_image_unexplained(template):
+    """The model's forearm bent onto pixels of "another person" (the occluded mask: wherever
+    the model leaves the true silhouette): eq. (5) is switched off (a huge E_bar), so only
+    the image's straight forearm, matched back to the model outline, can label the arm."""
+    skeleton = template.skeleton
+    truth = _pose(skeleton, [])
+    model = _pose(skeleton, [("elbow_l", 0, 100.0)])
+    result = _coverage(
+        template,
+        truth,
+        model,
+        lambda camera, true_px, model_px: model_px & ~true_px,
+        misalignment_threshold_mm2=1e12,
+    )
+    forearm = skeleton.index["elbow_l"]
+    assert result.coverage_mm2[forearm] > 10 * COVERAGE_THRESHOLD_MM2
+    assert set(result.labelled_joints(skeleton)) == {"shoulder_l", "elbow_l", "wrist_l"}
+    off = _coverage(
+        template,
+        truth,
+        model,
+        lambda camera, true_px, model_px: model_px & ~true_px,
+        misalignment_threshold_mm2=1e12,
+        coverage_threshold_mm2=None,
+    )
+    assert not off.any and off.coverage_mm2 is None  # the paper's eq. (5) only
+
+
+def test_coverage_leaves_out_the_occluders_edge(template):
+    """Where every silhouette pixel borders another person, the image contour is the
+    occluder's edge: no pixel is matched back and nothing is labelled."""
+    skeleton = template.skeleton
+    truth = _pose(skeleton, [])
+    model = _pose(skeleton, [("elbow_l", 0, 100.0)])
+    result = _coverage(
+        template,
+        truth,
+        model,
+        lambda camera, true_px, model_px: ~true_px,
+        misalignment_threshold_mm2=1e12,
+    )
+    assert np.isnan(result.coverage_mm2).all() and not result.any

@@ -105,6 +105,8 @@ class LocalResult:
     detection: the contour correspondences of eq. (5) at the final pose: every model outline
         vertex matched to its closest compatible image contour point within
         ``GlobalOptimisationSettings.misalignment_search_px`` (misalignment.py).
+    detection_outline: per view the (K_c,) int64 model outline vertices at the final pose
+        (``outline_vertices``), for the coverage test of misalignment.py.
     vertices: (V, 3) float64, metres, the surface posed at ``theta`` (DQS).
     iterations: Gauss-Newton iterations whose step was accepted.
     texture_inliers: texture correspondences within ``texture_outlier_px`` at the final pose.
@@ -120,6 +122,7 @@ class LocalResult:
     texture_inliers: int = 0
     notes: list[str] = field(default_factory=list)
     detection: Correspondences | None = None
+    detection_outline: list[np.ndarray] | None = None
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -303,14 +306,17 @@ class _Problem:
     def pose(self, theta: np.ndarray) -> np.ndarray:
         return self.template.pose(theta, method=self.settings.skinning, vertices=self.surface)
 
-    def contours(self, vertices: np.ndarray, search_px: float | None = None) -> Correspondences:
-        local = self.settings.local
+    def outline_of(self, vertices: np.ndarray) -> list[np.ndarray]:
+        """Per view the model outline vertices of ``vertices`` (cached for the last pose)."""
         if self._outline is None or self._outline[0] is not vertices:
             cameras = [o.camera for o in self.observations]
-            self._outline = (
-                vertices,
-                outline_vertices(vertices, self.generator, cameras, local.contour_render_side_px),
-            )
+            side = self.settings.local.contour_render_side_px
+            self._outline = (vertices, outline_vertices(vertices, self.generator, cameras, side))
+        return self._outline[1]
+
+    def contours(self, vertices: np.ndarray, search_px: float | None = None) -> Correspondences:
+        local = self.settings.local
+        outline = self.outline_of(vertices)
         return contour_correspondences(
             vertices,
             self.generator,
@@ -318,7 +324,7 @@ class _Problem:
             search_px=local.contour_search_px if search_px is None else search_px,
             max_per_view=local.max_contour_points_per_view,
             tree_cache=self.tree_cache,
-            outline=self._outline[1],
+            outline=outline,
             render_side_px=local.contour_render_side_px,
         )
 
@@ -554,6 +560,7 @@ def local_optimisation(
         texture_inliers=int(final_inliers.sum()),
         notes=notes,
         detection=detection,
+        detection_outline=problem.outline_of(state.vertices),
     )
 
 

@@ -18,6 +18,24 @@ than three DoF (elbow, knee, wrist, ...), its parent limb is labelled too, and s
 parent (a wrong shank may come from a thigh rotated about its own axis; Fig. 3 (c, d)). The
 root joint counts as having the six DoF of the global twist.
 
+Coverage test (an addition to the paper, off by default: ``settings.global_.
+coverage_threshold_mm2``, None). On 200 frames of wrestle (2 persons x 8 cameras x 1000 x
+1000) at 400 mm^2 it doubled the share of frames with a global optimisation (25 -> 52 %, with
+a diffusion of 0.2 rad 19 -> 57 %) and moved the joint errors from 17.8 / 19.7 to 21.9 / 19.4
+mm (15.2 / 18.6 to 14.0 / 20.6 mm), so it is not used unless asked for. Eq. (5) pairs every model outline vertex with
+its closest image contour point, so it only sees model parts that lie off the silhouette. A
+limb that swings across the person's own body or onto another person keeps outline vertices
+near *some* contour while the image's limb is left unexplained, and E_m stays small (wrestle,
+8 cameras: a forearm 60 degrees off for 30 frames at E_m of 5 to 30 mm^2). The reverse
+pairing catches it: every image contour pixel (those next to another person's pixels
+excluded: there the visible contour is the occluder's edge, not this person's) is matched to
+its closest compatible projected outline vertex, and
+
+    C_m = 1/Z' sum_{i: m_i = m} |X_i(Theta) x D_i - M_i|^2
+
+over the pixels matched to vertices of limb m, the same point-to-ray distance as eq. (5). A
+limb with C_m above the threshold is misaligned as well.
+
 The projection P of eq. (6) keeps the DoF of the labelled joints (the global twist's six for
 the root) and fixes all others; when more than ``whole_space_fraction`` (50 %) of the joints
 are labelled, the whole space is searched.
@@ -28,11 +46,22 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from worker.body.skeleton import ROOT_DOF, Skeleton
 from worker.body.template import BodyTemplate
-from worker.tracking.correspondences import CONTOUR, Correspondences
+from worker.tracking.correspondences import (
+    CONTOUR,
+    CONTOUR_EDGE_OFFSET_PX,
+    CONTOUR_TANGENT_CLIP_PX,
+    Correspondences,
+    contour_normals,
+    match_contour,
+    projected_normals,
+    vertex_normals,
+)
 from worker.tracking.local_optimisation import MM_PER_M, point_to_ray_residuals
 from worker.tracking.observations import ViewObservation
 from worker.tracking.settings import GlobalOptimisationSettings
@@ -40,6 +69,14 @@ from worker.tracking.settings import GlobalOptimisationSettings
 #: A joint with fewer DoF than this passes the label on to its parent limb (paper: "less than
 #: three degrees of freedom").
 FULL_JOINT_DOF = 3
+
+#: Image contour pixels within this distance of another person's pixels are left out of the
+#: coverage test (the occluder's edge), pixels.
+COVERAGE_OCCLUSION_MARGIN_PX = 3
+#: Image contour pixels per view in the coverage test at most (evenly spread), for speed.
+COVERAGE_MAX_PIXELS_PER_VIEW = 600
+#: Margin of the box the coverage test filters, around the image contour, pixels.
+COVERAGE_CROP_PX = 8
 
 
 class MisalignmentError(ValueError):
@@ -53,11 +90,13 @@ class Misalignment:
     energies_mm2: (J,) float64, E_m of eq. (5) per limb (joint index), mm^2; NaN where the
         limb has no contour correspondence.
     counts: (J,) int64, Z of eq. (5) per limb.
-    misaligned: (J,) bool, E_m > E_bar.
+    misaligned: (J,) bool, E_m > E_bar (or C_m above the coverage threshold).
     labelled: (J,) bool, misaligned limbs plus the parents reached through joints with < 3 DoF.
     dof: (h,) int64, indices into Theta kept by the projection P (sorted); all D when
         ``whole_space``; empty when nothing is labelled.
     whole_space: True when more than ``whole_space_fraction`` of the joints are labelled.
+    coverage_mm2: (J,) float64, C_m of the coverage test (module docstring), mm^2, NaN where
+        no image contour pixel was matched to the limb; None when the test is off.
     """
 
     energies_mm2: np.ndarray
@@ -66,6 +105,7 @@ class Misalignment:
     labelled: np.ndarray
     dof: np.ndarray
     whole_space: bool
+    coverage_mm2: np.ndarray | None = None
 
     @property
     def any(self) -> bool:
@@ -116,6 +156,76 @@ def limb_energies(
     return energies, counts
 
 
+def coverage_energies(
+    skeleton_joints: int,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    bones: np.ndarray,
+    outline: Sequence[np.ndarray],
+    observations: Sequence[ViewObservation],
+    search_px: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """C_m of the coverage test (module docstring) per limb.
+
+    vertices: (V, 3) float64, metres, the posed surface. faces: (F, 3) int64. bones: (V,)
+    int64 m_i. outline: per view the (K_c,) model outline vertex indices (``outline_vertices``).
+    search_px: largest pixel distance of a match. Returns (energies (J,) float64 mm^2, NaN
+    where no pixel was matched to the limb; counts (J,) int64).
+    """
+    normals3d = vertex_normals(vertices, faces)
+    sums = np.zeros(skeleton_joints)
+    counts = np.zeros(skeleton_joints, dtype=np.int64)
+    margin = cv2.getStructuringElement(
+        cv2.MORPH_ELLIPSE, (2 * COVERAGE_OCCLUSION_MARGIN_PX + 1,) * 2
+    )
+    for obs, idx in zip(observations, outline, strict=True):
+        if idx.size == 0 or len(obs.contour) == 0:
+            continue
+        contour = obs.contour
+        # the contour's box (with room for the blur and the margin): the full-image filters
+        # would cost several times the rest
+        h, w = obs.silhouette.shape
+        x0, y0 = np.maximum(contour.min(axis=0).astype(np.int64) - COVERAGE_CROP_PX, 0)
+        x1, y1 = np.minimum(contour.max(axis=0).astype(np.int64) + COVERAGE_CROP_PX + 1, (w, h))
+        crop = (slice(y0, y1), slice(x0, x1))
+        if obs.occluded is not None and obs.occluded[crop].any():
+            near = cv2.dilate(obs.occluded[crop].astype(np.uint8), margin).astype(bool)
+            ix = (contour - (x0, y0)).astype(np.int64)
+            contour = contour[~near[ix[:, 1], ix[:, 0]]]
+        if len(contour) == 0:
+            continue
+        if len(contour) > COVERAGE_MAX_PIXELS_PER_VIEW:
+            pick = np.linspace(0, len(contour) - 1, COVERAGE_MAX_PIXELS_PER_VIEW)
+            contour = contour[pick.round().astype(np.int64)]
+        camera = obs.camera
+        pixels = camera.project(vertices[idx])
+        normals = projected_normals(camera, vertices[idx], normals3d[idx])
+        outward = contour_normals(obs.silhouette[crop], contour - (x0, y0))
+        nearest = match_contour(contour, outward, cKDTree(pixels), normals, search_px)
+        hit = nearest >= 0
+        if not hit.any():
+            continue
+        # the contour point nearest the vertex's pixel, as for eq. (5)'s correspondences: on
+        # the pixel edge, moved along the contour's tangent (the outline vertices are sparser
+        # than the contour pixels, so the along-contour gap is not an error)
+        n = outward[hit]
+        point = contour[hit] + CONTOUR_EDGE_OFFSET_PX * n
+        tangent = np.stack([-n[:, 1], n[:, 0]], axis=1)
+        along = np.einsum("nd,nd->n", pixels[nearest[hit]] - point, tangent)
+        point += (
+            np.clip(along, -CONTOUR_TANGENT_CLIP_PX, CONTOUR_TANGENT_CLIP_PX)[:, None] * tangent
+        )
+        D, M = camera.plucker(point, strict=False)
+        vertex = idx[nearest[hit]]
+        e = point_to_ray_residuals(vertices[vertex], D, M)
+        limb = np.asarray(bones, dtype=np.int64)[vertex]
+        sums += np.bincount(limb, weights=np.einsum("nd,nd->n", e, e), minlength=skeleton_joints)
+        counts += np.bincount(limb, minlength=skeleton_joints)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        energies = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan) * MM_PER_M**2
+    return energies, counts
+
+
 def label_limbs(skeleton: Skeleton, misaligned: np.ndarray) -> np.ndarray:
     """Misaligned limbs plus the parents reached through joints with < 3 DoF (module
     docstring). misaligned: (J,) bool. Returns (J,) bool."""
@@ -151,6 +261,7 @@ def detect_misalignment(
     correspondences: Correspondences,
     observations: Sequence[ViewObservation],
     settings: GlobalOptimisationSettings | None = None,
+    outline: Sequence[np.ndarray] | None = None,
 ) -> Misalignment:
     """The misalignment test of Algorithm 1 after the local optimisation.
 
@@ -159,7 +270,8 @@ def detect_misalignment(
     contour correspondences at that pose (LocalResult.correspondences; texture rows are
     ignored). observations: the views, in the order of the correspondences' camera indices.
     settings: ``TrackingSettings.global_`` (threshold and whole-space fraction); defaults when
-    None. Returns a Misalignment.
+    None. outline: per view the model outline vertices at that pose (LocalResult.
+    detection_outline), for the coverage test; None skips it. Returns a Misalignment.
     """
     settings = GlobalOptimisationSettings() if settings is None else settings
     skeleton = template.skeleton
@@ -167,6 +279,18 @@ def detect_misalignment(
         skeleton.n_joints, vertices, template.dominant_bone, correspondences, observations
     )
     misaligned = np.nan_to_num(energies, nan=0.0) > settings.misalignment_threshold_mm2
+    coverage = None
+    if outline is not None and settings.coverage_threshold_mm2 is not None:
+        coverage, _ = coverage_energies(
+            skeleton.n_joints,
+            np.asarray(vertices, dtype=np.float64),
+            template.faces,
+            template.dominant_bone,
+            outline,
+            observations,
+            settings.misalignment_search_px,
+        )
+        misaligned |= np.nan_to_num(coverage, nan=0.0) > settings.coverage_threshold_mm2
     labelled = label_limbs(skeleton, misaligned)
     whole = bool(labelled.mean() > settings.whole_space_fraction)
     if whole:
@@ -180,4 +304,5 @@ def detect_misalignment(
         labelled=labelled,
         dof=dof,
         whole_space=whole,
+        coverage_mm2=coverage,
     )

@@ -64,6 +64,13 @@ class GlobalOptimisationSettings(BaseModel):
         "correspondences (and its large error) instead of losing them to the local "
         "optimisation's contour_search_px",
     )
+    coverage_threshold_mm2: float | None = Field(
+        None,
+        gt=0,
+        description="a limb is also misaligned when the image contour matched back to its "
+        "outline lies this far from it, mean squared, mm^2 (the coverage test of "
+        "misalignment.py, not in the paper; e.g. 400); None, the default: eq. (5) only",
+    )
     iterations: int = Field(15, ge=1, description="annealing iterations")
     particles_per_dof: int = Field(20, ge=1, description="particles = this * h")
     max_particles: int = Field(300, ge=1, description="upper bound on the particle count")

@@ -209,7 +209,9 @@ class PersonTracker:
             theta = local.theta
             lap("local")
             detection = local.correspondences if local.detection is None else local.detection
-            mis = detect_misalignment(self.template, local.vertices, detection, obs, s.global_)
+            mis = detect_misalignment(
+                self.template, local.vertices, detection, obs, s.global_, local.detection_outline
+            )
             energies = mis.energies_mm2
             dofs = mis.dof if (mis.any and s.pipeline == "local+global") else np.zeros(0, int)
         else:
