@@ -265,45 +265,40 @@ def test_coverage_of_the_true_pose_is_small(template):
     assert np.nanmax(result.coverage_mm2) < ALIGNED_MAX_MM2
 
 
-def test_coverage_labels_an_arm_that_leaves_its_image_unexplained(template):
-    """The model's forearm bent onto pixels of "another person" (the occluded mask: wherever
-    the model leaves the true silhouette): eq. (5) is switched off (a huge E_bar), so only
-    the image's straight forearm, matched back to the model outline, can label the arm."""
+def _model_outside_the_truth(camera, true_px, model_px):
+    """Occluded: wherever the model leaves the true silhouette ("another person" there)."""
+    return model_px & ~true_px
+
+
+def _everything_outside_the_truth(camera, true_px, model_px):
+    return ~true_px
+
+
+def _bent_forearm(template, occluded_of, **settings):
+    """The coverage test of a model with the left forearm bent 100 degrees on silhouettes of
+    the straight arm, eq. (5) switched off (a huge E_bar)."""
     skeleton = template.skeleton
     truth = _pose(skeleton, [])
     model = _pose(skeleton, [("elbow_l", 0, 100.0)])
-    result = _coverage(
-        template,
-        truth,
-        model,
-        lambda camera, true_px, model_px: model_px & ~true_px,
-        misalignment_threshold_mm2=1e12,
+    return _coverage(
+        template, truth, model, occluded_of, misalignment_threshold_mm2=1e12, **settings
     )
+
+
+def test_coverage_labels_an_arm_that_leaves_its_image_unexplained(template):
+    """The model's forearm bent onto pixels of "another person": with eq. (5) off, only the
+    image's straight forearm, matched back to the model outline, can label the arm."""
+    skeleton = template.skeleton
+    result = _bent_forearm(template, _model_outside_the_truth)
     forearm = skeleton.index["elbow_l"]
     assert result.coverage_mm2[forearm] > 10 * COVERAGE_THRESHOLD_MM2
     assert set(result.labelled_joints(skeleton)) == {"shoulder_l", "elbow_l", "wrist_l"}
-    off = _coverage(
-        template,
-        truth,
-        model,
-        lambda camera, true_px, model_px: model_px & ~true_px,
-        misalignment_threshold_mm2=1e12,
-        coverage_threshold_mm2=None,
-    )
+    off = _bent_forearm(template, _model_outside_the_truth, coverage_threshold_mm2=None)
     assert not off.any and off.coverage_mm2 is None  # the paper's eq. (5) only
 
 
 def test_coverage_leaves_out_the_occluders_edge(template):
     """Where every silhouette pixel borders another person, the image contour is the
     occluder's edge: no pixel is matched back and nothing is labelled."""
-    skeleton = template.skeleton
-    truth = _pose(skeleton, [])
-    model = _pose(skeleton, [("elbow_l", 0, 100.0)])
-    result = _coverage(
-        template,
-        truth,
-        model,
-        lambda camera, true_px, model_px: ~true_px,
-        misalignment_threshold_mm2=1e12,
-    )
+    result = _bent_forearm(template, _everything_outside_the_truth)
     assert np.isnan(result.coverage_mm2).all() and not result.any

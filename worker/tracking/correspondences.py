@@ -409,6 +409,23 @@ def match_contour(
     return out
 
 
+def contour_point_near(samples: np.ndarray, normals: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """The continuous contour's point nearest each pixel, from its matched contour samples.
+
+    samples: (N, 2) boundary pixel centres (x, y); normals: (N, 2) their outward unit normals;
+    pixels: (N, 2) the projected vertices matched to them. Each sample is moved
+    ``CONTOUR_EDGE_OFFSET_PX`` outward onto the pixel edge, then along the contour's tangent to
+    the foot of the perpendicular from its pixel (at most ``CONTOUR_TANGENT_CLIP_PX``).
+    Returns (N, 2) float64 pixel coordinates.
+    """
+    point = samples + CONTOUR_EDGE_OFFSET_PX * normals
+    tangent = np.stack([-normals[:, 1], normals[:, 0]], axis=1)
+    along = np.einsum("nd,nd->n", pixels - point, tangent)
+    return (
+        point + np.clip(along, -CONTOUR_TANGENT_CLIP_PX, CONTOUR_TANGENT_CLIP_PX)[:, None] * tangent
+    )
+
+
 def contour_correspondences(
     vertices: np.ndarray,
     generator: ContourGenerator,
@@ -461,15 +478,7 @@ def contour_correspondences(
         n = int(keep.sum())
         matched = nearest[keep]
         normal = index[1][matched]
-        pixel = obs.contour[matched] + CONTOUR_EDGE_OFFSET_PX * normal
-        # foot of the perpendicular on the contour's tangent line at the matched sample: the
-        # closest point of the continuous contour rather than of its pixel samples
-        tangent = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
-        along = np.einsum("nd,nd->n", pixels[keep] - pixel, tangent)
-        pixel = (
-            pixel
-            + np.clip(along, -CONTOUR_TANGENT_CLIP_PX, CONTOUR_TANGENT_CLIP_PX)[:, None] * tangent
-        )
+        pixel = contour_point_near(obs.contour[matched], normal, pixels[keep])
         parts.append(Correspondences(idx[keep], np.full(n, c), pixel, np.full(n, CONTOUR), normal))
     return Correspondences.concatenate(parts)
 

@@ -22,9 +22,10 @@ Coverage test (an addition to the paper, off by default: ``settings.global_.
 coverage_threshold_mm2``, None). On 200 frames of wrestle (2 persons x 8 cameras x 1000 x
 1000) at 400 mm^2 it doubled the share of frames with a global optimisation (25 -> 52 %, with
 a diffusion of 0.2 rad 19 -> 57 %) and moved the joint errors from 17.8 / 19.7 to 21.9 / 19.4
-mm (15.2 / 18.6 to 14.0 / 20.6 mm), so it is not used unless asked for. Eq. (5) pairs every model outline vertex with
-its closest image contour point, so it only sees model parts that lie off the silhouette. A
-limb that swings across the person's own body or onto another person keeps outline vertices
+mm (15.2 / 18.6 to 14.0 / 20.6 mm), so it is not used unless asked for.
+
+Eq. (5) pairs every model outline vertex with its closest image contour point, so it only
+sees model parts that lie off the silhouette. A limb that swings across the person's own body or onto another person keeps outline vertices
 near *some* contour while the image's limb is left unexplained, and E_m stays small (wrestle,
 8 cameras: a forearm 60 degrees off for 30 frames at E_m of 5 to 30 mm^2). The reverse
 pairing catches it: every image contour pixel (those next to another person's pixels
@@ -54,10 +55,9 @@ from worker.body.skeleton import ROOT_DOF, Skeleton
 from worker.body.template import BodyTemplate
 from worker.tracking.correspondences import (
     CONTOUR,
-    CONTOUR_EDGE_OFFSET_PX,
-    CONTOUR_TANGENT_CLIP_PX,
     Correspondences,
     contour_normals,
+    contour_point_near,
     match_contour,
     projected_normals,
     vertex_normals,
@@ -205,16 +205,9 @@ def coverage_energies(
         hit = nearest >= 0
         if not hit.any():
             continue
-        # the contour point nearest the vertex's pixel, as for eq. (5)'s correspondences: on
-        # the pixel edge, moved along the contour's tangent (the outline vertices are sparser
-        # than the contour pixels, so the along-contour gap is not an error)
-        n = outward[hit]
-        point = contour[hit] + CONTOUR_EDGE_OFFSET_PX * n
-        tangent = np.stack([-n[:, 1], n[:, 0]], axis=1)
-        along = np.einsum("nd,nd->n", pixels[nearest[hit]] - point, tangent)
-        point += (
-            np.clip(along, -CONTOUR_TANGENT_CLIP_PX, CONTOUR_TANGENT_CLIP_PX)[:, None] * tangent
-        )
+        # as for eq. (5)'s correspondences (the outline vertices are sparser than the contour
+        # pixels, so the along-contour gap is not an error)
+        point = contour_point_near(contour[hit], outward[hit], pixels[nearest[hit]])
         D, M = camera.plucker(point, strict=False)
         vertex = idx[nearest[hit]]
         e = point_to_ray_residuals(vertices[vertex], D, M)
