@@ -389,3 +389,46 @@ def _draw(observations, before, after, target, faces, artifacts):
         cv2.drawContours(image, contours, -1, colour, 1)
     big = cv2.resize(image, None, fx=3, fy=3, interpolation=cv2.INTER_NEAREST)
     cv2.imwrite(str(artifacts / "surface_refinement_bump.png"), big)
+
+
+def _carried_after(carry: str, frames: int, cameras, offset_m: float) -> np.ndarray:
+    """The tracker's carried reference surface after ``frames`` frames whose refinement
+    each moved every vertex by ``offset_m`` along +x from the skinned surface, at the
+    reference pose (so reference offsets equal posed ones)."""
+    from worker.tracking.settings import TrackingSettings
+    from worker.tracking.tracker import PersonTracker
+
+    template = human_template()
+    settings = TrackingSettings(refinement=SurfaceRefinementSettings(carry=carry))
+    tracker = PersonTracker(template, cameras, settings)
+    theta = template.skeleton.zero_pose()
+    lam = settings.refinement.blend_lambda
+    for _ in range(frames):
+        vertices_p = template.pose(theta, vertices=tracker.surface_ref)
+        refined = vertices_p + [offset_m, 0.0, 0.0]
+        blend = lam * refined + (1 - lam) * vertices_p
+        tracker._carry(theta, vertices_p, refined, blend)
+    return tracker.surface_ref - template.vertices
+
+
+@pytest.mark.parametrize("frames", [1, 5])
+def test_template_carry_stays_within_lambda_of_the_template(cameras, frames):
+    """carry="template": V = lambda V^r + (1 - lambda) S^p with S^p the template skinned at
+    the pose, so a refinement repeated frame after frame does not add up."""
+    offset = 0.01
+    shift = _carried_after("template", frames, cameras, offset)
+    lam = SurfaceRefinementSettings().blend_lambda
+    # Each frame's V^r starts from the skinned carried surface, already ahead of the
+    # template, and the blend keeps lam of V^r - S^p: lam o (1 + lam + ... + lam^(k-1)).
+    expected = lam * offset * sum(lam**k for k in range(frames))
+    assert np.allclose(shift[:, 1:], 0.0, atol=1e-12)
+    assert np.allclose(shift[:, 0], expected, atol=1e-9)
+    assert shift[:, 0].max() < 1.2 * lam * offset
+
+
+def test_accumulating_carry_adds_lambda_of_every_refinement(cameras):
+    """carry="accumulate": S^p is the skinned carried surface; five frames add 5 lambda."""
+    offset = 0.01
+    shift = _carried_after("accumulate", 5, cameras, offset)
+    lam = SurfaceRefinementSettings().blend_lambda
+    assert np.allclose(shift[:, 0], 5 * lam * offset, atol=1e-9)

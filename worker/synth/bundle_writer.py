@@ -37,12 +37,12 @@ from worker.synth.scene import (
     Studio,
     Wobble,
     add_sensor_noise,
-    cloth_texture,
     clothing_palettes,
     disturb_silhouette,
     face_shading,
     jitter_camera,
 )
+from worker.synth.surface_texture import PersonLook, hit_points
 
 #: Statures of persons 1..4, metres, before a per-seed variation of +-3 cm.
 PERSON_HEIGHTS_M = (1.78, 1.64, 1.86, 1.70)
@@ -106,7 +106,10 @@ def _write_png(path: Path, image: np.ndarray) -> None:
         raise OSError(f"could not write {path}")
 
 
-def _templates(options: SynthOptions, rng: np.random.Generator) -> list[BodyTemplate]:
+def _templates(
+    options: SynthOptions, rng: np.random.Generator
+) -> tuple[list[BodyTemplate], list[PersonLook]]:
+    """The persons' templates (reference pose, COLOR_0 their albedo) and their looks."""
     from worker.body.human_template import BodyShape, human_template
 
     palettes = clothing_palettes(
@@ -115,7 +118,7 @@ def _templates(options: SynthOptions, rng: np.random.Generator) -> list[BodyTemp
         similar_tones=options.similar_tones,
         identical=options.identical_clothes,
     )
-    out = []
+    out, looks = [], []
     for k, pid in enumerate(person_ids(options.persons)):
         h = (
             options.person_heights_m[k]
@@ -128,10 +131,12 @@ def _templates(options: SynthOptions, rng: np.random.Generator) -> list[BodyTemp
         base = np.array([palettes[k][BODY_PARTS[p]] for p in range(len(BODY_PARTS))])[
             t.vertex_parts
         ]
-        t.colors = np.clip(base * cloth_texture(t.vertices, phase)[:, None], 0, 1)
+        look = PersonLook.of(t, base, phase, k)
+        t.colors = look.vertex_colours(t.vertices)
         t.metadata["height_m"] = float(h)
         out.append(t)
-    return out
+        looks.append(look)
+    return out, looks
 
 
 def _ring(options: SynthOptions) -> Calibration:
@@ -177,7 +182,7 @@ def synthesize(out: str | Path, options: SynthOptions, *, progress: bool = False
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     rng = np.random.default_rng(options.seed)
-    templates = _templates(options, rng)
+    templates, looks = _templates(options, rng)
     thetas = make_motion(
         options.motion, [t.skeleton for t in templates], options.frames, options.fps, options.seed
     )
@@ -206,7 +211,6 @@ def synthesize(out: str | Path, options: SynthOptions, *, progress: bool = False
         Wobble(options.wobble_m, np.random.default_rng([options.seed, 3, k]))
         for k in range(len(pids))
     ]
-    face_albedo = [t.colors[t.faces].mean(axis=1) for t in templates]
     renderer: SceneRenderer | None = None
     gt_vertices = [np.zeros((options.frames, t.n_vertices, 3), np.float32) for t in templates]
     joints = {pid: [] for pid in pids}
@@ -244,9 +248,15 @@ def synthesize(out: str | Path, options: SynthOptions, *, progress: bool = False
                 image = plates[cam.name].copy()
                 hit = lay.mesh >= 0
                 for k in range(len(meshes)):
-                    sel = hit & (lay.mesh == k)
-                    faces = lay.face[sel]
-                    image[sel] = face_albedo[k][faces] * shading[k][faces, None]
+                    pixels = np.argwhere(hit & (lay.mesh == k))
+                    faces = lay.face[pixels[:, 0], pixels[:, 1]]
+                    points, vertex = hit_points(
+                        cam, lay, pixels, meshes[k].vertices, templates[k].vertices,
+                        templates[k].faces,
+                    )  # fmt: skip
+                    image[pixels[:, 0], pixels[:, 1]] = (
+                        looks[k].albedo(points, vertex) * shading[k][faces, None]
+                    )
                 noise_rng = np.random.default_rng([options.seed, 4, f, truth.names.index(cam.name)])
                 frame_name = f"{f:0{FRAME_DIGITS}d}.png"
                 _write_png(

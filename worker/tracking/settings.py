@@ -5,6 +5,8 @@ A run records the settings it used (``TrackingSettings.model_dump()`` goes into 
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from worker.child_processes import available_cores
@@ -122,6 +124,12 @@ class SurfaceRefinementSettings(BaseModel):
     )
     alpha: float = Field(0.5, ge=0, description="weight of the image constraints of eq. (10)")
     blend_lambda: float = Field(0.1, ge=0, le=1, description="V = lambda V^r + (1 - lambda) V^p")
+    carry: Literal["template", "accumulate"] = Field(
+        "template",
+        description="S^p of that blend: the template skinned at the frame's pose ('template'), "
+        "or the skinned surface carried from the previous frame, so that the refinements "
+        "accumulate ('accumulate'); worker.tracking.tracker",
+    )
     contour_search_px: float = Field(
         20.0, gt=0, description="largest contour distance used, pixels"
     )

@@ -8,6 +8,15 @@
 The refined surface is carried between frames in the template's reference pose: the
 refinement offset of every vertex is rotated back by its dominant bone (so skinning the carried
 surface at the new pose applies T_i(Theta^{t+1}) to the adapted surface, as Algorithm 1 does).
+Which mesh is S^p in the paper's V = lambda V^r + (1 - lambda) V^p is open to two readings
+(``SurfaceRefinementSettings.carry``): "template" (default), the template skinned at this
+frame's pose, so that the adapted surface stays within lambda of one frame's refinement of
+the template ("lambda = 0.1 ... enforces mesh consistency", Sec. 4.2); "accumulate", the
+skinned adapted surface of the previous frame, so that every frame adds lambda of its
+refinement and the carried surface integrates them. Measured on salsa with the non-rigid
+wobble (1 person, 8 cameras, 1000 x 1000, 60 frames, skeleton only: vertex error 6.91 mm,
+joint error 3.70 mm): "template" 5.97 mm / 3.75 mm, "accumulate" 7.05 mm / 4.63 mm: the
+integrated surface absorbs pose errors, which the next frame's pose then fits.
 
 ``TrackingSettings.pipeline`` selects the pose stages for the ablation of Fig. 10: "local+global"
 (Algorithm 1), "local" (no global optimisation) or "global" (no local optimisation; the
@@ -252,10 +261,9 @@ class PersonTracker:
                 topology=self.topology,
                 laplacian_unit_m=s.refinement.laplacian_unit_m,
             )
-            vertices = ref.vertices  # the blend, carried to the next frame
             refined = ref.vertices_refined
             residual = float(ref.residual_px[-1]) if len(ref.residual_px) else None
-            self.surface_ref = self._unpose_offsets(theta, vertices - vertices_p)
+            vertices = self._carry(theta, vertices_p, refined, ref.vertices)
         lap("refinement")
 
         self.history = (self.history + [theta])[-HISTORY_LENGTH:]
@@ -316,10 +324,25 @@ class PersonTracker:
         self.rng.bit_generator.state = json.loads(bytes(arrays["rng"]).decode())
         self._remember(images, silhouettes, self.vertices)
 
-    def _unpose_offsets(self, theta: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-        """Carry posed refinement offsets (V, 3) back to the reference pose, rotated by each
-        vertex's dominant bone; returns the new carried reference surface."""
+    def _unposed(self, theta: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Posed offsets (V, 3) at pose theta rotated back to the reference pose by each
+        vertex's dominant bone."""
         T = self.template.skeleton.forward_kinematics(theta)
         R = T[self._dominant, :3, :3]  # (V, 3, 3)
-        back = np.einsum("vji,vj->vi", R, offsets)
-        return self.surface_ref + back
+        return np.einsum("vji,vj->vi", R, offsets)
+
+    def _carry(
+        self, theta: np.ndarray, vertices_p: np.ndarray, refined: np.ndarray, blend: np.ndarray
+    ) -> np.ndarray:
+        """The adapted surface V = lambda V^r + (1 - lambda) V^p that initiates the next frame
+        (Sec. 4.2), (V, 3) metres at pose theta; sets ``surface_ref`` to it in the reference
+        pose. vertices_p: the skinned carried surface; refined: V^r; blend: their blend.
+        ``SurfaceRefinementSettings.carry`` says which S^p the blend takes (module doc)."""
+        if self.settings.refinement.carry == "accumulate":
+            self.surface_ref = self.surface_ref + self._unposed(theta, blend - vertices_p)
+            return blend
+        plain = self.template.pose(theta, method=self._skinning)  # S^p of the template
+        lam = self.settings.refinement.blend_lambda
+        adapted = lam * refined + (1.0 - lam) * plain
+        self.surface_ref = self.template.vertices + self._unposed(theta, adapted - plain)
+        return adapted
