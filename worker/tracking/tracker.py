@@ -14,9 +14,10 @@ frame's pose, so that the adapted surface stays within lambda of one frame's ref
 the template ("lambda = 0.1 ... enforces mesh consistency", Sec. 4.2); "accumulate", the
 skinned adapted surface of the previous frame, so that every frame adds lambda of its
 refinement and the carried surface integrates them. Measured on salsa with the non-rigid
-wobble (1 person, 8 cameras, 1000 x 1000, 60 frames, skeleton only: vertex error 6.91 mm,
-joint error 3.70 mm): "template" 5.97 mm / 3.75 mm, "accumulate" 7.05 mm / 4.63 mm: the
-integrated surface absorbs pose errors, which the next frame's pose then fits.
+wobble (``troupe synth --persons 1 --cameras 8 --frames 200 --motion salsa --seed 0 --wobble
+0.01``, 1000 x 1000; mean vertex / joint error over frames 1-199): skeleton only 7.56 / 4.30
+mm, "template" 6.43 / 4.24 mm, "accumulate" 9.07 / 5.85 mm: the integrated surface absorbs
+pose errors, which the next frame's pose then fits.
 
 ``TrackingSettings.pipeline`` selects the pose stages for the ablation of Fig. 10: "local+global"
 (Algorithm 1), "local" (no global optimisation) or "global" (no local optimisation; the
