@@ -5,8 +5,9 @@ Run: .venv/bin/python benchmarks/bench_refinement.py BUNDLE [--frames N] [--work
 BUNDLE: a one-person synthetic bundle, e.g.
 ``troupe synth B --persons 1 --cameras 8 --frames 200 --motion salsa --seed 0 --wobble 0.01``.
 
-Tracks BUNDLE twice, with refinement off (skeleton only) and on (the default settings), and
-prints for each: mean joint error, mean vertex error (vertex to its true position, frame 0 left
+Tracks BUNDLE three times, with refinement off (skeleton only), on (the default settings) and
+on with the other reading of the carried surface (``SurfaceRefinementSettings.carry =
+"accumulate"``), and prints for each: mean joint error, mean vertex error (vertex to its true position, frame 0 left
 out), that error split along / across the true vertex normals (every 5th frame) and by body
 region (the head: vertices whose dominant bone is the neck), and the change against skeleton
 only (issue 3 asks for -20 %). Asserts nothing.
@@ -76,10 +77,13 @@ def main() -> None:
     runs = {
         "skeleton only": TrackingSettings(refinement=SurfaceRefinementSettings(enabled=False)),
         "refinement (default)": TrackingSettings(),
+        "refinement, accumulate": TrackingSettings(
+            refinement=SurfaceRefinementSettings(carry="accumulate")
+        ),
     }
     rows = {}
     for label, settings in runs.items():
-        out = work / label.split()[0]
+        out = work / "".join(ch if ch.isalnum() else "_" for ch in label)
         track_bundle(args.bundle, out, settings=settings, frames=args.frames)
         report = evaluate(args.bundle, out, plots=False)
         estimated = read_surfaces(out / "surfaces.npz")[pid].astype(np.float64)
