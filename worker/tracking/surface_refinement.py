@@ -186,8 +186,10 @@ class SurfaceRefinementError(ValueError):
 class RefinementResult:
     """What one frame's surface refinement gives.
 
-    vertices: (V, 3) float64, metres, world: V = lambda V^r + (1 - lambda) V^p, the surface
-        carried to the next frame (Sec. 4.2, last paragraph).
+    vertices: (V, 3) float64, metres, world: V = lambda V^r + (1 - lambda) V^p with V^p the
+        surface refined (Sec. 4.2, last paragraph); the tracker carries it to the next frame
+        with ``SurfaceRefinementSettings.carry = "accumulate"``, and by default blends V^r
+        with the template skinned at the pose instead (worker.tracking.tracker).
     vertices_refined: (V, 3) float64, metres, world: V^r, the solution of eq. (10).
     residual_px: (iterations + 1,) float64, pixels: mean image distance between the model
         contour vertices and their image contour points; entry 0 for V^p, entry k after the
