@@ -302,3 +302,48 @@ def test_coverage_leaves_out_the_occluders_edge(template):
     occluder's edge: no pixel is matched back and nothing is labelled."""
     result = _bent_forearm(template, _everything_outside_the_truth)
     assert np.isnan(result.coverage_mm2).all() and not result.any
+
+
+# ----------------------------------------------------------------------------- occluders
+OCCLUDER_OFFSET_M = (0.3, 0.0, 0.0)  # a second body beside the first: it hides part of it
+OCCLUDER_SIZE_PX = 400
+
+
+@pytest.mark.parametrize("margin_px", [0, TrackingSettings().local.occlusion_margin_px])
+def test_the_true_pose_behind_another_person_is_aligned_only_with_the_occlusion_margin(
+    template, margin_px
+):
+    """Outline vertices just beside another person's pixels have their own contour hidden
+    under the occluder's edge; matched anyway (margin 0) they pair with the occluder's edge or
+    a contour further off, and eq. (5) flags limbs of the true pose (the shoulder here, at
+    thousands of mm^2). With the default margin every limb stays well below E_bar."""
+    skeleton = template.skeleton
+    cameras = body_ring(N_CAMERAS, OCCLUDER_SIZE_PX)
+    vertices = template.pose(skeleton.zero_pose())
+    other = vertices + np.array(OCCLUDER_OFFSET_M)
+    scene = SceneRenderer(
+        [RenderMesh(vertices, template.faces, 1), RenderMesh(other, template.faces, 2)]
+    )
+    observations = []
+    for c in cameras:
+        person = scene.render(c).person
+        observations.append(observe(c, person == 1, None, person == 2, margin_px))
+    assert sum(o.occluded.any() for o in observations) >= 2  # the scene has occlusions
+    settings = TrackingSettings()
+    corr = contour_correspondences(
+        vertices,
+        ContourGenerator(template.faces),
+        observations,
+        search_px=settings.global_.misalignment_search_px,
+        max_per_view=settings.local.max_contour_points_per_view,
+    )
+    result = detect_misalignment(template, vertices, corr, observations, settings.global_)
+    if margin_px == 0:
+        assert result.any
+    else:
+        assert not result.any
+        assert np.nanmax(result.energies_mm2) < ALIGNED_MAX_MM2
+        for c, obs in enumerate(observations):  # no kept vertex lies within the margin
+            px = np.rint(obs.camera.project(vertices[corr.vertex[corr.camera == c]]))
+            px = px.astype(np.int64)
+            assert not obs.contour_hidden[px[:, 1], px[:, 0]].any()

@@ -449,8 +449,10 @@ def contour_correspondences(
         view (``outline_vertices``), when the caller has them already.
     render_side_px: resolution of the outline render when ``outline`` is None
         (``outline_vertices``). Matches need compatible contour orientations (module docstring).
-    Vertices projecting onto ``observation.occluded`` pixels are skipped (hidden by another
-    person: their true contour is not seen).
+    Vertices projecting onto ``observation.contour_hidden`` pixels (another person's pixels
+    grown by the occlusion margin) are skipped: their own contour is hidden by that person, or
+    may be, so the closest image contour point would be the occluder's edge or a contour
+    further off.
     Returns a Correspondences table of kind CONTOUR.
     """
     cameras = [o.camera for o in observations]
@@ -468,12 +470,13 @@ def contour_correspondences(
         normals = projected_normals(obs.camera, vertices[idx], normals3d[idx])
         nearest = match_contour(pixels, normals, index[0], index[1], search_px)
         keep = nearest >= 0
-        if obs.occluded is not None:
+        hidden_px = obs.occluded if obs.contour_hidden is None else obs.contour_hidden
+        if hidden_px is not None:
             px = np.rint(pixels).astype(np.int64)
-            h, w = obs.occluded.shape
+            h, w = hidden_px.shape
             on = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
             hidden = np.zeros(len(idx), dtype=bool)
-            hidden[on] = obs.occluded[px[on, 1], px[on, 0]]
+            hidden[on] = hidden_px[px[on, 1], px[on, 0]]
             keep &= ~hidden
         n = int(keep.sum())
         matched = nearest[keep]

@@ -37,6 +37,11 @@ its closest compatible projected outline vertex, and
 over the pixels matched to vertices of limb m, the same point-to-ray distance as eq. (5). A
 limb with C_m above the threshold is misaligned as well.
 
+With several persons, outline vertices that project within ``local.occlusion_margin_px``
+(2 px) of another person's pixels have no correspondence (``contour_correspondences``): their
+own contour may lie hidden under the occluder's edge, and the closest image contour point is
+then the occluder's edge or a contour further off, which flags limbs of the true pose.
+
 The projection P of eq. (6) keeps the DoF of the labelled joints (the global twist's six for
 the root) and fixes all others; when more than ``whole_space_fraction`` (50 %) of the joints
 are labelled, the whole space is searched.

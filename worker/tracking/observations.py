@@ -27,6 +27,9 @@ class ViewObservation:
         (0 inside), d(f) of g_B in eq. (8).
     occluded: (H, W) bool or None: pixels covered by other persons (or unknown), where a model
         pixel outside F_c is not an error (paper Sec. 4.1.2, "explicit handling of occlusions").
+    contour_hidden: (H, W) bool or None: ``occluded`` grown by the occlusion margin; a model
+        outline vertex projecting here gets no contour correspondence (its own contour may be
+        hidden under the occluder's edge). None where ``occluded`` is None.
     """
 
     camera: Camera
@@ -35,6 +38,7 @@ class ViewObservation:
     contour: np.ndarray
     distance: np.ndarray
     occluded: np.ndarray | None = None
+    contour_hidden: np.ndarray | None = None
 
     @property
     def silhouette_area(self) -> int:
@@ -56,8 +60,14 @@ def observe(
     silhouette: np.ndarray,
     image: np.ndarray | None = None,
     occluded: np.ndarray | None = None,
+    occlusion_margin_px: int = 0,
 ) -> ViewObservation:
-    """Build a ViewObservation from a mask (H, W) bool matching the camera's image size."""
+    """Build a ViewObservation from a mask (H, W) bool matching the camera's image size.
+
+    occluded: (H, W) bool, other persons' pixels, or None. occlusion_margin_px: how far
+    ``contour_hidden`` reaches beyond ``occluded``, pixels
+    (``LocalOptimisationSettings.occlusion_margin_px``).
+    """
     silhouette = np.asarray(silhouette, dtype=bool)
     if silhouette.shape != (camera.height, camera.width):
         raise ValueError(
@@ -66,11 +76,20 @@ def observe(
         )
     outside = np.ascontiguousarray(~silhouette, dtype=np.uint8)
     distance = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    hidden = None
+    if occluded is not None:
+        occluded = np.asarray(occluded, dtype=bool)
+        hidden = occluded
+        if occlusion_margin_px > 0 and occluded.any():
+            r = int(occlusion_margin_px)
+            disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+            hidden = cv2.dilate(occluded.view(np.uint8), disk).astype(bool)
     return ViewObservation(
         camera=camera,
         image=image,
         silhouette=silhouette,
         contour=silhouette_contour(silhouette),
         distance=distance.astype(np.float32),
-        occluded=None if occluded is None else np.asarray(occluded, dtype=bool),
+        occluded=occluded,
+        contour_hidden=hidden,
     )

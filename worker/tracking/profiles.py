@@ -49,6 +49,14 @@ particles up to 300 (Sec. 4.1.2), lambda = 80 of eq. (8), alpha = 2.0 / 0.1 of e
 8 refinement iterations with alpha = 0.5 and lambda = 0.1 (Sec. 4.2), front-face-culled
 back-face swap (Sec. 5.2.2), contour relabelling (Sec. 5.3).
 
+Additions to the paper that both profiles make (settings, the same value in both):
+
+* ``local.occlusion_margin_px`` 2: with several persons, a model outline vertex within 2 px of
+  another person's pixels gets no contour correspondence (eq. (3), and eq. (5)'s test); the
+  paper says only that occlusions are handled explicitly. Without it the test flags limbs of
+  the true pose (crossing, 3 persons x 4 cameras x 300 x 300: 4 of 9 person-frames; wrestle,
+  12 cameras x 1000 x 1000: 3 of 14), which runs the global optimisation for nothing.
+
 What no setting controls, so that both profiles do it (listed so that a paper-profile number
 is read with it in mind):
 

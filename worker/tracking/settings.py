@@ -38,6 +38,15 @@ class LocalOptimisationSettings(BaseModel):
         description="texture correspondences with larger reprojection error are dropped, pixels",
     )
     sift_ratio: float = Field(0.75, gt=0, lt=1, description="Lowe's ratio test for SIFT matches")
+    occlusion_margin_px: int = Field(
+        2,
+        ge=0,
+        description="model outline vertices projecting within this many pixels of another "
+        "person's pixels get no contour correspondence (eq. (3) and eq. (5)): there the "
+        "person's own contour may lie hidden just under the occluder's edge, pixels; 0: only "
+        "those projecting onto the other person (crossing, 3 persons x 4 cameras x 300 x 300, "
+        "frames 1-3 at the true pose: 4 of 9 person-frames over E_bar at 0, none at 2)",
+    )
     max_contour_points_per_view: int = Field(
         400, ge=10, description="contour correspondences kept per view (subsampled evenly)"
     )

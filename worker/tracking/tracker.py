@@ -177,7 +177,7 @@ class PersonTracker:
 
         occluded = occluded or [None] * len(self.cameras)
         obs: list[ViewObservation] = [
-            observe(cam, sil, img, occ)
+            observe(cam, sil, img, occ, s.local.occlusion_margin_px)
             for cam, sil, img, occ in zip(self.cameras, silhouettes, images, occluded, strict=True)
         ]
         prediction = predict_pose(
