@@ -391,6 +391,42 @@ def test_match_features_ratio_and_cross_check():
     assert np.all(pairs[:, 1] == 19 - pairs[:, 0])
 
 
+HEAD_RADIUS_PX = 40  # a dark disc (hair seen from behind) on top of a printed torso
+HEAD_CENTRE_PX = (100, 60)
+TORSO_BOX_PX = (50, 95, 150, 280)  # x0, y0, x1, y1
+PRINT_BLUR_PX = 2.0  # the torso's print: Gaussian-blurred noise, std 60 grey levels
+PRINT_STD = 60.0
+
+
+def test_keypoints_whose_blob_reaches_the_silhouette_are_dropped():
+    """The dark disc of a head gives a SIFT blob at its centre about as large as the disc: it
+    follows the occluding contour, not the surface (on a turning head it holds the face
+    back). min_inside_sizes = 1 drops every keypoint closer to the mask's edge than its size,
+    that blob among them, and keeps most of the print."""
+    rng = np.random.default_rng(0)
+    h, w = 300, 200
+    yy, xx = np.mgrid[:h, :w]
+    cx, cy = HEAD_CENTRE_PX
+    head = (xx - cx) ** 2 + (yy - cy) ** 2 <= HEAD_RADIUS_PX**2
+    x0, y0, x1, y1 = TORSO_BOX_PX
+    body = head | ((xx >= x0) & (xx < x1) & (yy >= y0) & (yy < y1))
+    texture = cv2.GaussianBlur(rng.normal(0.0, 1.0, (h, w)), (0, 0), PRINT_BLUR_PX)
+    image = np.full((h, w), 220.0)
+    image[body] = 120.0 + PRINT_STD * (texture / texture.std())[body]
+    image[head] = 40.0
+    image = np.clip(image, 0, 255).astype(np.uint8)
+    everything = detect_features(image, body)
+    inside = detect_features(image, body, min_inside_sizes=1.0)
+    assert len(everything) // 2 < len(inside) < len(everything)
+    edge = cv2.distanceTransform(body.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    at = lambda f: edge[f.points[:, 1].astype(int), f.points[:, 0].astype(int)]  # noqa: E731
+    assert np.all(at(inside) >= inside.sizes)
+    near = 0.25 * HEAD_RADIUS_PX
+    near_head = lambda f: np.linalg.norm(f.points - HEAD_CENTRE_PX, axis=1) < near  # noqa: E731
+    assert np.any(near_head(everything) & (everything.sizes > HEAD_RADIUS_PX))
+    assert not np.any(near_head(inside))
+
+
 def test_texture_speeds_up_the_first_iteration(textured_pair):
     """With SIFT matches (alpha = 2 in the first iteration) the optimisation gets there sooner:
     measured contour energy after 3 iterations ~13 mm^2 with texture, ~90 mm^2 without."""

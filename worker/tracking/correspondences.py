@@ -8,6 +8,8 @@ Two kinds, both tying a model vertex V_i to a pixel x_i of frame t+1 in one came
 * **texture**: SIFT features (OpenCV, Lowe [52]) of frames t and t+1 matched by the ratio test
   and a cross-check; each frame-t feature is tied to the visible model vertex it lies on through
   a ray cast into the frame-t posed surface (the triangle hit, then its vertex nearest the hit).
+  Keypoints whose blob reaches the person's silhouette edge are dropped first (the setting
+  ``local.sift_min_inside_sizes``): they describe the occluding contour, not the surface.
 
 Model contour vertices. A vertex is on the outline of the projected surface when it lies on a
 *contour-generator* edge (an edge between a triangle facing the camera and one facing away,
@@ -492,21 +494,29 @@ class Features:
     """SIFT features of one image.
 
     points: (K, 2) float64 keypoint positions (x, y), pixels. descriptors: (K, 128) float32.
+    sizes: (K,) float64 keypoint sizes (``cv2.KeyPoint.size``, blob diameters), pixels, or
+    None where not known.
     """
 
     points: np.ndarray
     descriptors: np.ndarray
+    sizes: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.points)
 
 
-def detect_features(image: np.ndarray, mask: np.ndarray | None = None) -> Features:
+def detect_features(
+    image: np.ndarray, mask: np.ndarray | None = None, min_inside_sizes: float = 0.0
+) -> Features:
     """SIFT keypoints and descriptors (cv2.SIFT_create, default parameters).
 
     image: (H, W, 3) uint8 RGB or (H, W) uint8 grey. mask: (H, W) bool, where to look (dilated
     by FEATURE_MASK_DILATION_PX), or None for the whole image. Only the mask's bounding box
     is searched, which keeps the cost proportional to the person's size in the image.
+    min_inside_sizes: with a mask, keep only keypoints at least this many keypoint sizes
+    (``cv2.KeyPoint.size``, the blob's diameter) inside the undilated mask
+    (``LocalOptimisationSettings.sift_min_inside_sizes``); 0 keeps all.
     """
     image = np.asarray(image)
     if image.ndim == 3 and image.shape[2] == 3:
@@ -517,6 +527,7 @@ def detect_features(image: np.ndarray, mask: np.ndarray | None = None) -> Featur
         raise CorrespondenceError(f"image: expected (H, W, 3) or (H, W), got {image.shape}")
     x0, y0 = 0, 0
     m8 = None
+    inside = None
     if mask is not None:
         mask = np.asarray(mask, dtype=bool)
         if mask.shape != grey.shape:
@@ -536,12 +547,30 @@ def detect_features(image: np.ndarray, mask: np.ndarray | None = None) -> Featur
         y1 = min(int(ys.max()) + pad + 1, grey.shape[0])
         grey = grey[y0:y1, x0:x1]
         m8 = np.ascontiguousarray(m8[y0:y1, x0:x1] * 255)
+        if min_inside_sizes > 0:
+            crop = np.ascontiguousarray(mask[y0:y1, x0:x1], dtype=np.uint8)
+            inside = cv2.distanceTransform(crop, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     sift = cv2.SIFT_create()
-    keypoints, descriptors = sift.detectAndCompute(grey, m8)
+    keypoints = sift.detect(grey, m8)
+    if inside is not None and keypoints:
+        # A keypoint whose blob reaches the silhouette describes the occluding contour (a
+        # head's whole dark disc, a limb's edge), which does not move with the surface: on
+        # a turning head such matches pull the pose back towards the previous frame.
+        h, w = inside.shape
+        keypoints = [
+            k
+            for k in keypoints
+            if inside[min(int(k.pt[1]), h - 1), min(int(k.pt[0]), w - 1)]
+            >= min_inside_sizes * k.size
+        ]
+    descriptors = None
+    if keypoints:
+        keypoints, descriptors = sift.compute(grey, keypoints)
     if not keypoints:
         return Features(np.zeros((0, 2)), np.zeros((0, 128), dtype=np.float32))
     points = np.array([k.pt for k in keypoints], dtype=np.float64) + [x0, y0]
-    return Features(points, np.asarray(descriptors, dtype=np.float32))
+    sizes = np.array([k.size for k in keypoints], dtype=np.float64)
+    return Features(points, np.asarray(descriptors, dtype=np.float32), sizes)
 
 
 def match_features(a: Features, b: Features, ratio: float) -> np.ndarray:

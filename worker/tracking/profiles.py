@@ -56,6 +56,11 @@ Additions to the paper that both profiles make (settings, the same value in both
   paper says only that occlusions are handled explicitly. Without it the test flags limbs of
   the true pose (crossing, 3 persons x 4 cameras x 300 x 300: 4 of 9 person-frames; wrestle,
   12 cameras x 1000 x 1000: 3 of 14), which runs the global optimisation for nothing.
+* ``local.sift_min_inside_sizes`` 1: SIFT keypoints closer to the person's silhouette edge
+  than their own size are dropped. Their blob reaches the occluding contour, which does not
+  move with the surface: on a turning head the whole dark disc of hair is such a blob, and its
+  matches held the head back (salsa, 8 cameras x 1000 x 1000, 60 frames: head vertex error
+  26.4 -> 7.6 mm).
 
 What no setting controls, so that both profiles do it (listed so that a paper-profile number
 is read with it in mind):

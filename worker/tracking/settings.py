@@ -38,6 +38,15 @@ class LocalOptimisationSettings(BaseModel):
         description="texture correspondences with larger reprojection error are dropped, pixels",
     )
     sift_ratio: float = Field(0.75, gt=0, lt=1, description="Lowe's ratio test for SIFT matches")
+    sift_min_inside_sizes: float = Field(
+        1.0,
+        ge=0,
+        description="SIFT keypoints are kept only this many keypoint sizes (blob diameters) "
+        "inside the person's silhouette: a blob reaching the silhouette describes the "
+        "occluding contour, not the surface (a head's whole disc turns with the body, not "
+        "with the face; salsa, 8 cameras x 1000 x 1000, 60 frames: head vertex error 26.4 mm "
+        "at 0, 25.3 at 0.6, 7.6 at 1, 6.1 at 1.5); 0 keeps all (the paper)",
+    )
     occlusion_margin_px: int = Field(
         2,
         ge=0,

@@ -127,7 +127,9 @@ class PersonTracker:
 
         if features is None:
             features = [
-                None if img is None else detect_features(img, sil)
+                None
+                if img is None
+                else detect_features(img, sil, self.settings.local.sift_min_inside_sizes)
                 for img, sil in zip(images, silhouettes, strict=True)
             ]
         self.features = list(features)
@@ -189,7 +191,8 @@ class PersonTracker:
         texture = None
         if run_local and self.features is not None and all(f is not None for f in self.features):
             features_t1 = [
-                detect_features(img, sil) for img, sil in zip(images, silhouettes, strict=True)
+                detect_features(img, sil, s.local.sift_min_inside_sizes)
+                for img, sil in zip(images, silhouettes, strict=True)
             ]
             texture = texture_correspondences(
                 self.vertices,
