@@ -56,16 +56,22 @@ def _detect(template, theta_true, theta_model):
     cameras = _ring()
     renderer = SceneRenderer([RenderMesh(template.pose(theta_true), template.faces, 1)])
     observations = [observe(c, renderer.render(c).person > 0) for c in cameras]
-    settings = TrackingSettings()
     vertices = template.pose(theta_model)
+    result, _ = _eq5(template, vertices, observations, TrackingSettings().local.contour_search_px)
+    return result
+
+
+def _eq5(template, vertices, observations, search_px):
+    """Contour correspondences of ``vertices`` (default settings) and the eq. (5) test."""
+    settings = TrackingSettings()
     corr = contour_correspondences(
         vertices,
         ContourGenerator(template.faces),
         observations,
-        search_px=settings.local.contour_search_px,
+        search_px=search_px,
         max_per_view=settings.local.max_contour_points_per_view,
     )
-    return detect_misalignment(template, vertices, corr, observations, settings.global_)
+    return detect_misalignment(template, vertices, corr, observations, settings.global_), corr
 
 
 # ----------------------------------------------------------------------------- labelling rules
@@ -329,15 +335,8 @@ def test_the_true_pose_behind_another_person_is_aligned_only_with_the_occlusion_
         person = scene.render(c).person
         observations.append(observe(c, person == 1, None, person == 2, margin_px))
     assert sum(o.occluded.any() for o in observations) >= 2  # the scene has occlusions
-    settings = TrackingSettings()
-    corr = contour_correspondences(
-        vertices,
-        ContourGenerator(template.faces),
-        observations,
-        search_px=settings.global_.misalignment_search_px,
-        max_per_view=settings.local.max_contour_points_per_view,
-    )
-    result = detect_misalignment(template, vertices, corr, observations, settings.global_)
+    search_px = TrackingSettings().global_.misalignment_search_px
+    result, corr = _eq5(template, vertices, observations, search_px)
     if margin_px == 0:
         assert result.any
     else:
