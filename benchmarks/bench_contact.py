@@ -1,0 +1,108 @@
+"""Benchmark: issue 4's acceptance runs, several persons in contact tracked over a sequence.
+
+Run: .venv/bin/python benchmarks/bench_contact.py MOTION PERSONS CAMERAS [--size PX]
+     [--frames N] [--seed S] [--degraded] [--work DIR] [--synth-only] [--json FILE]
+
+Synthesises ``troupe synth --motion MOTION --persons PERSONS --cameras CAMERAS --width PX
+--height PX --frames N --seed S`` under ``--work`` (cached by name). ``--degraded`` adds
+sensor noise 4, silhouette noise 0.2, calibration jitter 0.5 px and similar-toned clothes, and
+removes ``masks/`` so that the tracker subtracts the background. Then tracks it with the
+default settings (``track_bundle``, as ``troupe track``) and prints per person the mean joint
+error, the labelling accuracy over the true foreground (overall and the worst camera; paper
+Sec. 6.2.2), identity swaps and lost frames as ``troupe eval`` counts them, the share of
+person-frames with global optimisation and the median seconds per frame. Frame 0 (the given
+pose) is left out of the errors and timings. ``--synth-only`` stops after the synthesis, so
+that one process can synthesise the next bundle while another tracks. Asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from suite.runs import BundleSpec, track_run  # noqa: E402
+
+from worker.synth.bundle_writer import synthesize  # noqa: E402
+from worker.tracking.evaluate import evaluate  # noqa: E402
+
+#: The degraded data of issues 3 and 4: `troupe synth` options.
+DEGRADED = {
+    "sensor_noise": 4.0,
+    "silhouette_noise": 0.2,
+    "calib_jitter_px": 0.5,
+    "similar_tones": True,
+}
+
+
+def bundle_path(work: Path, spec: BundleSpec, degraded: bool) -> Path:
+    """The bundle folder of ``spec`` under ``work``, synthesised if missing."""
+    root = work / "bundles" / (spec.name + ("_degraded" if degraded else ""))
+    if (root / "synth.json").is_file():
+        return root
+    options = spec.options()
+    if degraded:
+        options = replace(options, **DEGRADED)
+    # Written beside and renamed when whole, so that a tracker waiting for it (another
+    # process) never sees half a bundle, or the masks before they are removed.
+    partial = root.with_name(root.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    synthesize(partial, options)
+    if degraded:
+        shutil.rmtree(partial / "masks")
+    partial.rename(root)
+    return root
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("motion")
+    ap.add_argument("persons", type=int)
+    ap.add_argument("cameras", type=int)
+    ap.add_argument("--size", type=int, default=1000, help="image side, pixels")
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--degraded", action="store_true")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/troupe-bench-contact"))
+    ap.add_argument("--synth-only", action="store_true")
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    args = ap.parse_args()
+
+    spec = BundleSpec(
+        persons=args.persons, cameras=args.cameras, width=args.size, height=args.size,
+        frames=args.frames, motion=args.motion, seed=args.seed,
+    )  # fmt: skip
+    bundle = bundle_path(args.work, spec, args.degraded)
+    print(f"bundle {bundle} ({spec.describe()}{', degraded' if args.degraded else ''})")
+    if args.synth_only:
+        return
+    out = args.work / "out" / bundle.name
+    run = track_run(bundle, out, bundle.name)
+    report = evaluate(bundle, out, plots=False)
+    labels = report.get("label_accuracy") or {}
+    swaps = report.get("identity_swaps") or {"count": 0}
+    figures = {
+        "bundle": bundle.name,
+        "per_person_joint_mm": run.per_person_mm,
+        "joint_error_mm": run.joint_error_mm,
+        "label_accuracy": run.label_accuracy,
+        "worst_camera": labels.get("worst_camera"),
+        "identity_swaps": swaps["count"],
+        "lost_frames": run.lost_frames,
+        "global_share": run.global_share,
+        "median_s_per_frame": run.median_s,
+        "median_cpu_s_per_frame": run.median_cpu_s,
+    }
+    for key, value in figures.items():
+        print(f"{key}: {value}")
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=2))
+
+
+if __name__ == "__main__":
+    main()
