@@ -1,14 +1,16 @@
 """Benchmark: what surface refinement (paper Sec. 4.2) does to the vertex error, and where the
 error is.
 
-Run: .venv/bin/python benchmarks/bench_refinement.py BUNDLE [--frames N] [--work DIR]
+Run: .venv/bin/python benchmarks/bench_refinement.py BUNDLE [--frames N] [--work DIR] [--runs N]
 BUNDLE: a one-person synthetic bundle, e.g.
 ``troupe synth B --persons 1 --cameras 8 --frames 200 --motion salsa --seed 0 --wobble 0.01``.
 
-Tracks BUNDLE three times, with refinement off (skeleton only), on (the default settings) and
-on with the other reading of the carried surface (``SurfaceRefinementSettings.carry =
-"accumulate"``), and prints for each: mean joint error, mean vertex error (vertex to its true position, frame 0 left
-out), that error split along / across the true vertex normals (every 5th frame) and by body
+Tracks BUNDLE four times (``--runs N``: the first N): with refinement off (skeleton only), on
+(the default settings), on with the paper's free V^r solved anew from V^p in every iteration
+(``SurfaceRefinementSettings(displacement="free", iterate_from="skinned")``, the defaults before
+these two settings), and on with the other reading of the carried surface
+(``SurfaceRefinementSettings.carry = "accumulate"``), and prints for each: mean joint error,
+mean vertex error (vertex to its true position, frame 0 left out), that error split along / across the true vertex normals (every 5th frame) and by body
 region (the head: vertices whose dominant bone is the neck), and the change against skeleton
 only (issue 3 asks for -20 %). Asserts nothing.
 """
@@ -64,6 +66,9 @@ def main() -> None:
     ap.add_argument("bundle", type=Path)
     ap.add_argument("--frames", type=int, default=None, help="first N frames (default: all)")
     ap.add_argument("--work", type=Path, default=None, help="where the tracks go")
+    ap.add_argument(
+        "--runs", type=int, default=4, choices=range(2, 5), help="the first N runs only (2..4)"
+    )
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_refinement_"))
 
@@ -77,12 +82,17 @@ def main() -> None:
     runs = {
         "skeleton only": TrackingSettings(refinement=SurfaceRefinementSettings(enabled=False)),
         "refinement (default)": TrackingSettings(),
+        "free, anew from V^p": TrackingSettings(
+            refinement=SurfaceRefinementSettings(displacement="free", iterate_from="skinned")
+        ),
         "refinement, accumulate": TrackingSettings(
             refinement=SurfaceRefinementSettings(carry="accumulate")
         ),
     }
+    chosen = list(runs)[: args.runs]
     rows = {}
-    for label, settings in runs.items():
+    for label in chosen:
+        settings = runs[label]
         out = work / "".join(ch if ch.isalnum() else "_" for ch in label)
         track_bundle(args.bundle, out, settings=settings, frames=args.frames)
         report = evaluate(args.bundle, out, plots=False)

@@ -13,6 +13,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 import trimesh
 
 from worker.body.human_template import human_template
@@ -42,20 +43,31 @@ ON_RAY_TOL_PX = 1e-6
 """Weighted residual of a vertex lying on its correspondence's ray, pixels."""
 MIN_BUMP_REDUCTION = 0.5
 """The refined surface's mean distance to the displaced surface over the bump is at most
-(1 - this) of the skinned surface's (measured 0.73)."""
+(1 - this) of the skinned surface's (measured 0.92 with the defaults; 0.73 with free
+displacements, each solved anew from V^p)."""
 MAX_DISPLACEMENT_OF_AMPLITUDE = 1.0
-"""No vertex moves more than this multiple of the bump amplitude (measured 0.58)."""
+"""No vertex moves more than this multiple of the bump amplitude (measured 0.88; 0.58 free, anew
+from V^p)."""
 FAR_MEAN_MOVE_M = 1.5e-3
 """Mean displacement of vertices far from the bump (where the silhouettes already match),
-metres (measured 0.7 mm)."""
+metres (measured 0.23 mm; 0.7 mm free, anew from V^p)."""
 IDENTITY_MEAN_MOVE_M = 1e-3
-"""Mean |V^r - V^p| when the silhouettes are the mesh's own, metres (measured 0.80 mm: pixel
-quantisation of the silhouettes at ~5 mm per pixel)."""
+"""Mean |V^r - V^p| when the silhouettes are the mesh's own, metres (measured 0.37 mm, 0.80 mm
+free and anew from V^p: pixel quantisation of the silhouettes at ~5 mm per pixel)."""
 IDENTITY_BLENDED_MAX_MOVE_M = 1e-3
 """Largest |V - V^p| of the blended surface (lambda = 0.1) in that case, metres (measured
-0.44 mm)."""
+0.68 mm; 0.44 mm free, anew from V^p)."""
 IDENTITY_RESIDUAL_PX = 0.25
-"""Mean contour distance in that case, pixels (measured 0.18: quantisation)."""
+"""Mean contour distance in that case, pixels (measured 0.16: quantisation)."""
+NORMAL_FAR_MEAN_MOVE_M = 0.4e-3
+"""With displacements along the normals (the default), mean displacement of the vertices far
+from the bump, metres (measured 0.23 mm; free displacements 0.91 mm)."""
+NORMAL_OF_FREE_VERTEX_ERROR = 0.6
+"""Mean distance of the refined vertices to their true (bumped) positions, all vertices: along
+the normals at most this fraction of the free displacements' (measured 0.41 / 1.47 mm = 0.28:
+free vertices slide sideways, which a distance to the surface does not see)."""
+PARALLEL_TOL_M = 1e-9
+"""|D x n| of a displacement along the normal n, metres (rounding)."""
 SOLVER_AGREEMENT_M = 1e-5
 """Largest difference between the "pcg" and the exact "splu" solution, metres."""
 SYSTEM_RESIDUAL_REL = 1e-9
@@ -308,6 +320,48 @@ def test_refinement_stays_smooth(bump_case, body):
     moved = np.linalg.norm(result.vertices_refined - vertices, axis=1)
     assert moved.max() < MAX_DISPLACEMENT_OF_AMPLITUDE * BUMP_AMPLITUDE_M
     assert moved[distance > FAR_FROM_BUMP_M].mean() < FAR_MEAN_MOVE_M
+
+
+def test_normal_displacements_do_not_slide_and_leave_fitting_parts_alone(body, bump_case):
+    vertices, faces = body
+    displaced, _, distance, observations, normal = bump_case
+    assert SurfaceRefinementSettings().displacement == "normal"
+    free = refine_surface(
+        vertices, faces, observations, settings=SurfaceRefinementSettings(displacement="free")
+    )
+    moved = normal.vertices_refined - vertices
+    normals = vertex_normals(vertices, faces)
+    assert np.linalg.norm(np.cross(moved, normals), axis=1).max() < PARALLEL_TOL_M
+    assert np.linalg.norm(moved, axis=1)[distance > FAR_FROM_BUMP_M].mean() < (
+        NORMAL_FAR_MEAN_MOVE_M
+    )
+    error = lambda r: np.linalg.norm(r.vertices_refined - displaced, axis=1).mean()  # noqa: E731
+    assert error(normal) < NORMAL_OF_FREE_VERTEX_ERROR * error(free)
+
+
+def test_normal_displacements_solve_the_restricted_system(body):
+    vertices, faces = body
+    laplacian = cotangent_laplacian(vertices, faces)
+    normals = vertex_normals(vertices, faces)
+    n = len(vertices)
+    rng = np.random.default_rng(3)
+    blocks = np.zeros((n, 3, 3))
+    constrained = rng.choice(n, size=n // 4, replace=False)
+    rows = rng.normal(size=(len(constrained), 2, 3)) * 300.0
+    blocks[constrained] = np.einsum("nla,nlb->nab", rows, rows)
+    rhs = np.zeros((n, 3))
+    rhs[constrained] = rng.normal(size=(len(constrained), 3)) * 1e3
+    free = LaplacianSystem(laplacian, solver="splu")
+    basis = sp.csr_matrix(
+        (normals.ravel(), (np.arange(3 * n), np.repeat(np.arange(n), 3))), shape=(3 * n, n)
+    )
+    reduced = (basis.T @ free.full_matrix(blocks) @ basis).tocsc()
+    expected = spla.spsolve(reduced, basis.T @ rhs.ravel())
+    for solver in ("splu", "pcg"):
+        system = LaplacianSystem(laplacian, solver=solver, normals=normals)
+        np.testing.assert_allclose(
+            system.solve(blocks, rhs), expected[:, None] * normals, atol=SOLVER_AGREEMENT_M
+        )
 
 
 def test_blend_of_refined_and_skinned_surface(bump_case, body):

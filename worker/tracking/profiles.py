@@ -21,6 +21,10 @@ Tracking (worker/tracking/settings.py)
 * ``local.contour_render_side_px`` 192 -> None: the model contour of Sec. 4.1.1 is found on a
   render of about 192 px along the body box's longer side; None renders it at full image
   resolution.
+* ``refinement.displacement`` "normal" -> "free": eq. (10) solved for a displacement of each
+  vertex along its normal (an accuracy choice, not a speed one, though the system is a third
+  the size); the paper's V^r is free, and its free vertices slide sideways along the surface
+  (``worker.tracking.surface_refinement``).
 
 Segmentation (worker/segmentation/settings.py)
 
@@ -46,7 +50,8 @@ Segmentation (worker/segmentation/settings.py)
 
 Parameters that already are the paper's in both profiles: 15 annealing iterations, 20 h
 particles up to 300 (Sec. 4.1.2), lambda = 80 of eq. (8), alpha = 2.0 / 0.1 of eq. (4),
-8 refinement iterations with alpha = 0.5 and lambda = 0.1 (Sec. 4.2), front-face-culled
+8 refinement iterations with alpha = 0.5 and lambda = 0.1 (Sec. 4.2; each deforms the
+previous one's result, ``refinement.iterate_from`` "previous"), front-face-culled
 back-face swap (Sec. 5.2.2), contour relabelling (Sec. 5.3).
 
 Additions to the paper that both profiles make (settings, the same value in both):
@@ -128,6 +133,7 @@ def _paper() -> Profile:
                     "contour_render_side_px": None,  # full image resolution
                 }
             ),
+            "refinement": default.refinement.model_copy(update={"displacement": "free"}),
         }
     )
     seg = SegmentationSettings()

@@ -151,6 +151,19 @@ class SurfaceRefinementSettings(BaseModel):
     contour_search_px: float = Field(
         20.0, gt=0, description="largest contour distance used, pixels"
     )
+    iterate_from: Literal["previous", "skinned"] = Field(
+        "previous",
+        description="each deformation starts from the previous one's result, the differential "
+        "coordinates and weights taken there ('previous': the paper's 'several iterations of "
+        "the deformation, using lower weights'), or every one solves eq. (10) anew from the "
+        "skinned V^p ('skinned'); worker.tracking.surface_refinement",
+    )
+    displacement: Literal["normal", "free"] = Field(
+        "normal",
+        description="unknowns of eq. (10): each vertex moves along its normal of V^p only "
+        "('normal'), or anywhere ('free', V^r as the paper writes it); "
+        "worker.tracking.surface_refinement",
+    )
     laplacian_unit_m: float = Field(
         1e-3,
         gt=0,

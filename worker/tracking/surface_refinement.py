@@ -61,6 +61,38 @@ drop_tol 1e-2 or 1e-3 with fill_factor 5) or, where it works (drop_tol 1e-4, fil
 costs as much as the exact factor. CHOLMOD is not available. The whole ``refine_surface``
 takes a median 0.50 s per frame there (correspondences 0.26 s, solves 0.19 s).
 
+Iterations ("several iterations of the deformation, using lower weights. As the silhouette
+points on the mesh may change after a deformation, we have to recalculate the correspondences
+following each deformation"). ``SurfaceRefinementSettings.iterate_from = "previous"`` (default,
+both profiles): deformation k + 1 deforms the result of deformation k, i.e. solves eq. (10)
+with V^p := V^r_k (differential coordinates and weights 1/w_0 taken there), so that 8
+deformations at the low weight alpha = 0.5 add up; that is how lower weights over several
+iterations replace one high-weight deformation. "skinned": every deformation solves eq. (10)
+anew from the skinned V^p with the new correspondences; the deformations then do not add up
+and alpha = 0.5 leaves most of a misfit in place.
+
+Displacements along the normals. ``SurfaceRefinementSettings.displacement = "normal"``
+(default; "free" in the paper profile) restricts the unknowns to D_i = h_i n_i, n_i the unit
+normal of V^p (LaplacianSystem). Eq. (10) pins a silhouette vertex only across its view ray:
+along the ray, which at a silhouette lies in the tangent plane, and at every unconstrained
+vertex the free V^r is held only by the Laplacian term, and the smooth field of the rim pulls
+moves vertices sideways along the surface. A sideways slide leaves the silhouettes and the
+surface where they are (so eq. (10) does not see it), but it moves each vertex away from its
+own point of the body.
+
+Measured at the TRUE pose (frames 1-11 of salsa, 1 person, 8 cameras x 1000 x 1000, wobble
+1 cm, seed 0: V^p = the true skinned surface, the truth = the wobbled one, whose whole error
+is along the normals: mean 3.27 mm), mean vertex error / along the true normals / across, mm:
+
+    iterate_from  displacement   all    along  across
+    skinned       free           3.17   1.58   2.46
+    skinned       normal         2.23   2.23   0.11
+    previous      free           2.84   1.03   2.42
+    previous      normal         1.00   1.00   0.05
+
+The free vertices' slide (2.4 mm) is as large as the misfit they remove. Tracking figures:
+``benchmarks/bench_refinement.py``.
+
 Contour vertices (the model side of the correspondences) are found without rendering whole
 images: the contour generator (edges between a front- and a back-facing triangle) gives the
 candidates, and a candidate is on the silhouette when a ray passing SILHOUETTE_PROBE_PX pixels
@@ -519,6 +551,11 @@ class LaplacianSystem:
     laplacian: (V, V) sparse L, dimensionless. unit_m: LAPLACIAN_UNIT_M (s = 1 / unit_m).
     solver: "pcg" or "splu" (module docstring). Solutions are displacements D (V, 3), metres.
     pcg_iterations: conjugate-gradient iterations of each "pcg" solve so far.
+    normals: (V, 3) unit vertex normals of V^p, or None. Given, the displacements are
+    restricted to them, D_i = h_i n_i (``SurfaceRefinementSettings.displacement = "normal"``):
+    with N the 3V x V matrix of the normals the system becomes N^T (Q (x) I_3 + B) N h =
+    N^T rhs, i.e. (sum_k diag(n_k) Q diag(n_k) + diag(n_i^T B_i n_i)) h = (n_i . rhs_i), a
+    V x V system of Q's pattern; eq. (10) itself is unchanged, only its unknowns are fewer.
 
     "pcg" preconditioner: M = (Q + diag(beta)) (x) I_3 with beta_i = trace(B_i) / 3, the
     isotropic part of vertex i's constraint block B_i, so that M has the same V x V matrix for
@@ -532,6 +569,7 @@ class LaplacianSystem:
     unit_m: float = LAPLACIAN_UNIT_M
     solver: Literal["pcg", "splu"] = DEFAULT_SOLVER
     anchor: float = ANCHOR_WEIGHT
+    normals: np.ndarray | None = None
     pcg_iterations: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -545,6 +583,17 @@ class LaplacianSystem:
         self.Q = ((L.T @ L + self.anchor * sp.identity(n)) / self.unit_m**2).tocsc()
         self._preconditioner: spla.SuperLU | None = None
         self._previous = np.zeros((n, 3))
+        if self.normals is not None:
+            normals = np.asarray(self.normals, dtype=np.float64)
+            if normals.shape != (n, 3):
+                raise SurfaceRefinementError(
+                    f"normals: expected shape ({n}, 3), got {normals.shape}"
+                )
+            self.normals = normals
+            self.Qn = sum(
+                sp.diags(normals[:, k]) @ self.Q @ sp.diags(normals[:, k]) for k in range(3)
+            ).tocsc()
+            self._previous_h = np.zeros(n)
 
     def solve(self, blocks: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         """Solve (Q (x) I_3 + blockdiag(blocks)) D = rhs.
@@ -559,7 +608,9 @@ class LaplacianSystem:
                 f"{blocks.shape} and {rhs.shape}"
             )
         with _single_threaded_blas():
-            if self.solver == "splu":
+            if self.normals is not None:
+                solution = self._solve_normal(blocks, rhs)
+            elif self.solver == "splu":
                 matrix = self.full_matrix(blocks)
                 solution = _symmetric_lu(matrix).solve(rhs.ravel()).reshape(n, 3)
             else:
@@ -576,6 +627,34 @@ class LaplacianSystem:
             (blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * n, 3 * n)
         )
         return (sp.kron(self.Q, sp.identity(3), format="csc") + block_matrix).tocsc()
+
+    def _solve_normal(self, blocks: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        """D = h n for the V x V system of the class docstring (``normals`` given)."""
+        n_ = self.normals
+        stiffness = np.einsum("va,vab,vb->v", n_, blocks, n_)
+        matrix = (self.Qn + sp.diags(stiffness)).tocsc()
+        b = np.einsum("va,va->v", n_, rhs)
+        if self.solver == "splu":
+            h = _symmetric_lu(matrix).solve(b)
+        else:
+            if self._preconditioner is None:
+                self._preconditioner = _symmetric_lu(matrix)
+            lu = self._preconditioner
+            count = [0]
+
+            def callback(_: np.ndarray) -> None:
+                count[0] += 1
+
+            h, info = spla.cg(
+                matrix, b, x0=self._previous_h, rtol=PCG_RTOL, atol=0.0,
+                maxiter=PCG_MAX_ITERATIONS, callback=callback,
+                M=spla.LinearOperator(matrix.shape, matvec=lu.solve, dtype=np.float64),
+            )  # fmt: skip
+            self.pcg_iterations.append(count[0])
+            if info < 0:
+                raise SurfaceRefinementError(f"conjugate gradients broke down (info {info})")
+        self._previous_h = h
+        return h[:, None] * n_
 
     def _solve_pcg(self, blocks: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         n, Q = self.n, self.Q
@@ -717,8 +796,11 @@ def refine_surface(
     solver: "pcg" (default) or "splu"; laplacian_unit_m: see LAPLACIAN_UNIT_M.
 
     Each of the ``settings.iterations`` deformations recomputes the correspondences on the
-    current V^r and solves eq. (10) anew from V^p (the Laplacian term always refers to V^p;
-    the weights 1/w_0 use the depth of V^p). Returns a RefinementResult.
+    current V^r. With ``iterate_from = "previous"`` (default) it then deforms the current V^r:
+    the Laplacian term and the weights 1/w_0 refer to it, so the deformations add up; with
+    "skinned" it solves eq. (10) anew from V^p. ``displacement = "normal"`` (default) moves
+    every vertex along its normal of V^p only. See the module docstring. Returns a
+    RefinementResult.
     """
     vertices_p, faces = check_mesh(vertices_p, faces)
     n = vertices_p.shape[0]
@@ -742,7 +824,10 @@ def refine_surface(
         points = subpixel_contour(obs.silhouette, obs.occluded)
         if points.shape[0]:
             views.append((obs, points, cKDTree(points)))
-    system = LaplacianSystem(laplacian, unit_m=laplacian_unit_m, solver=solver)
+    normals = None
+    if settings.displacement == "normal":
+        normals = vertex_normals(vertices_p, faces)
+    system = LaplacianSystem(laplacian, unit_m=laplacian_unit_m, solver=solver, normals=normals)
     renderer = SceneRenderer([])
 
     refined = vertices_p.copy()
@@ -751,15 +836,16 @@ def refine_surface(
     matches = _correspondences(refined, topology, renderer, views, settings.contour_search_px)
     for _ in range(settings.iterations):
         residuals.append(_mean_distance(matches))
+        base = refined if settings.iterate_from == "previous" else vertices_p
         constraints = ImageConstraints.concatenate(
             [
-                image_constraints(obs.camera, m.vertex, vertices_p[m.vertex], m.image_px)
+                image_constraints(obs.camera, m.vertex, base[m.vertex], m.image_px)
                 for (obs, _, _), m in zip(views, matches, strict=True)
             ]
         )
         counts.append(len(constraints))
-        blocks, rhs = constraint_blocks(constraints, vertices_p, settings.alpha)
-        refined = vertices_p + system.solve(blocks, rhs)
+        blocks, rhs = constraint_blocks(constraints, base, settings.alpha)
+        refined = base + system.solve(blocks, rhs)
         matches = _correspondences(refined, topology, renderer, views, settings.contour_search_px)
     residuals.append(_mean_distance(matches))
 
