@@ -29,7 +29,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from suite.runs import BundleSpec, track_run  # noqa: E402
 
 from worker.synth.bundle_writer import synthesize  # noqa: E402
-from worker.tracking.evaluate import evaluate  # noqa: E402
 
 #: The degraded data of issues 3 and 4: `troupe synth` options.
 DEGRADED = {
@@ -83,16 +82,13 @@ def main() -> None:
         return
     out = args.work / "out" / bundle.name
     run = track_run(bundle, out, bundle.name)
-    report = evaluate(bundle, out, plots=False)
-    labels = report.get("label_accuracy") or {}
-    swaps = report.get("identity_swaps") or {"count": 0}
     figures = {
         "bundle": bundle.name,
         "per_person_joint_mm": run.per_person_mm,
         "joint_error_mm": run.joint_error_mm,
         "label_accuracy": run.label_accuracy,
-        "worst_camera": labels.get("worst_camera"),
-        "identity_swaps": swaps["count"],
+        "worst_camera": run.worst_camera,
+        "identity_swaps": run.identity_swaps,
         "lost_frames": run.lost_frames,
         "global_share": run.global_share,
         "median_s_per_frame": run.median_s,

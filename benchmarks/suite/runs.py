@@ -97,7 +97,9 @@ class TrackRun:
     mean over persons, frames 1.., joints;
     joint_error_p95_mm: 95th percentile of the per-person, per-frame mean joint errors;
     label_accuracy: pooled over cameras and frames 1.. (None with one person);
-    per_person_mm: person -> mean joint error.
+    per_person_mm: person -> mean joint error; identity_swaps: swapped views as ``troupe eval``
+    counts them, and worst_camera its worst view ({"camera", "accuracy"}), both None without
+    label maps.
     """
 
     bundle: str
@@ -112,6 +114,8 @@ class TrackRun:
     global_share: float = 0.0
     wall_s: float = 0.0
     frame_cpu_s: list[float] = field(default_factory=list)
+    identity_swaps: int | None = None
+    worst_camera: dict | None = None
 
     @property
     def median_s(self) -> float:
@@ -144,11 +148,15 @@ def _joint_errors(bundle: Path, tracks: Path) -> dict:
         errors.append(per_frame)
     frames = np.concatenate(errors) if errors else np.zeros(0)
     lost = {int(i) for i in report["lost_frames"] if int(i) > 0}
+    swaps = report.get("identity_swaps")
+    labels = report.get("label_accuracy")
     return {
         "mean": float(frames.mean()) if frames.size else 0.0,
         "p95": float(np.percentile(frames, 95)) if frames.size else 0.0,
         "lost": len(lost),
         "per_person": per_person,
+        "swaps": None if swaps is None else int(swaps["count"]),
+        "worst_camera": None if labels is None else labels.get("worst_camera"),
     }
 
 
@@ -249,4 +257,6 @@ def track_run(
         global_share=float(np.mean(global_ran)) if global_ran else 0.0,
         wall_s=wall,
         frame_cpu_s=frame_cpu_s,
+        identity_swaps=errors["swaps"],
+        worst_camera=errors["worst_camera"],
     )
