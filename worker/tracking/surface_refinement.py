@@ -90,8 +90,12 @@ is along the normals: mean 3.27 mm), mean vertex error / along the true normals 
     previous      free           2.84   1.03   2.42
     previous      normal         1.00   1.00   0.05
 
-The free vertices' slide (2.4 mm) is as large as the misfit they remove. Tracking figures:
-``benchmarks/bench_refinement.py``.
+The free vertices' slide (2.4 mm) is as large as the misfit they remove. Tracked, the same
+motion over 200 frames (``troupe synth B --persons 1 --cameras 8 --frames 200 --motion salsa
+--seed 0 --wobble 0.01``, then ``benchmarks/bench_refinement.py B --runs 2``): mean vertex
+error 7.03 mm skeleton only, 4.87 mm with the default refinement (-30.7 %; along the true
+normals 3.92 -> 1.38 mm, across 5.07 -> 4.39 mm), and the joint error 4.81 -> 4.10 mm, since
+the carried surface fits the next frame's silhouettes better.
 
 Contour vertices (the model side of the correspondences) are found without rendering whole
 images: the contour generator (edges between a front- and a back-facing triangle) gives the
