@@ -411,7 +411,11 @@ def scaling(ctx: Context) -> Section:
         "by nearest person without the appearance fit, the shape prior and the MRF, "
         "`worker/segmentation/separation.py`; three overlap in the views and are segmented "
         "in full); `crossing`, persons who cross in front of each other, so that every frame "
-        "is segmented in full."
+        "is segmented in full. The judged exponent is that of the wall seconds. Beside it, the "
+        "CPU seconds per frame (this process and its workers, all threads) and their exponent: "
+        "the default runs one worker process per core, so on a 2-core machine two persons are "
+        "tracked side by side at the wall cost of one while a third must share a core, which "
+        "bends the wall curve of the persons sweeps; the CPU seconds measure the work itself."
     )
     fits = []
     data = {}
@@ -420,36 +424,56 @@ def scaling(ctx: Context) -> Section:
         runs = [ctx.run(s) for s in specs]
         x = [size_of(s) for s in specs]
         y = [r.median_s for r in runs]
-        try:
-            fit: PowerFit | None = power_fit(x, y)
-        except FitError:
-            fit = None
+        y_cpu = [r.median_cpu_s for r in runs]
+        fit, fit_cpu = _power_fit_or_none(x, y), _power_fit_or_none(x, y_cpu)
         sec.table(
             f"Seconds per frame against {key}",
             (xlabel if key != "resolution" else key, "bundle", "s/frame (median)",
-             "joint mm mean", "label accuracy %"),
+             "CPU s/frame (median)", "joint mm mean", "label accuracy %"),
             [
-                (label(s), f"`{s.name}`", _f(r.median_s, 3), _f(r.joint_error_mm, 1),
-                 _pct(r.label_accuracy))
+                (label(s), f"`{s.name}`", _f(r.median_s, 3), _f(r.median_cpu_s, 3),
+                 _f(r.joint_error_mm, 1), _pct(r.label_accuracy))
                 for s, r in zip(specs, runs, strict=True)
             ],
         )  # fmt: skip
-        fits.append(
-            (key, xlabel, _f(fit.exponent) if fit else "n/a",
-             _f(fit.stderr) if fit else "n/a",
-             ("yes" if fit.at_most_linear else "no") if fit else "n/a")
-        )  # fmt: skip
+        fits.append((key, xlabel, *_fit_cells(fit), *_fit_cells(fit_cpu)))
         path, rel = ctx.plot_path(f"scaling_{attr}.png")
-        plots.loglog(path, {"default": (x, y, fit)}, xlabel, f"seconds per frame against {key}")
+        plots.loglog(
+            path,
+            {"wall": (x, y, fit), "CPU": (x, y_cpu, fit_cpu)},
+            xlabel,
+            f"seconds per frame against {key}",
+        )
         sec.plot(rel, f"seconds per frame against {key}")
-        data[attr] = {"x": x, "seconds": y, "exponent": fit.exponent if fit else None}
+        data[attr] = {
+            "x": x,
+            "seconds": y,
+            "exponent": fit.exponent if fit else None,
+            "cpu_seconds": y_cpu,
+            "cpu_exponent": fit_cpu.exponent if fit_cpu else None,
+        }
     sec.table(
         "Fitted growth exponents (log-log least squares)",
-        ("varied", "size", "exponent k", "std. error", "k <= 1 (at most linear)"),
+        ("varied", "size", "exponent k (wall)", "std. error", "k <= 1 (at most linear)",
+         "exponent k (CPU)", "std. error (CPU)", "k <= 1 (CPU)"),
         fits,
-    )
+    )  # fmt: skip
     sec.data = data
     return sec
+
+
+def _power_fit_or_none(x: list[float], y: list[float]) -> PowerFit | None:
+    try:
+        return power_fit(x, y)
+    except FitError:
+        return None
+
+
+def _fit_cells(fit: PowerFit | None) -> tuple[str, str, str]:
+    """Exponent, its standard error and whether it is at most linear, as table cells."""
+    if fit is None:
+        return "n/a", "n/a", "n/a"
+    return _f(fit.exponent), _f(fit.stderr), "yes" if fit.at_most_linear else "no"
 
 
 # ---------------------------------------------------------------------- workers
