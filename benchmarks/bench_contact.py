@@ -19,16 +19,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from suite.runs import BundleSpec, track_run  # noqa: E402
-
-from worker.synth.bundle_writer import synthesize  # noqa: E402
+from suite.runs import BundleSpec, ensure_bundle, track_run  # noqa: E402
 
 #: The degraded data of issues 3 and 4: `troupe synth` options.
 DEGRADED = {
@@ -37,25 +34,6 @@ DEGRADED = {
     "calib_jitter_px": 0.5,
     "similar_tones": True,
 }
-
-
-def bundle_path(work: Path, spec: BundleSpec, degraded: bool) -> Path:
-    """The bundle folder of ``spec`` under ``work``, synthesised if missing."""
-    root = work / "bundles" / (spec.name + ("_degraded" if degraded else ""))
-    if (root / "synth.json").is_file():
-        return root
-    options = spec.options()
-    if degraded:
-        options = replace(options, **DEGRADED)
-    # Written beside and renamed when whole, so that a tracker waiting for it (another
-    # process) never sees half a bundle, or the masks before they are removed.
-    partial = root.with_name(root.name + ".partial")
-    shutil.rmtree(partial, ignore_errors=True)
-    synthesize(partial, options)
-    if degraded:
-        shutil.rmtree(partial / "masks")
-    partial.rename(root)
-    return root
 
 
 def main() -> None:
@@ -76,7 +54,13 @@ def main() -> None:
         persons=args.persons, cameras=args.cameras, width=args.size, height=args.size,
         frames=args.frames, motion=args.motion, seed=args.seed,
     )  # fmt: skip
-    bundle = bundle_path(args.work, spec, args.degraded)
+    bundle, _ = ensure_bundle(
+        args.work,
+        spec,
+        name=spec.name + ("_degraded" if args.degraded else ""),
+        options=replace(spec.options(), **DEGRADED) if args.degraded else None,
+        drop_masks=args.degraded,
+    )
     print(f"bundle {bundle} ({spec.describe()}{', degraded' if args.degraded else ''})")
     if args.synth_only:
         return

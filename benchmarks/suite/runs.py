@@ -11,6 +11,7 @@ given pose and is left out of every timing.
 
 from __future__ import annotations
 
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -76,13 +77,32 @@ class BundleSpec:
         )
 
 
-def ensure_bundle(work: Path, spec: BundleSpec) -> tuple[Path, float]:
-    """The bundle of ``spec`` under ``work`` (synthesised if missing); (path, synth seconds)."""
-    root = work / "bundles" / spec.name
+def ensure_bundle(
+    work: Path,
+    spec: BundleSpec,
+    *,
+    name: str | None = None,
+    options: SynthOptions | None = None,
+    drop_masks: bool = False,
+) -> tuple[Path, float]:
+    """The bundle of ``spec`` under ``work`` (synthesised if missing); (path, synth seconds).
+
+    name: its folder under ``work/bundles`` (default ``spec.name``); options: the synthesis
+    options (default ``spec.options()``); drop_masks: remove ``masks/``, so that the tracker
+    subtracts the background.
+    """
+    root = work / "bundles" / (name or spec.name)
     if (root / "synth.json").is_file():
         return root, 0.0
     t0 = time.perf_counter()
-    synthesize(root, spec.options())
+    # Written beside and renamed when whole, so that a tracker waiting for it (another
+    # process) never sees half a bundle, or the masks before they are removed.
+    partial = root.with_name(root.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    synthesize(partial, options or spec.options())
+    if drop_masks:
+        shutil.rmtree(partial / "masks")
+    partial.rename(root)
     return root, time.perf_counter() - t0
 
 
