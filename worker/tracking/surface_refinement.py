@@ -44,7 +44,8 @@ block per constrained vertex (eq. (11) couples x, y and z of a vertex) that chan
 correspondences. eps = ANCHOR_WEIGHT is a tiny pull towards V^p that makes the matrix definite
 (L^T L is singular along translations; a view constrains only two directions of a vertex).
 
-Two solvers (measured on the 2-core VM: 6000-vertex human template, 8 views of 1000 x 1000,
+Two solvers of the free displacements (``displacement = "free"``, the paper profile: the 3V x 3V
+system above; measured on the 2-core VM: 6000-vertex human template, 8 views of 1000 x 1000,
 a 3 cm bump, ~4000 correspondences per iteration):
 - "pcg" (default): conjugate gradients on the 3V system, preconditioned by
   M = (Q + diag(beta)) (x) I_3 (see LaplacianSystem), whose V x V matrix is factorised once per
@@ -59,7 +60,11 @@ solve): the constraints dominate the smooth modes, where Q is weakest. An incomp
 (``spilu``) of Q + diag(beta) either breaks conjugate gradients (it is not positive definite:
 drop_tol 1e-2 or 1e-3 with fill_factor 5) or, where it works (drop_tol 1e-4, fill_factor 10),
 costs as much as the exact factor. CHOLMOD is not available. The whole ``refine_surface``
-takes a median 0.50 s per frame there (correspondences 0.26 s, solves 0.19 s).
+takes a median 0.50 s per frame there (correspondences 0.26 s, solves 0.19 s). The default
+``displacement = "normal"`` solves the V x V system of LaplacianSystem instead (Q's pattern;
+"pcg" preconditions it with the exact factor of the frame's first matrix): the whole
+``refine_surface`` then took a median 0.565 s of CPU per frame against 0.755 s for the free
+3V system (salsa frames 1-11, 8 cameras x 1000 x 1000, one BLAS thread, ``time.process_time``).
 
 Iterations ("several iterations of the deformation, using lower weights. As the silhouette
 points on the mesh may change after a deformation, we have to recalculate the correspondences
