@@ -20,7 +20,7 @@ ground truth. The script
 3. per camera and frame, projects the tracked surface of every person (surfaces.npz vertices,
    result.glb triangles, the calibration's lens model) and fills its triangles: the union of
    the persons is compared with the foreground the tracker used (background subtraction against
-   the temporal median of the frames, ``worker.initialisation.background.background_plate``,
+   the temporal background of the frames, ``worker.initialisation.background.background_plate``,
    with the job's silhouette settings from tracks.json). IoU, precision (mesh pixels on the
    foreground) and recall (foreground pixels covered) per view; per person, the IoU of his
    projected mesh with his region of the job's label maps (``labels/<cam>/<frame>.png``).
@@ -505,7 +505,7 @@ Written by `{command}` (`.venv/bin/python` from the repository root).
 
 IoU of the projected tracked meshes (union of the persons, every triangle filled, lens
 distortion included) with the foreground the tracker used (background subtraction against the
-temporal median, `worker/initialisation/background.py`, the job's silhouette settings), per
+temporal background, `worker/initialisation/background.py`, the job's silhouette settings), per
 view, mean over the frames. Precision: share of the mesh pixels on the foreground; recall:
 share of the foreground the meshes cover. Per person: IoU of his projected mesh with his region
 of the job's label maps (`labels/<cam>/<frame>.png`), and his precision against the foreground.

@@ -12,7 +12,7 @@ the 1920 x 1080 the intrinsics are estimated for) and empty-studio plates for si
 cameras (``train/<cam>.jpg``). No masks, no 3D ground truth. The script
 
 1. assembles a one-frame bundle in ``WORK/bundle``: the six cameras with a plate (the other
-   five views have no background at all: in a one-frame sequence the temporal median is the
+   five views have no background at all: in a one-frame sequence the temporal background is the
    frame itself, so their foreground would be empty and would carve the whole visual hull
    away), their views as frame ``00001`` (the JPEG bytes as they are), the plates as
    ``backgrounds/<cam>.png`` (decoded, lossless), ``calibration.json`` converted from the
@@ -671,7 +671,7 @@ by hand.
 - Data: `../shared/testdata/zhu-lebin__trackmesh_gui` (read in place): one frame, the
   {len(views)} cameras with an empty-studio plate ({", ".join(v.cam for v in views)}), 1923 x
   1080 views, EasyMocap calibration. The five views without a plate are left out: with one
-  frame the temporal median is the frame itself, so they would have an empty foreground.
+  frame the temporal background is the frame itself, so they would have an empty foreground.
 - Calibration (`read_calibration` on the EasyMocap pair, kept to those cameras); the
   reader's notes:
 {notes}

@@ -3,7 +3,7 @@
 Silhouettes are the exact projections of the parametric human's surface (one low-resolution
 mesh, built once, stretched to other statures and girths) into a ring of 8 small cameras
 like ``troupe synth``'s, filled with OpenCV: no renderer, no background subtraction, so the
-tests check the geometry. The temporal median and the bundle's crop option use tiny bundles.
+tests check the geometry. The temporal background and the bundle's crop option use tiny bundles.
 """
 
 from __future__ import annotations
@@ -21,7 +21,12 @@ from worker.body.human_skeleton import DEFAULT_HEIGHT_M, human_skeleton
 from worker.bundle import BundleError, load_bundle
 from worker.calibration import write_calibration_json
 from worker.calibration.ring import synthetic_ring
-from worker.initialisation.background import foreground_masks, temporal_median_background
+from worker.initialisation.background import (
+    BackgroundError,
+    foreground_masks,
+    temporal_background,
+    temporal_mode,
+)
 from worker.initialisation.find_persons import drop_small_components, find_persons, split_hull
 from worker.initialisation.sizing import measure_shape
 from worker.initialisation.visual_hull import carve
@@ -153,18 +158,31 @@ def _tiny_bundle(root: Path, n_frames: int, width_extra: int = 0) -> tuple[np.nd
     return background, boxes
 
 
-def test_temporal_median_recovers_the_empty_scene(tmp_path: Path) -> None:
+def test_temporal_background_recovers_the_empty_scene(tmp_path: Path) -> None:
     background, boxes = _tiny_bundle(tmp_path / "b", n_frames=5)
     bundle = load_bundle(tmp_path / "b")
-    median = temporal_median_background(bundle, bundle.cameras[0], samples=25)
-    assert median.dtype == np.uint8 and median.shape == (48, 64, 3)
-    np.testing.assert_array_equal(median, background)
+    empty = temporal_background(bundle, bundle.cameras[0], samples=25)
+    assert empty.dtype == np.uint8 and empty.shape == (48, 64, 3)
+    np.testing.assert_array_equal(empty, background)
     masks = foreground_masks(bundle, 2)
     x, y = boxes[2]
     truth = np.zeros((48, 64), bool)
     truth[y : y + 12, x : x + 12] = True
     for mask in masks.values():
         assert (mask & truth).sum() / (mask | truth).sum() > 0.9
+
+
+def test_temporal_mode_keeps_the_scene_where_a_moving_person_covers_most_samples() -> None:
+    # One pixel, 9 samples: the scene (grey 100, noise +-2) in 3 of them, a textured person
+    # in 6, never twice in the same colour. The median is one of the person's colours.
+    scene = [98, 100, 102]
+    person = [30, 150, 175, 200, 225, 250]
+    values = np.array(scene + person, dtype=np.uint8)
+    stack = np.repeat(values[:, None, None, None], 3, axis=3)  # (9, 1, 1, 3)
+    assert np.median(values) == 150
+    np.testing.assert_array_equal(temporal_mode(stack), np.full((1, 1, 3), 100, np.uint8))
+    with pytest.raises(BackgroundError):
+        temporal_mode(np.zeros((0, 4, 4, 3), np.uint8))
 
 
 def test_frames_a_few_pixels_wider_than_calibrated_can_be_cropped(tmp_path: Path) -> None:

@@ -5,11 +5,12 @@ World frame: z up, floor z = 0, metres (``worker/cameras.py``, ``worker/body/hum
 Interface between the modules (kept stable for ``first_pose.py`` / ``auto.py``):
 
 ``background.py``
-    ``temporal_median_background(bundle, cam, *, samples=25) -> (H, W, 3) uint8``: per-pixel
-    median of ``samples`` evenly spaced frames (cached per bundle folder and camera).
+    ``temporal_background(bundle, cam, *, samples=25) -> (H, W, 3) uint8``: per pixel, the
+    colour most of ``samples`` evenly spaced frames agree on (cached per bundle folder and
+    camera).
     ``foreground_masks(bundle, frame_index, *, settings=None) -> {cam: (H, W) bool}``: the
     background subtraction of ``worker/tracking/silhouettes.py`` against
-    ``backgrounds/<cam>.png`` when present, else the temporal median.
+    ``backgrounds/<cam>.png`` when present, else the temporal background.
 ``visual_hull.py``
     ``carve(cameras, masks, *, voxel_m=0.02, bounds=None) -> VisualHull`` (``points`` (N, 3)
     m, ``voxel_m``, ``origin``, ``indices``, ``bounds``): coarse-to-fine voxel carving; a voxel

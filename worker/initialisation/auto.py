@@ -3,7 +3,7 @@
 ``initialise_bundle`` runs, on frame 0 of a bundle:
 
 1. foreground masks: the bundle's ``masks/`` when it has them, else background subtraction
-   against its plates or a temporal median (``background.foreground_masks``);
+   against its plates or a temporal background (``background.foreground_masks``);
 2. person finding (``find_persons``: visual hull, clustering on the floor), K given or found;
 3. template sizing per person (``sizing.size_template``);
 4. first poses (``first_pose``), one person after the other: the foreground is split between

@@ -1,14 +1,21 @@
-"""Foreground of every view for person finding: the bundle's plate, or a temporal median.
+"""Foreground of every view for person finding: the bundle's plate, or a temporal mode.
 
 When a bundle has ``backgrounds/<cam>.png`` that plate is the background; otherwise the
-background is the per-pixel temporal median of ``samples`` frames spread evenly over the
-sequence: a pixel shows the empty scene in most frames as long as the performers move (a
-person standing still in more than half of the sampled frames becomes background there, the
-known limit of the method). The foreground itself is the background subtraction of
+background is estimated from ``samples`` frames spread evenly over the sequence: per pixel,
+the mean of the largest group of samples that agree in colour (every channel within
+``MODE_TOLERANCE`` grey levels of one sample; ``temporal_mode``). The empty scene looks the
+same in every frame that shows it, while a moving, textured person shows a different colour
+in nearly every frame, so the scene wins a pixel that is covered in most of the samples as
+long as no single colour of the person stays there longer. The per-pixel median, used before,
+needs the scene in more than half of the samples: on two persons walking round a 1 m circle
+(``troupe synth --persons 2 --motion walk --cameras 8 --width 500 --height 500 --frames 100
+--seed 0``, 25 samples) its frame-0 foreground had IoU 0.899-0.999 with the true persons over
+the 8 views, the mode's 0.964-0.999. A person standing still becomes background either way,
+the known limit of the method. The foreground itself is the background subtraction of
 ``worker/tracking/silhouettes.py`` (paper Sec. 3: brightness / chromaticity distance, shadow
 test, majority filter, opening by reconstruction, small-blob removal), reused unchanged.
 
-Medians are cached per (bundle folder, camera, samples, frame count) for the life of the
+Backgrounds are cached per (bundle folder, camera, samples, frame count) for the life of the
 process: a 100-frame 1088 x 1920 video costs about a second per camera to sample.
 """
 
@@ -16,6 +23,7 @@ from __future__ import annotations
 
 import threading
 
+import cv2
 import numpy as np
 
 from worker.bundle import Bundle
@@ -28,8 +36,11 @@ from worker.tracking.silhouettes import foreground_mask
 #: heads lost, mask IoU 0.857; weight 4: 0.968), and one lost head takes the whole head off
 #: the visual hull.
 FIND_SILHOUETTE_SETTINGS = SilhouetteSettings(chroma_weight=4.0)
-#: Default number of frames sampled for the temporal median (evenly over the sequence).
-DEFAULT_MEDIAN_SAMPLES = 25
+#: Default number of frames sampled for the temporal background (evenly over the sequence).
+DEFAULT_BACKGROUND_SAMPLES = 25
+#: Two samples of a pixel agree when no channel differs by more than this, grey levels (the
+#: sensor and compression noise of real footage is a few grey levels).
+MODE_TOLERANCE = 12
 
 _cache: dict[tuple[str, str, int, int], np.ndarray] = {}
 _cache_lock = threading.Lock()
@@ -50,12 +61,44 @@ def sample_indices(n_frames: int, samples: int) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, n_frames - 1, count)).astype(int))
 
 
-def temporal_median_background(
-    bundle: Bundle, cam: str, *, samples: int = DEFAULT_MEDIAN_SAMPLES
-) -> np.ndarray:
-    """Per-pixel median of ``samples`` evenly spaced frames of camera ``cam``.
+def temporal_mode(stack: np.ndarray, tolerance: int = MODE_TOLERANCE) -> np.ndarray:
+    """Per pixel, the mean colour of the largest group of samples that agree (module docstring).
 
-    Returns (H, W, 3) uint8 RGB (the median per channel, rounded). Cached (module docstring).
+    stack: (S, H, W, 3) uint8 RGB samples. A sample's group is every sample whose channels all
+    lie within ``tolerance`` grey levels of it; the sample with the largest group (the first
+    on ties) picks it. Returns (H, W, 3) uint8, the group's mean rounded.
+    """
+    # By hand because neither OpenCV nor scipy has a per-pixel mode of colour samples; the
+    # pairwise tests are OpenCV's (absdiff + inRange: one SIMD pass per pair, ~S^2/2 passes).
+    stack = np.ascontiguousarray(stack, dtype=np.uint8)
+    if stack.ndim != 4 or stack.shape[3] != 3 or len(stack) == 0:
+        raise BackgroundError(f"stack: expected (S, H, W, 3) with S >= 1, got {stack.shape}")
+    n = len(stack)
+    low, high = (0, 0, 0), (tolerance,) * 3
+    counts = np.zeros(stack.shape[:3], np.uint8)  # (S, H, W) group sizes, self excluded
+    for s in range(n):
+        for t in range(s + 1, n):
+            near = cv2.inRange(cv2.absdiff(stack[s], stack[t]), low, high) & 1
+            counts[s] += near
+            counts[t] += near
+    best = counts.argmax(axis=0)  # (H, W)
+    reference = np.take_along_axis(stack, best[None, :, :, None], axis=0)[0]
+    total = np.zeros(stack.shape[1:], np.float32)
+    members = np.zeros(stack.shape[1:3], np.float32)
+    for s in range(n):
+        near = cv2.inRange(cv2.absdiff(stack[s], reference), low, high) & 1
+        total += stack[s] * near[:, :, None].astype(np.float32)
+        members += near
+    return np.round(total / members[:, :, None]).astype(np.uint8)
+
+
+def temporal_background(
+    bundle: Bundle, cam: str, *, samples: int = DEFAULT_BACKGROUND_SAMPLES
+) -> np.ndarray:
+    """The empty scene of camera ``cam`` from ``samples`` evenly spaced frames
+    (``temporal_mode``).
+
+    Returns (H, W, 3) uint8 RGB. Cached (module docstring).
     Raises BackgroundError for an unknown camera or samples < 1.
     """
     if cam not in bundle.cameras:
@@ -69,21 +112,21 @@ def temporal_median_background(
         return cached.copy()
     indices = sample_indices(bundle.n_frames, samples)
     stack = np.stack([bundle.image(cam, int(i)) for i in indices])  # (S, H, W, 3) uint8
-    median = np.median(stack, axis=0).round().astype(np.uint8)
+    background = temporal_mode(stack)
     with _cache_lock:
-        _cache[key] = median
-    return median.copy()
+        _cache[key] = background
+    return background.copy()
 
 
 def background_plate(
-    bundle: Bundle, cam: str, *, samples: int = DEFAULT_MEDIAN_SAMPLES
+    bundle: Bundle, cam: str, *, samples: int = DEFAULT_BACKGROUND_SAMPLES
 ) -> np.ndarray:
-    """The bundle's ``backgrounds/<cam>.png`` when present, else the temporal median.
+    """The bundle's ``backgrounds/<cam>.png`` when present, else the temporal background.
     (H, W, 3) uint8 RGB."""
     plate = bundle.background(cam)
     if plate is not None:
         return plate
-    return temporal_median_background(bundle, cam, samples=samples)
+    return temporal_background(bundle, cam, samples=samples)
 
 
 def foreground_masks(
@@ -91,12 +134,12 @@ def foreground_masks(
     frame_index: int,
     *,
     settings: SilhouetteSettings | None = None,
-    samples: int = DEFAULT_MEDIAN_SAMPLES,
+    samples: int = DEFAULT_BACKGROUND_SAMPLES,
 ) -> dict[str, np.ndarray]:
     """Foreground of frame ``frame_index`` in every camera of ``bundle``.
 
     settings: background-subtraction thresholds (FIND_SILHOUETTE_SETTINGS when None).
-    samples: frames of the temporal median for cameras without a plate.
+    samples: frames of the temporal background for cameras without a plate.
     Returns camera name -> (H, W) bool, True on the foreground, in bundle camera order.
     """
     settings = FIND_SILHOUETTE_SETTINGS if settings is None else settings

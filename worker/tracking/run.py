@@ -2,7 +2,7 @@
 
 The bundle's templates are posed at frame 0 (DESIGN.md), so every person starts at Theta = 0.
 Silhouettes come from the bundle's masks, else from background subtraction against its plates,
-else against the temporal median of the camera's frames (worker.initialisation.background, the
+else against the temporal background of the camera's frames (worker.initialisation.background, the
 same background person finding uses).
 With several persons, each person's silhouette is the multi-person segmentation's label map
 (worker.segmentation, paper Sec. 5) where that stage is available; until then the foreground is
@@ -49,7 +49,7 @@ def _silhouette(bundle: Bundle, cam: str, i: int, settings: TrackingSettings) ->
     mask = bundle.mask(cam, i)
     if mask is not None:
         return mask
-    # The plate, or without one the (cached) temporal median: real footage rarely has plates.
+    # The plate, or without one the (cached) temporal background: real footage rarely has plates.
     background = background_plate(bundle, cam)
     return foreground_mask(bundle.image(cam, i), background, settings.silhouettes)
 

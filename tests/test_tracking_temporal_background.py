@@ -1,5 +1,5 @@
 """The tracker's silhouettes without masks or plates: background subtraction against the
-temporal median of the camera's frames (real footage rarely comes with an empty-scene plate)."""
+temporal background of the camera's frames (real footage rarely comes with an empty-scene plate)."""
 
 from __future__ import annotations
 
@@ -17,9 +17,9 @@ from worker.tracking.settings import TrackingSettings
 BOX_IOU_MIN = 0.9
 
 
-def test_silhouette_without_plate_uses_the_temporal_median(tmp_path: Path) -> None:
+def test_silhouette_without_plate_uses_the_temporal_background(tmp_path: Path) -> None:
     # The box moves 5 px a frame and is 10 px wide: each pixel shows it in at most 2 of the 7
-    # frames, so the per-pixel median is the empty plate.
+    # frames, so most samples of every pixel show the empty plate.
     root = make_bundle(tmp_path / "b", frames=7, with_backgrounds=False)
     with load_bundle(root) as bundle:
         assert bundle.background("cam00") is None
