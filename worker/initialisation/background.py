@@ -16,7 +16,8 @@ the known limit of the method. The foreground itself is the background subtracti
 test, majority filter, opening by reconstruction, small-blob removal), reused unchanged.
 
 Backgrounds are cached per (bundle folder, camera, samples, frame count) for the life of the
-process: a 100-frame 1088 x 1920 video costs about a second per camera to sample.
+process: a 100-frame 1088 x 1920 video costs about a second per camera to sample and the mode of
+25 such samples about 7 s (random pixels, on this 2-core machine while it ran other work).
 """
 
 from __future__ import annotations

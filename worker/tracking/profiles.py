@@ -65,7 +65,15 @@ Additions to the paper that both profiles make (settings, the same value in both
   than their own size are dropped. Their blob reaches the occluding contour, which does not
   move with the surface: on a turning head the whole dark disc of hair is such a blob, and its
   matches held the head back (salsa, 8 cameras x 1000 x 1000, 60 frames: head vertex error
-  26.4 -> 7.6 mm).
+  26.4 -> 7.6 mm). Its cost: a small person keeps few keypoints (walk, 1 person, 4 cameras x
+  500 x 500, 4 frames: 1-8 of 56-80 per view, frames 1-3 at 34.4 / 11.7 / 5.8 mm against
+  2.8 / 1.6 / 1.9 mm without the filter). Tried and not taken (2026-12-21): keeping at least
+  15 keypoints per view (the smallest of the dropped ones) mended that bundle (2.4 / 3.8 /
+  3.0 mm) and kept salsa's head (6.3 mm against 5.7 with the filter, 26.6 without, seed 0,
+  wobble 1 cm), but on two walkers, 8 cameras x 500 x 500, 30 frames, seeds 1 and 2, it
+  raised the mean joint error from 1.52 / 1.65 to 2.09 / 2.90 mm (one frame at 36.9 mm; no
+  filter: 1.60 / 1.66 mm); dropping only blobs of at least 3 % of the silhouette's height
+  left salsa's head at 12.8 mm.
 
 What no setting controls, so that both profiles do it (listed so that a paper-profile number
 is read with it in mind):
