@@ -22,8 +22,10 @@ from worker.bundle import BundleError, load_bundle
 from worker.calibration import write_calibration_json
 from worker.calibration.ring import synthetic_ring
 from worker.initialisation.background import (
+    MIN_MODE_TOLERANCE,
     BackgroundError,
     foreground_masks,
+    mode_tolerance,
     temporal_background,
     temporal_mode,
 )
@@ -180,9 +182,22 @@ def test_temporal_mode_keeps_the_scene_where_a_moving_person_covers_most_samples
     values = np.array(scene + person, dtype=np.uint8)
     stack = np.repeat(values[:, None, None, None], 3, axis=3)  # (9, 1, 1, 3)
     assert np.median(values) == 150
-    np.testing.assert_array_equal(temporal_mode(stack), np.full((1, 1, 3), 100, np.uint8))
+    np.testing.assert_array_equal(temporal_mode(stack, 3), np.full((1, 1, 3), 100, np.uint8))
     with pytest.raises(BackgroundError):
         temporal_mode(np.zeros((0, 4, 4, 3), np.uint8))
+
+
+def test_mode_tolerance_follows_the_noise() -> None:
+    rng = np.random.default_rng(0)
+    scene = rng.integers(40, 200, size=(1, 64, 64, 3)).astype(np.float64)
+    clean = np.repeat(scene, 9, axis=0).astype(np.uint8)
+    assert mode_tolerance(clean) == MIN_MODE_TOLERANCE
+    # Gaussian noise of std 4 grey levels: the tolerance covers ~99 % of the scene's sample
+    # pairs (4.1 std) and stays well below the gap between unrelated colours.
+    noisy = np.clip(scene + rng.normal(0.0, 4.0, size=(9, 64, 64, 3)), 0, 255).astype(np.uint8)
+    tolerance = mode_tolerance(noisy)
+    assert 16 <= tolerance <= 24
+    np.testing.assert_allclose(temporal_mode(noisy)[0].astype(float), scene[0, 0], atol=4.0)
 
 
 def test_frames_a_few_pixels_wider_than_calibrated_can_be_cropped(tmp_path: Path) -> None:

@@ -2,15 +2,21 @@
 
 When a bundle has ``backgrounds/<cam>.png`` that plate is the background; otherwise the
 background is estimated from ``samples`` frames spread evenly over the sequence: per pixel,
-the mean of the largest group of samples that agree in colour (every channel within
-``MODE_TOLERANCE`` grey levels of one sample; ``temporal_mode``). The empty scene looks the
+the mean of the largest group of samples that agree in colour (every channel within a
+tolerance of one sample; ``temporal_mode``). The tolerance follows the footage's noise
+(``mode_tolerance``): ``MODE_NOISE_FACTOR`` times the median largest channel difference
+between successive samples (mostly static scene: the noise), at least ``MIN_MODE_TOLERANCE``. The empty scene looks the
 same in every frame that shows it, while a moving, textured person shows a different colour
 in nearly every frame, so the scene wins a pixel that is covered in most of the samples as
 long as no single colour of the person stays there longer. The per-pixel median, used before,
 needs the scene in more than half of the samples: on two persons walking round a 1 m circle
 (``troupe synth --persons 2 --motion walk --cameras 8 --width 500 --height 500 --frames 100
 --seed 0``, 25 samples) its frame-0 foreground had IoU 0.899-0.999 with the true persons over
-the 8 views, the mode's 0.964-0.999. A person standing still becomes background either way,
+the 8 views, the mode's 0.964-0.999 (tolerance 12 grey levels). With three walkers (seed 0)
+the mode with tolerance 12 kept their nearly uniform trousers and shirts where they walk
+slowly (IoU 0.898-0.998, one person lost from the visual hull); with 6: 0.947-0.998; with 3
+(what the noise rule gives for noise-free renders): 0.981-0.998. Pose2Sim's videos have a
+median successive difference of 0-1 grey levels, so they get 3 too. A person standing still becomes background either way,
 the known limit of the method. The foreground itself is the background subtraction of
 ``worker/tracking/silhouettes.py`` (paper Sec. 3: brightness / chromaticity distance, shadow
 test, majority filter, opening by reconstruction, small-blob removal), reused unchanged.
@@ -39,9 +45,14 @@ from worker.tracking.silhouettes import foreground_mask
 FIND_SILHOUETTE_SETTINGS = SilhouetteSettings(chroma_weight=4.0)
 #: Default number of frames sampled for the temporal background (evenly over the sequence).
 DEFAULT_BACKGROUND_SAMPLES = 25
-#: Two samples of a pixel agree when no channel differs by more than this, grey levels (the
-#: sensor and compression noise of real footage is a few grey levels).
-MODE_TOLERANCE = 12
+#: Two samples of a pixel agree when no channel differs by more than the tolerance: this many
+#: times the median largest channel difference of successive samples (for Gaussian noise of
+#: std s that median is ~1.6 s and the 99th percentile ~4.1 s), grey levels ...
+MODE_NOISE_FACTOR = 3.0
+#: ... and at least this, grey levels (noise-free renders; lossless static video).
+MIN_MODE_TOLERANCE = 3
+#: Every this many pixels along each axis enter the noise estimate.
+NOISE_STRIDE_PX = 4
 
 _cache: dict[tuple[str, str, int, int], np.ndarray] = {}
 _cache_lock = threading.Lock()
@@ -62,18 +73,37 @@ def sample_indices(n_frames: int, samples: int) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, n_frames - 1, count)).astype(int))
 
 
-def temporal_mode(stack: np.ndarray, tolerance: int = MODE_TOLERANCE) -> np.ndarray:
-    """Per pixel, the mean colour of the largest group of samples that agree (module docstring).
-
-    stack: (S, H, W, 3) uint8 RGB samples. A sample's group is every sample whose channels all
-    lie within ``tolerance`` grey levels of it; the sample with the largest group (the first
-    on ties) picks it. Returns (H, W, 3) uint8, the group's mean rounded.
-    """
-    # By hand because neither OpenCV nor scipy has a per-pixel mode of colour samples; the
-    # pairwise tests are OpenCV's (absdiff + inRange: one SIMD pass per pair, ~S^2/2 passes).
+def _check_stack(stack: np.ndarray) -> np.ndarray:
     stack = np.ascontiguousarray(stack, dtype=np.uint8)
     if stack.ndim != 4 or stack.shape[3] != 3 or len(stack) == 0:
         raise BackgroundError(f"stack: expected (S, H, W, 3) with S >= 1, got {stack.shape}")
+    return stack
+
+
+def mode_tolerance(stack: np.ndarray) -> int:
+    """The agreement tolerance of ``temporal_mode`` for these samples, grey levels (module
+    docstring). stack: (S, H, W, 3) uint8."""
+    stack = _check_stack(stack)
+    if len(stack) < 2:
+        return MIN_MODE_TOLERANCE
+    sub = stack[:, ::NOISE_STRIDE_PX, ::NOISE_STRIDE_PX].astype(np.int16)
+    largest = np.abs(np.diff(sub, axis=0)).max(axis=3)  # (S-1, h, w)
+    return max(MIN_MODE_TOLERANCE, int(np.ceil(MODE_NOISE_FACTOR * np.median(largest))))
+
+
+def temporal_mode(stack: np.ndarray, tolerance: int | None = None) -> np.ndarray:
+    """Per pixel, the mean colour of the largest group of samples that agree (module docstring).
+
+    stack: (S, H, W, 3) uint8 RGB samples. A sample's group is every sample whose channels all
+    lie within ``tolerance`` grey levels of it (None: ``mode_tolerance(stack)``); the sample
+    with the largest group (the first on ties) picks it. Returns (H, W, 3) uint8, the group's
+    mean rounded.
+    """
+    # By hand because neither OpenCV nor scipy has a per-pixel mode of colour samples; the
+    # pairwise tests are OpenCV's (absdiff + inRange: one SIMD pass per pair, ~S^2/2 passes).
+    stack = _check_stack(stack)
+    if tolerance is None:
+        tolerance = mode_tolerance(stack)
     n = len(stack)
     low, high = (0, 0, 0), (tolerance,) * 3
     counts = np.zeros(stack.shape[:3], np.uint8)  # (S, H, W) group sizes, self excluded
