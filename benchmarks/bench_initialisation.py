@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -74,6 +75,9 @@ def run_seed(spec: BundleSpec, work: Path, count: str, tracked: int, plates: boo
     bundle, _ = ensure_bundle(work, spec)
     bare = bare_bundle(bundle, plates)
     out = work / "out" / f"{bare.name}_{count}"
+    # A finished initialisation in ``out`` would be reused (a resumed job's), so a run after a
+    # code change would score the old one: every run starts afresh.
+    shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
     try:
         templates = initialise_bundle(
