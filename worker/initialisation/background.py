@@ -5,25 +5,32 @@ background is estimated from ``samples`` frames spread evenly over the sequence:
 the mean of the largest group of samples that agree in colour (every channel within a
 tolerance of one sample; ``temporal_mode``). The tolerance follows the footage's noise
 (``mode_tolerance``): ``MODE_NOISE_FACTOR`` times the median largest channel difference
-between successive samples (mostly static scene: the noise), at least ``MIN_MODE_TOLERANCE``. The empty scene looks the
-same in every frame that shows it, while a moving, textured person shows a different colour
-in nearly every frame, so the scene wins a pixel that is covered in most of the samples as
-long as no single colour of the person stays there longer. The per-pixel median, used before,
-needs the scene in more than half of the samples: on two persons walking round a 1 m circle
-(``troupe synth --persons 2 --motion walk --cameras 8 --width 500 --height 500 --frames 100
---seed 0``, 25 samples) its frame-0 foreground had IoU 0.899-0.999 with the true persons over
-the 8 views, the mode's 0.964-0.999 (tolerance 12 grey levels). With three walkers (seed 0)
-the mode with tolerance 12 kept their nearly uniform trousers and shirts where they walk
-slowly (IoU 0.898-0.998, one person lost from the visual hull); with 6: 0.947-0.998; with 3
-(what the noise rule gives for noise-free renders): 0.981-0.998. Pose2Sim's videos have a
-median successive difference of 0-1 grey levels, so they get 3 too. A person standing still becomes background either way,
-the known limit of the method. The foreground itself is the background subtraction of
-``worker/tracking/silhouettes.py`` (paper Sec. 3: brightness / chromaticity distance, shadow
-test, majority filter, opening by reconstruction, small-blob removal), reused unchanged.
+between successive samples (mostly static scene: the noise), at least ``MIN_MODE_TOLERANCE``.
+
+The empty scene looks the same in every frame that shows it, while a moving, textured person
+shows a different colour in nearly every frame, so the scene wins a pixel that is covered in
+most of the samples as long as no single colour of the person stays there longer. The
+per-pixel median, used before, needs the scene in more than half of the samples. Frame-0
+foreground IoU with the true persons over the 8 views of ``troupe synth --motion walk
+--cameras 8 --width 500 --height 500 --frames 100 --seed 0`` (25 samples):
+
+* 2 walkers: median 0.899-0.999, mode at tolerance 12 grey levels 0.964-0.999;
+* 3 walkers: mode at tolerance 12 0.898-0.998 (their nearly uniform trousers and shirts stay
+  where they walk slowly, and one person was lost from the visual hull), at 6 0.947-0.998,
+  at 3 (what the noise rule gives noise-free renders) 0.981-0.998.
+
+Pose2Sim's videos have a median successive difference of 0-1 grey levels and get 3 too. With
+this background, ``benchmarks/bench_initialisation.py 2`` passes 9 of 10 seeds (the median
+over 60 frames: 0 of 3). A person standing still becomes background either way, the known
+limit of the method.
+
+The foreground itself is the background subtraction of ``worker/tracking/silhouettes.py``
+(paper Sec. 3: brightness / chromaticity distance, shadow test, majority filter, opening by
+reconstruction, small-blob removal), reused unchanged.
 
 Backgrounds are cached per (bundle folder, camera, samples, frame count) for the life of the
-process: a 100-frame 1088 x 1920 video costs about a second per camera to sample and the mode of
-25 such samples about 7 s (random pixels, on this 2-core machine while it ran other work).
+process: a 100-frame 1088 x 1920 video costs about a second per camera to sample, and the mode
+of 25 such samples about 7 s (random pixels, on this 2-core machine while it ran other work).
 """
 
 from __future__ import annotations
@@ -47,7 +54,7 @@ FIND_SILHOUETTE_SETTINGS = SilhouetteSettings(chroma_weight=4.0)
 DEFAULT_BACKGROUND_SAMPLES = 25
 #: Two samples of a pixel agree when no channel differs by more than the tolerance: this many
 #: times the median largest channel difference of successive samples (for Gaussian noise of
-#: std s that median is ~1.6 s and the 99th percentile ~4.1 s), grey levels ...
+#: std s that median is ~1.8 s and the 99th percentile ~4.2 s), grey levels ...
 MODE_NOISE_FACTOR = 3.0
 #: ... and at least this, grey levels (noise-free renders; lossless static video).
 MIN_MODE_TOLERANCE = 3
