@@ -7,8 +7,8 @@ Run: .venv/bin/python benchmarks/bench_initialisation.py PERSONS [--motion M] [-
 For every seed: ``troupe synth --persons PERSONS --motion M --cameras C --width S --height S
 --frames FRAMES --seed SEED`` under ``--work`` (cached by name), then a bare copy that holds
 only the frames and the calibration (no masks, no templates, and no plates unless ``--plates``:
-the foreground is then against the temporal background of all FRAMES; the ground truth stays for the
-scoring only). ``initialise_bundle`` finds the persons of frame 0 (``--count auto``:
+the foreground is then against the temporal background of all FRAMES; the ground truth stays
+for the scoring only). ``initialise_bundle`` finds the persons of frame 0 (``--count auto``:
 the count found too; ``given``: PERSONS), sizes a template for each and poses it, as
 ``troupe track --persons auto`` does; ``track_bundle`` then tracks TRACKED frames from there.
 The found persons are paired with the true ones by position at frame 0 (``troupe eval --match

@@ -3,7 +3,8 @@
 Silhouettes are the exact projections of the parametric human's surface (one low-resolution
 mesh, built once, stretched to other statures and girths) into a ring of 8 small cameras
 like ``troupe synth``'s, filled with OpenCV: no renderer, no background subtraction, so the
-tests check the geometry. The temporal background and the bundle's crop option use tiny bundles.
+tests check the geometry. The temporal background and the bundle's crop option use tiny
+bundles.
 """
 
 from __future__ import annotations

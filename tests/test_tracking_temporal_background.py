@@ -1,5 +1,6 @@
 """The tracker's silhouettes without masks or plates: background subtraction against the
-temporal background of the camera's frames (real footage rarely comes with an empty-scene plate)."""
+temporal background of the camera's frames (real footage rarely comes with an empty-scene
+plate)."""
 
 from __future__ import annotations
 

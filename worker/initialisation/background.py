@@ -30,7 +30,7 @@ reconstruction, small-blob removal), reused unchanged.
 
 Backgrounds are cached per (bundle folder, camera, samples, frame count) for the life of the
 process: a 100-frame 1088 x 1920 video costs about a second per camera to sample, and the mode
-of 25 such samples about 7 s (random pixels, on this 2-core machine while it ran other work).
+of 25 such samples 3.4 s (random pixels, this 2-core machine with nothing else running).
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def temporal_mode(stack: np.ndarray, tolerance: int | None = None) -> np.ndarray
         tolerance = mode_tolerance(stack)
     n = len(stack)
     low, high = (0, 0, 0), (tolerance,) * 3
-    counts = np.zeros(stack.shape[:3], np.uint8)  # (S, H, W) group sizes, self excluded
+    counts = np.zeros(stack.shape[:3], np.uint16)  # (S, H, W) group sizes, self excluded
     for s in range(n):
         for t in range(s + 1, n):
             near = cv2.inRange(cv2.absdiff(stack[s], stack[t]), low, high) & 1
@@ -125,7 +125,7 @@ def temporal_mode(stack: np.ndarray, tolerance: int | None = None) -> np.ndarray
     members = np.zeros(stack.shape[1:3], np.float32)
     for s in range(n):
         near = cv2.inRange(cv2.absdiff(stack[s], reference), low, high) & 1
-        total += stack[s] * near[:, :, None].astype(np.float32)
+        total += stack[s] * near[:, :, None]  # uint8: a sample or 0
         members += near
     return np.round(total / members[:, :, None]).astype(np.uint8)
 
