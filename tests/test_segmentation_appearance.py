@@ -170,3 +170,63 @@ def test_batched_em_is_scikit_learns_em():
         np.testing.assert_allclose(got.covariances, sk.covariances_, rtol=EM_RTOL)
     assert fitted[4].n_components == 1
     np.testing.assert_allclose(fitted[4].means[0], jobs[4][0].mean(axis=0))
+
+
+def test_batched_em_from_a_start_is_scikit_learns_em_from_initial_parameters():
+    """A job with a start mixture: EM from its parameters, as scikit-learn's GaussianMixture
+    given weights_init, means_init and precisions_init; a start with another number of
+    Gaussians is ignored (k-means++)."""
+    from sklearn.mixture import GaussianMixture as SkGaussianMixture
+
+    from worker.segmentation.appearance import GaussianMixture, fit_mixtures
+
+    rng = np.random.default_rng(7)
+    settings = AppearanceSettings()
+    centres = rng.uniform(20, 230, (3, 3))
+    pool = centres[rng.integers(0, 3, 1200)] + rng.normal(0, 6.0, (1200, 3))
+    start = GaussianMixture(
+        np.array([0.5, 0.3, 0.2]),
+        centres + rng.normal(0, 10.0, (3, 3)),  # the last frame's colours, a little off
+        np.repeat((40.0 * np.eye(3))[None], 3, axis=0),
+    )
+    two = GaussianMixture(np.array([0.5, 0.5]), centres[:2], start.covariances[:2])
+    warm, cold, ignored = fit_mixtures(
+        [(pool, 3, 0, start), (pool, 3, 0, None), (pool, 3, 0, two)], settings
+    )
+    sk = SkGaussianMixture(
+        n_components=3,
+        covariance_type="full",
+        reg_covar=settings.min_variance,
+        max_iter=settings.em_iterations,
+        weights_init=start.weights,
+        means_init=start.means,
+        precisions_init=np.linalg.inv(start.covariances),
+    ).fit(pool)
+    np.testing.assert_allclose(warm.weights, sk.weights_, rtol=EM_RTOL, atol=EM_RTOL)
+    np.testing.assert_allclose(warm.means, sk.means_, rtol=EM_RTOL)
+    np.testing.assert_allclose(warm.covariances, sk.covariances_, rtol=EM_RTOL)
+    for field in ("weights", "means", "covariances"):
+        np.testing.assert_array_equal(getattr(ignored, field), getattr(cold, field))
+
+
+def test_appearance_model_survives_its_arrays():
+    """appearance_to_arrays / appearance_from_arrays (a checkpoint) keep every mixture, the
+    fallback flags and the label space exactly."""
+    from worker.segmentation.appearance import appearance_from_arrays, appearance_to_arrays
+
+    rng = np.random.default_rng(2)
+    labels = LabelSpace(np.array([1, 2]), np.array([0, 2, 5]))
+    image = rng.integers(0, 256, (40, 60, 3)).astype(np.uint8)
+    persons = np.zeros((40, 60), np.uint8)
+    persons[:, :30], persons[:, 30:] = 1, 2
+    parts = np.full((40, 60), -1, np.int16)
+    parts[:20, :30], parts[20:, :30] = 0, 1
+    parts[:, 30:45], parts[:, 45:] = 0, 2  # person 2's part 1 has no pixels: body fallback
+    model = fit_appearance([LabelledView(image, persons, parts)], labels, AppearanceSettings())
+    again = appearance_from_arrays(appearance_to_arrays(model), labels)
+    assert again.labels.same_as(labels)
+    np.testing.assert_array_equal(again.part_fallback, model.part_fallback)
+    assert again.part_fallback.tolist() == [False, False, False, True, False]
+    for a, b in zip([*model.parts, *model.bodies], [*again.parts, *again.bodies], strict=True):
+        for field in ("weights", "means", "covariances"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))

@@ -183,3 +183,15 @@ def test_three_persons_on_two_processes_track_like_one(three_person_bundle):
     parallel = _run(three_person_bundle, 2, range(2))
     for a, b in zip(serial, parallel, strict=True):
         _same(a, b)
+
+
+def test_default_processes_one_per_person_at_most_two_per_core(monkeypatch):
+    """AUTO_PROCESSES: one person in-process, else a process per person up to two per core
+    (a third person on two cores gets a process of his own instead of queueing behind one)."""
+    import worker.tracking.settings as settings_module
+
+    monkeypatch.setattr(settings_module, "available_cores", lambda: 2)
+    auto = TrackingSettings()
+    assert [auto.worker_processes(n) for n in (1, 2, 3, 4, 5, 12)] == [1, 2, 3, 4, 4, 4]
+    assert TrackingSettings(processes=3).worker_processes(5) == 3
+    assert TrackingSettings(processes=1).worker_processes(3) == 1

@@ -376,7 +376,7 @@ def stages(ctx: Context) -> Section:
         "Median seconds per frame of each stage of Algorithm 1 (summed over the persons) and its "
         "share of the frame time, default profile run in-process (`tracking.processes` = 1, "
         "so that the persons' stages do not overlap in time; the other sections run the "
-        f"default, one worker process per core). `{SEGMENTATION_STAGE}`: the frame's time "
+        f"default, one worker process per person, at most two per core). `{SEGMENTATION_STAGE}`: the frame's time "
         "outside the persons' Algorithm 1 (the multi-person segmentation of Sec. 5, reading the "
         "images). Bundles: " + "; ".join(f"`{s.name}` ({s.describe()})" for s in chosen) + "."
     )
@@ -413,9 +413,10 @@ def scaling(ctx: Context) -> Section:
         "in full); `crossing`, persons who cross in front of each other, so that every frame "
         "is segmented in full. The judged exponent is that of the wall seconds. Beside it, the "
         "CPU seconds per frame (this process and its workers, all threads) and their exponent: "
-        "the default runs one worker process per core, so on a 2-core machine two persons are "
-        "tracked side by side at the wall cost of one while a third must share a core, which "
-        "bends the wall curve of the persons sweeps; the CPU seconds measure the work itself."
+        "the default runs one worker process per person (at most two per core), so on a 2-core "
+        "machine two persons are tracked side by side at the wall cost of one while three "
+        "share the two cores, which bends the wall curve of the persons sweeps; the CPU "
+        "seconds measure the work itself."
     )
     fits = []
     data = {}

@@ -7,7 +7,10 @@ is written here for a batch of mixtures with the same number of components, padd
 largest sample count (padding rows carry zero responsibility):
 
 * initialisation as scikit-learn's ``init_params="k-means++"``: ``kmeans_plusplus`` with the
-  fit's seed picks one sample per component, a one-hot responsibility there, one M-step;
+  fit's seed picks one sample per component, a one-hot responsibility there, one M-step; or,
+  for a mixture given a start, that mixture's weights, means and covariances, the first
+  E-step evaluated with them (scikit-learn's ``weights_init``, ``means_init`` and
+  ``precisions_init``);
 * EM steps as scikit-learn's (full covariances, ``reg_covar`` = ``min_variance`` added to
   every diagonal, n_k + 10 eps), each mixture stopping when its mean log-likelihood changes
   by less than ``EM_TOLERANCE`` or after ``em_iterations`` steps.
@@ -74,12 +77,14 @@ def fit_mixtures(
     seeds: Sequence[int],
     reg_covar: float,
     max_iter: int,
+    starts: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray] | None] | None = None,
 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Fit one ``components``-Gaussian mixture to each pool of colours (module doc).
 
     pools: per mixture (N_b, 3) float64 colours, grey levels, N_b >= components.
     seeds: per mixture the k-means++ seed. reg_covar: added to covariance diagonals,
-    grey levels^2. max_iter: EM steps at most.
+    grey levels^2. max_iter: EM steps at most. starts: per mixture None (k-means++) or the
+    (weights (K,), means (K, 3), covariances (K, 3, 3)) EM starts from.
     Returns per mixture (weights (K,), means (K, 3), covariances (K, 3, 3)).
     """
     from sklearn.cluster import kmeans_plusplus  # the fitting processes only
@@ -91,14 +96,26 @@ def fit_mixtures(
     X = np.zeros((B, n_max, 3))
     mask = np.zeros((B, n_max))
     resp = np.zeros((B, n_max, K))
+    starts = [None] * B if starts is None else list(starts)
+    if len(starts) != B:
+        raise ValueError(f"{B} pools but {len(starts)} starts")
     for b, (pool, seed) in enumerate(zip(pools, seeds, strict=True)):
         X[b, : pool.shape[0]] = pool
         mask[b, : pool.shape[0]] = 1.0
-        _, index = kmeans_plusplus(pool, K, random_state=int(seed))
-        resp[b, index, np.arange(K)] = 1.0
+        if starts[b] is None:
+            _, index = kmeans_plusplus(pool, K, random_state=int(seed))
+            resp[b, index, np.arange(K)] = 1.0
+        else:
+            resp[b, : pool.shape[0]] = 1.0 / K  # placeholder; the start replaces its M-step
     counts = mask.sum(axis=1)
     nk, means, cov = _m_step(X, resp, reg_covar)
     weights = nk / counts[:, None]  # scikit-learn's _initialize divides by n, not sum n_k
+    for b, start in enumerate(starts):
+        if start is not None:
+            w, mu, sigma = (np.asarray(a, dtype=np.float64) for a in start)
+            if w.shape != (K,) or mu.shape != (K, 3) or sigma.shape != (K, 3, 3):
+                raise ValueError(f"start {b}: not a {K}-component RGB mixture")
+            weights[b], means[b], cov[b] = w, mu, sigma
     prec = _precision_cholesky(cov)
     lower = np.full(B, -np.inf)
     active = np.ones(B, dtype=bool)

@@ -16,7 +16,14 @@ from collections.abc import Sequence
 import numpy as np
 
 from worker.cameras import Camera
-from worker.segmentation.appearance import LabelledView, fit_appearance, part_maps
+from worker.segmentation.appearance import (
+    AppearanceModel,
+    LabelledView,
+    appearance_from_arrays,
+    appearance_to_arrays,
+    fit_appearance,
+    part_maps,
+)
 from worker.segmentation.labels import LabelSpace
 from worker.segmentation.model_labels import label_foreground
 from worker.segmentation.segment import segment_frame, view_pool
@@ -60,7 +67,9 @@ class FrameSegmenter:
     ("appearance": part maps and mixture fits, "prior": the shape prior, "views": unary, MRF
     and contours of all views, "total"). A frame whose persons stand apart in every view is
     labelled by nearest box instead (``worker.segmentation.separation``; counted in
-    ``separated_frames``).
+    ``separated_frames``). ``appearance``: the last fitted AppearanceModel, the start of the
+    next frame's EM when ``settings.appearance.warm_start`` (``appearance_arrays`` /
+    ``load_appearance_arrays`` carry it through a checkpoint, so a resumed run fits the same).
     """
 
     def __init__(
@@ -76,6 +85,7 @@ class FrameSegmenter:
         self.first_views: list[LabelledView] | None = None
         self.timings: dict[str, float] = {}
         self.separated_frames = 0  # frames labelled by nearest box (separation.py)
+        self.appearance: AppearanceModel | None = None
         n = max(int(processes), self.settings.processes)
         self._pool = view_pool(min(n, len(self.cameras))) if n > 1 else None
         if self._pool is not None:  # start the workers and their imports now, not at frame 1
@@ -93,6 +103,17 @@ class FrameSegmenter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    def appearance_arrays(self) -> dict[str, np.ndarray]:
+        """The last fitted model as arrays (``appearance_to_arrays``; empty before any fit)."""
+        return {} if self.appearance is None else appearance_to_arrays(self.appearance)
+
+    def load_appearance_arrays(
+        self, arrays: dict[str, np.ndarray], persons: Sequence[PersonState]
+    ) -> None:
+        """Restore ``appearance_arrays()`` (of these persons); empty arrays: no model."""
+        labels = LabelSpace.of(list(persons))
+        self.appearance = appearance_from_arrays(arrays, labels) if arrays else None
 
     def _labelled(self, images, labels, persons) -> list[LabelledView]:
         parts = part_maps(self.cameras, labels, persons, executor=self._pool)
@@ -131,8 +152,13 @@ class FrameSegmenter:
             return labels
         views = self.first_views + self._labelled(previous_images, previous_labels, persons)
         appearance = fit_appearance(
-            views, LabelSpace.of(list(persons)), self.settings.appearance, executor=self._pool
+            views,
+            LabelSpace.of(list(persons)),
+            self.settings.appearance,
+            executor=self._pool,
+            start=self.appearance if self.settings.appearance.warm_start else None,
         )
+        self.appearance = appearance
         t1 = time.perf_counter()
         rng = np.random.default_rng([self.seed, frame_index])
         prior = compute_shape_prior(

@@ -29,6 +29,11 @@ class AppearanceSettings(BaseModel):
         9.0, gt=0, description="added to every covariance diagonal, grey levels^2 (3 levels std)"
     )
     em_iterations: int = Field(60, ge=1, description="largest number of EM iterations")
+    warm_start: bool = Field(
+        True,
+        description="during tracking, start each frame's EM from the previous frame's "
+        "mixtures (k-means++ where a mixture has none); False: k-means++ every frame",
+    )
     fit_erosion_px: int = Field(
         1, ge=0, description="labelled regions are eroded by this before fitting, pixels"
     )

@@ -41,6 +41,9 @@ Segmentation (worker/segmentation/settings.py)
   effective sample size (an accuracy choice, not a speed one) -> beta = 1 per pixel as written.
 * ``appearance.max_samples`` 1500 -> PAPER_ALL_PIXELS: each colour mixture of eq. (16) is
   fitted to 1500 pixels drawn at random; the paper fits the labelled pixels.
+* ``appearance.warm_start`` True -> False: each frame's EM of eq. (16) starts from the previous
+  frame's mixtures; the paper does not say how its EM starts, and the paper profile starts it
+  afresh (k-means++) every frame, as a fit of the labelled pixels alone would.
 * ``mrf.max_cycles`` 8 -> PAPER_MRF_CYCLES: alpha-expansion stops after 8 cycles over the
   labels at most; the paper runs it to convergence (it stops earlier when no move helps).
 * ``separation_margin_fraction`` 0.1 -> None: a frame whose persons' widened boxes meet in no
@@ -147,7 +150,9 @@ def _paper() -> Profile:
     seg = SegmentationSettings()
     segmentation = seg.model_copy(
         update={
-            "appearance": seg.appearance.model_copy(update={"max_samples": PAPER_ALL_PIXELS}),
+            "appearance": seg.appearance.model_copy(
+                update={"max_samples": PAPER_ALL_PIXELS, "warm_start": False}
+            ),
             "mrf": seg.mrf.model_copy(update={"max_cycles": PAPER_MRF_CYCLES}),
             "prior": seg.prior.model_copy(
                 update={

@@ -27,6 +27,9 @@ from worker.tracking.person_process import PersonProcesses
 from worker.tracking.settings import TrackingSettings
 from worker.tracking.tracker import FrameEstimate, PersonTracker
 
+#: Checkpoint key prefix of the segmenter's appearance model (person keys are "<pid>/...").
+APPEARANCE_KEY = "_segmentation_appearance"
+
 
 class TrackError(ValueError):
     """The bundle cannot be tracked as asked (no template, unknown person, no silhouettes)."""
@@ -153,24 +156,29 @@ class SequenceTracker:
         }
         return {pid: call.result() for pid, call in pending.items()}
 
+    def _person_states(self) -> list:
+        """The persons as the segmentation sees them (PersonState, ids 1..K), at their pose of
+        the last processed frame."""
+        from worker.segmentation.state import PersonState
+
+        return [
+            PersonState(
+                k + 1, self.templates[pid], self.trackers[pid].theta, self.trackers[pid].vertices
+            )
+            for k, pid in enumerate(self.ids)
+        ]
+
     def person_silhouettes(
         self, i: int, images: list[np.ndarray] | None = None
     ) -> dict[str, tuple[list[np.ndarray], list]]:
         """Per person: its silhouette and its occluded pixels (other persons) in every view at
         frame i. With several persons the foreground is segmented into them first (paper
         Sec. 5, Algorithm 2) from the persons' state at frame i - 1."""
-        from worker.segmentation.state import PersonState
-
         fg = [_silhouette(self.bundle, cam, i, self.settings) for cam in self.names]
         if len(self.ids) == 1:
             return {self.ids[0]: (fg, [None] * len(self.names))}
         images = self._images(i) if images is None else images
-        persons = [
-            PersonState(
-                k + 1, self.templates[pid], self.trackers[pid].theta, self.trackers[pid].vertices
-            )
-            for k, pid in enumerate(self.ids)
-        ]
+        persons = self._person_states()
         if self._previous is None:
             labels = self.segmenter.start(images, fg, persons)
         else:
@@ -274,6 +282,9 @@ class SequenceTracker:
             sil = np.stack(self._silhouettes[pid])
             out[f"{pid}/silhouettes"] = np.packbits(sil, axis=-1)
             out[f"{pid}/silhouette_width"] = np.array(sil.shape[-1])
+        if len(self.ids) > 1:  # the segmenter's last appearance model (warm start of its EM)
+            for name, arr in self.segmenter.appearance_arrays().items():
+                out[f"{APPEARANCE_KEY}/{name}"] = arr
         return out
 
     def resume(self, i: int, arrays: dict[str, np.ndarray]) -> None:
@@ -293,6 +304,11 @@ class SequenceTracker:
         self._each("load_state", lambda pid: (states[pid], images, self._silhouettes[pid]))
         if len(self.ids) > 1:
             self._resume_segmentation(i, images)
+            prefix = f"{APPEARANCE_KEY}/"
+            self.segmenter.load_appearance_arrays(
+                {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)},
+                self._person_states(),
+            )
 
     def _resume_segmentation(self, i: int, images: list[np.ndarray]) -> None:
         """The segmenter's memory after frame i: frame 0's labelled views (from the templates,

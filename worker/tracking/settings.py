@@ -11,8 +11,15 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from worker.child_processes import available_cores
 
-#: ``TrackingSettings.processes`` value that picks one process per core, at most one per person.
+#: ``TrackingSettings.processes`` value that picks one process per person, at most
+#: ``PROCESSES_PER_CORE`` per core.
 AUTO_PROCESSES = 0
+#: Worker processes per core that AUTO_PROCESSES allows. With one per core, a third person on
+#: two cores doubled the frame's person time (two persons in one process, one after the
+#: other, while the other process idled); three processes share the two cores instead.
+#: walk, 3 persons, 4 cameras, 300 x 300, 7 frames, seed 0, two alternating rounds: median
+#: 3.74 / 2.98 s per frame with 2 processes, 3.05 / 2.41 s with 3 (about 10 % more CPU).
+PROCESSES_PER_CORE = 2
 
 
 class LocalOptimisationSettings(BaseModel):
@@ -215,7 +222,7 @@ class TrackingSettings(BaseModel):
         ge=0,
         description="worker processes of a multi-person job: persons tracked in parallel "
         "(round-robin over the processes) and views segmented in parallel; 1: all in-process; "
-        "0: one per core, at most one per person (the results are the same)",
+        "0: one per person, at most two per core (the results are the same)",
     )
 
     def worker_processes(self, n_persons: int) -> int:
@@ -223,5 +230,5 @@ class TrackingSettings(BaseModel):
         if n_persons <= 1:
             return 1
         if self.processes == AUTO_PROCESSES:
-            return max(1, min(n_persons, available_cores()))
+            return max(1, min(n_persons, PROCESSES_PER_CORE * available_cores()))
         return self.processes
