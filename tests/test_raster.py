@@ -177,3 +177,14 @@ def test_raster_layers_are_the_ray_cast_front_layers(scale):
             np.testing.assert_allclose(got.depth[both], want.depth[both], atol=RASTER_DEPTH_TOL_M)
     empty = raster_layers(cams[:1], [], 0.5)[0]
     assert np.all(empty.person == 0) and np.all(empty.part == -1) and np.all(empty.mesh == -1)
+
+
+def test_load_kernels_leaves_every_kernel_compiled_for_the_render_types():
+    """load_kernels (a worker's warm-up) renders one triangle through both entry points, so
+    the two kernels Python calls (the others are compiled into them) are loaded with the
+    argument types of every later render and none is loaded mid-frame."""
+    from worker.render import raster
+
+    raster.load_kernels()
+    for kernel in (raster._label_samples, raster._front_view):
+        assert len(kernel.signatures) == 1, kernel.__name__

@@ -379,3 +379,22 @@ def raster_layers(
             )
         )
     return out
+
+
+def load_kernels() -> None:
+    """Load the compiled kernels into this process now (numba's on-disk cache; compiling
+    them where the cache is missing): rasterise one triangle into a 4 x 4 image with
+    ``rasterize_front`` and ``rasterize_labels``. A worker process's first render otherwise
+    pays this, about 0.1-0.3 s, inside a frame."""
+    camera = Camera(
+        "warm-up", 4, 4, np.array([[4.0, 0, 2], [0, 4.0, 2], [0, 0, 1]]), np.zeros(5),
+        np.eye(3), np.zeros(3),
+    )  # fmt: skip
+    grid = RasterGrid.of(camera, 1.0, (0, 0, 4, 4))
+    vertices = np.array([[-0.5, -0.5, 2.0], [0.5, -0.5, 2.0], [0.0, 0.5, 2.0]])
+    faces = np.array([[0, 1, 2]])
+    rasterize_front([camera], [grid], vertices, faces, threads=1)
+    rasterize_labels(
+        [camera], [grid], vertices[None], faces, np.ones(1, np.int64), np.zeros(1, np.int16),
+        threads=1,
+    )  # fmt: skip

@@ -26,6 +26,7 @@ from worker.segmentation.appearance import (
 )
 from worker.segmentation.labels import LabelSpace
 from worker.segmentation.model_labels import label_foreground
+from worker.segmentation.proxy import proxy_mesh
 from worker.segmentation.segment import segment_frame, view_pool
 from worker.segmentation.separation import label_by_boxes, separated_views
 from worker.segmentation.settings import SegmentationSettings
@@ -46,12 +47,13 @@ def labels_from_models(
 
 
 def _warm_up(index: int) -> int:
-    """A view-pool worker's first task: import what its later tasks need (the renderer for
-    the prior's samples, scikit-learn for the mixture fits)."""
+    """A view-pool worker's first task: import what its later tasks need (the renderer and
+    its compiled kernels for the part maps, scikit-learn for the mixture fits)."""
     import sklearn.cluster  # noqa: F401
 
-    import worker.render  # noqa: F401
+    from worker.render.raster import load_kernels
 
+    load_kernels()
     return index
 
 
@@ -126,6 +128,8 @@ class FrameSegmenter:
         """Frame 0: labels from the templates; remembered for every later appearance fit."""
         labels = labels_from_models(self.cameras, foregrounds, persons)
         self.first_views = self._labelled(images, labels, persons)
+        for person in persons:  # build (and cache) the prior's proxies now, not at frame 1
+            proxy_mesh(person.template, self.settings.prior.proxy_faces)
         return labels
 
     def segment(
