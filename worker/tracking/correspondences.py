@@ -360,12 +360,17 @@ def _contour_index(
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted outward unit vertex normals (V, 3) of a mesh (V, 3), faces (F, 3)."""
+    """Area-weighted outward unit vertex normals (V, 3) of a mesh (V, 3), faces (F, 3).
+
+    Sums with bincount over the corners taken column by column (every face's first corner,
+    then the second, then the third): the order, and so the rounding, of ``np.add.at`` per
+    column, at about a tenth of its cost."""
     v0 = vertices[faces[:, 0]]
     fn = np.cross(vertices[faces[:, 1]] - v0, vertices[faces[:, 2]] - v0)
-    n = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
+    corners = np.asarray(faces).T.ravel()  # (3F,): column 0, then 1, then 2
+    n = np.empty(np.shape(vertices), dtype=np.float64)
+    for axis in range(3):
+        n[:, axis] = np.bincount(corners, np.tile(fn[:, axis], 3), minlength=len(vertices))
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
