@@ -90,6 +90,18 @@ def _same(a: dict, b: dict) -> None:
         np.testing.assert_array_equal(a[pid].limb_energies_mm2, b[pid].limb_energies_mm2)
 
 
+def _same_appearance(seq: SequenceTracker, arrays: dict) -> None:
+    """The resumed segmenter holds the checkpoint's appearance model, mixture for mixture."""
+    from worker.tracking.run import APPEARANCE_KEY
+
+    saved = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(APPEARANCE_KEY)}
+    assert saved.keys() == {"counts", "weights", "means", "covariances", "part_fallback"}
+    restored = seq.segmenter.appearance_arrays()
+    assert restored.keys() == saved.keys()
+    for name, value in saved.items():
+        np.testing.assert_array_equal(restored[name], value)
+
+
 def test_two_processes_track_like_one_and_resume_exactly(hug_bundle):
     serial = _run(hug_bundle, 1, range(FRAMES))
     with _tracker(hug_bundle, 2) as seq:
@@ -102,6 +114,7 @@ def test_two_processes_track_like_one_and_resume_exactly(hug_bundle):
     pids = _worker_pids(seq)
     assert len(pids) == 4 and all(_alive(p) for p in pids)  # 2 persons + 2 view workers
     seq.resume(1, arrays)
+    _same_appearance(seq, arrays)  # frame 2's EM starts from frame 1's mixtures again
     _same(parallel[2], seq.process(2)[1])
     seq.close()
     seq.close()  # idempotent

@@ -364,7 +364,7 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
     Sums with bincount over the corners taken column by column (every face's first corner,
     then the second, then the third): the order, and so the rounding, of ``np.add.at`` per
-    column, at about a tenth of its cost."""
+    column, in under half its time (4.5 against 10.2 ms on a 10 242-vertex sphere)."""
     v0 = vertices[faces[:, 0]]
     fn = np.cross(vertices[faces[:, 1]] - v0, vertices[faces[:, 2]] - v0)
     corners = np.asarray(faces).T.ravel()  # (3F,): column 0, then 1, then 2
