@@ -3,12 +3,12 @@
 A synthetic bundle (``troupe synth``: by default 2 persons hugging, 12 cameras, 1296 x 972, the
 paper's footage size (its Table 1), 300 frames, seed 0; cached under --cache) is tracked end to
 end by ``worker.tracking.run.track_bundle``, the code path of ``troupe track`` and of the
-capture worker, with the default settings (one worker process per person, at most two per core). A sampler thread
-reads, every --interval seconds, the memory of this process and of every descendant (the
-person workers, the view pool and the forkserver; psutil): the proportional set size (PSS:
-each shared page split between the processes sharing it, Linux smaps), which sums to what the
-run holds, and the resident set size (RSS), whose sum counts the pages the forkserver's
-children share (the imported libraries) once per process.
+capture worker, with the default settings (one worker process per person, at most two per
+core). A sampler thread reads, every --interval seconds, the memory of this process and of
+every descendant (the person workers, the view pool and the forkserver; psutil): the
+proportional set size (PSS: each shared page split between the processes sharing it, Linux
+smaps), which sums to what the run holds, and the resident set size (RSS), whose sum counts
+the pages the forkserver's children share (the imported libraries) once per process.
 
 The issue's figure is the peak PSS of the run (target: at most 3 GB for 12 cameras x 1296 x
 972 x 300 frames); the RSS sum and this process's own RSS are given beside it. Flatness is

@@ -102,11 +102,9 @@ def fit_mixtures(
     for b, (pool, seed) in enumerate(zip(pools, seeds, strict=True)):
         X[b, : pool.shape[0]] = pool
         mask[b, : pool.shape[0]] = 1.0
-        if starts[b] is None:
-            _, index = kmeans_plusplus(pool, K, random_state=int(seed))
+        if starts[b] is None:  # a started mixture keeps zero responsibilities: its start
+            _, index = kmeans_plusplus(pool, K, random_state=int(seed))  # replaces the M-step
             resp[b, index, np.arange(K)] = 1.0
-        else:
-            resp[b, : pool.shape[0]] = 1.0 / K  # placeholder; the start replaces its M-step
     counts = mask.sum(axis=1)
     nk, means, cov = _m_step(X, resp, reg_covar)
     weights = nk / counts[:, None]  # scikit-learn's _initialize divides by n, not sum n_k
