@@ -116,7 +116,8 @@ class JobPublic(BaseModel):
     warnings: list[str] = Field(
         default_factory=list,
         description="What checking the sequence against the job's calibration tolerated "
-        "(e.g. frames cropped), one line each.",
+        "(e.g. frames cropped), then what the run tolerated (e.g. fewer persons found than "
+        "asked), one line each.",
     )
 
 

@@ -30,7 +30,13 @@ from worker.initialisation.background import (
     temporal_background,
     temporal_mode,
 )
-from worker.initialisation.find_persons import drop_small_components, find_persons, split_hull
+from worker.initialisation.find_persons import (
+    drop_small_components,
+    find_persons,
+    holds_trunk,
+    repaired_masks,
+    split_hull,
+)
 from worker.initialisation.sizing import measure_shape
 from worker.initialisation.visual_hull import carve
 
@@ -141,6 +147,43 @@ def test_sizing_tolerates_one_view_that_lost_the_head(body, ring) -> None:
     masks[first.name][top : top + 12] = False  # the head's pixels gone in one view
     (candidate,) = find_persons(ring, masks, count=1)
     assert measure_shape(candidate, ring, masks).height_m == pytest.approx(1.80, abs=HEIGHT_TOL_M)
+
+
+def test_holes_through_the_trunk_are_filled_before_the_hull_is_split(body, ring) -> None:
+    """Real silhouettes have holes where clothes or skin match the background (Pose2Sim: the
+    walking man's shorts and chest). A vertical slot punched through the trunk's silhouette in
+    every view carves the trunk's columns apart, so the strict hull holds no trunk; the finder
+    fills the masks' enclosed holes and finds the one person at his height again."""
+    masks, pelvis = scene(body, ring, [{"xy": (0.2, 0.1), "height_m": 1.80}])
+    scale = 1.80 / DEFAULT_HEIGHT_M
+    slot = np.array([[0.2, 0.1, 0.8 * scale], [0.2, 0.1, 1.25 * scale]])
+    for cam in ring:
+        (a, b) = np.rint(cam.project(slot)).astype(int)
+        cv2.line(masks[cam.name].view(np.uint8), tuple(a), tuple(b), 0, thickness=5)
+    assert not holds_trunk(drop_small_components(carve(ring, masks)))
+    (candidate,) = find_persons(ring, masks)
+    assert candidate.repair is not None and candidate.repair.widened_px == 0
+    assert np.linalg.norm(candidate.centre_xy - pelvis[0, :2]) <= CENTRE_TOL_M
+    assert measure_shape(candidate, ring, masks).height_m == pytest.approx(1.80, abs=HEIGHT_TOL_M)
+
+
+def test_a_hull_that_holds_a_trunk_is_not_repaired(body, ring) -> None:
+    masks, _ = scene(body, ring, TWO_APART)
+    assert all(c.repair is None for c in find_persons(ring, masks))
+
+
+def test_repaired_masks_fill_holes_then_widen_by_a_share_of_the_diagonal() -> None:
+    mask = np.zeros((300, 400), bool)  # diagonal 500 px
+    mask[100:200, 100:200] = True
+    mask[140:160, 140:160] = False  # an enclosed hole
+    mask[100:120, 100:105] = False  # a notch open to the outside: no hole
+    filled, widest = repaired_masks({"c": mask}, 0.0)
+    assert widest == 0
+    assert filled["c"][140:160, 140:160].all() and not filled["c"][100:120, 100:105].any()
+    wide, widest = repaired_masks({"c": mask}, 0.01)
+    assert widest == 5
+    assert wide["c"][150, 95] and not wide["c"][150, 94]  # 5 px to the left, not 6
+    assert wide["c"][100:120, 100:105].all()
 
 
 def _tiny_bundle(root: Path, n_frames: int, width_extra: int = 0) -> tuple[np.ndarray, list]:

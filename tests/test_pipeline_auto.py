@@ -113,3 +113,19 @@ def test_uploaded_templates_take_the_nearest_candidates():
     ]
     assert _match_fixed(candidates, uploaded) == {"actor": 1}
     assert _match_fixed(candidates, {}) == {}
+
+
+def test_a_count_above_the_persons_present_tracks_fewer_and_says_so(bundle, tmp_path):
+    """Asked for 2 persons in a 1-person bundle, k-means cuts the one hull into halves closer
+    than two trunks can be: the initialisation keeps one person and the job warns."""
+    from worker.queue.job_warnings import read_job_warnings
+
+    job = tmp_path / "job"
+    result, progress = _run(bundle, job, 2, stop_after=2)
+    assert result == {} and progress[1].stage == "tracking"
+    record = json.loads((job / INITIALISATION_DIR / "initialisation.json").read_text())
+    assert list(record["persons"]) == ["p1"]
+    (line,) = record["warnings"]
+    assert line.startswith("persons: 2 asked, but frame 0 holds 1: with 2 the closest two stood")
+    assert line.endswith("1 tracked")
+    assert read_job_warnings(job) == [line]

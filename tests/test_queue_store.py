@@ -197,3 +197,32 @@ def test_frame_progress_from_objects() -> None:
 
     fp = as_frame_progress(Report())
     assert fp.frame == 4 and fp.persons[0].residual_m == pytest.approx(0.01, abs=1e-12)
+
+
+def test_pipeline_warnings_join_the_record_once(store_queue, tmp_path: Path) -> None:
+    from worker.queue.job_warnings import JOB_WARNINGS_FILE, add_job_warnings
+    from worker.queue.tasks import _merge_warnings
+
+    store, queue = store_queue
+    record = _record()
+    record.warnings = ["cameras/c0/000000.png: frames cropped"]
+    record = store.create(record, queue)
+    _mark_running(store, record.id)
+    job_dir = tmp_path / "job"
+    _merge_warnings(store, record.id, record.generation, job_dir)  # no file: nothing changes
+    assert store.get(record.id).warnings == record.warnings
+    add_job_warnings(job_dir, ["persons: 2 asked, but frame 0 holds 1"])
+    add_job_warnings(job_dir, ["persons: 2 asked, but frame 0 holds 1", "masks repaired"])
+    assert json.loads((job_dir / JOB_WARNINGS_FILE).read_text()) == [
+        "persons: 2 asked, but frame 0 holds 1",
+        "masks repaired",
+    ]
+    for _ in range(2):  # after every frame: a line is added once
+        _merge_warnings(store, record.id, record.generation, job_dir)
+    assert store.get(record.id).warnings == [
+        "cameras/c0/000000.png: frames cropped",
+        "persons: 2 asked, but frame 0 holds 1",
+        "masks repaired",
+    ]
+    _merge_warnings(store, record.id, record.generation + 1, job_dir)  # a stale generation
+    assert len(store.get(record.id).warnings) == 3

@@ -79,14 +79,20 @@ def _initialise(
 ) -> dict[str, Path]:
     """Persons, templates and first poses from frame 0 (worker.initialisation.auto), once per
     job: the templates go to ``job_dir/initialisation`` before frame 0 and a resumed job reuses
-    them. ``options["initialisation"]`` overrides FirstPoseSettings fields."""
-    from worker.initialisation.auto import InitialisationError, initialise_bundle
+    them. ``options["initialisation"]`` overrides FirstPoseSettings fields. Its warnings go to
+    the job (``worker.queue.job_warnings``)."""
+    from worker.initialisation.auto import (
+        InitialisationError,
+        initialisation_warnings,
+        initialise_bundle,
+    )
     from worker.initialisation.first_pose import FirstPoseSettings
+    from worker.queue.job_warnings import add_job_warnings
 
     on_frame(FrameProgress(stage="initialising", frame=0, n_frames=bundle.n_frames))
     settings = FirstPoseSettings.model_validate(options.get("initialisation") or {})
     try:
-        return initialise_bundle(
+        templates = initialise_bundle(
             bundle_dir,
             persons=request,
             out_dir=job_dir / INITIALISATION_DIR,
@@ -98,6 +104,8 @@ def _initialise(
         )
     except InitialisationError as exc:
         raise CaptureError(str(exc)) from exc
+    add_job_warnings(job_dir, initialisation_warnings(job_dir / INITIALISATION_DIR))
+    return templates
 
 
 def run_capture(

@@ -12,7 +12,15 @@
    the split by the posed meshes (local + misaligned-limb global optimisation);
 5. writes ``out_dir/templates/<pid>.glb`` posed at frame 0 (the bundle convention of
    DESIGN.md: tracking starts at Theta = 0 from them) and ``out_dir/initialisation.json``
-   (centres, heights, poses, energies), the latter last: it marks the initialisation done.
+   (centres, heights, poses, energies, warnings), the latter last: it marks the
+   initialisation done.
+
+Warnings (the record's ``warnings``, one line each; the job shows them): the masks had to be
+repaired for the hull (``find_persons.consistent_hull``), or fewer persons were found than
+asked. Two candidates closer than ``MIN_PERSON_SEPARATION_M`` are one person cut in two, with
+the count estimated or given alike: asked for 2 persons in Pose2Sim's Demo_MultiPerson, whose
+second person stands still and so is background, k-means cut the one walking man into halves
+0.09 m apart. The finder is asked again for one fewer, and the warning says so.
 
 Persons found are named p1, p2, ... in the finder's order (centre x, then y). Templates given
 for some persons (``fixed``: already posed at frame 0) take the candidates nearest to their
@@ -43,8 +51,8 @@ RECORD_NAME = "initialisation.json"
 #: Folder of the posed templates under ``out_dir``.
 TEMPLATES_DIR = "templates"
 #: Two persons' trunk axes are at least this far apart on the floor, metres (a hugging pair:
-#: ~0.35 m). With the count estimated, candidates closer than this are one person split in two
-#: and the finder is asked again for one person fewer.
+#: ~0.35 m). Candidates closer than this are one person split in two and the finder is asked
+#: again for one person fewer (module docstring).
 MIN_PERSON_SEPARATION_M = 0.25
 
 
@@ -114,6 +122,36 @@ def _match_fixed(candidates, fixed: Mapping[str, BodyTemplate]) -> dict[str, int
     return {names[r]: int(c) for r, c in zip(rows, cols, strict=True)}
 
 
+def _found_candidates(cameras, mask_map, count: int | None, least: int):
+    """find_persons, asked again for one fewer while two candidates are closer than
+    MIN_PERSON_SEPARATION_M (never below ``least``). Returns (candidates, warnings)."""
+    from worker.initialisation.find_persons import find_persons
+
+    candidates = find_persons(cameras, mask_map, count=count)
+    warnings = []
+    if candidates[0].repair is not None:
+        warnings.append(
+            "frame 0's foreground masks do not agree through the calibration (their visual "
+            f"hull holds no trunk): {candidates[0].repair.describe()} to find the persons; "
+            "check the calibration and the camera sync"
+        )
+    first, closest = len(candidates), None
+    while len(candidates) > max(1, least) and (
+        (gap := _closest_pair_m(candidates)) < MIN_PERSON_SEPARATION_M
+    ):
+        closest = gap if closest is None else closest
+        candidates = find_persons(cameras, mask_map, count=len(candidates) - 1)
+    if count is not None and len(candidates) < count:
+        warnings.append(
+            f"persons: {count} asked, but frame 0 holds {len(candidates)}: with {first} the "
+            f"closest two stood {closest:.2f} m apart, closer than two persons' trunks can be "
+            f"({MIN_PERSON_SEPARATION_M} m), so one person was cut in two; a person who stands "
+            f"still all along is background without a plate (backgrounds/<cam>.png); "
+            f"{len(candidates)} tracked"
+        )
+    return candidates, warnings
+
+
 def initialise_persons(
     bundle: Bundle,
     *,
@@ -121,15 +159,14 @@ def initialise_persons(
     fixed: Mapping[str, BodyTemplate] | None = None,
     settings: FirstPoseSettings | None = None,
     seed: int = 0,
-) -> list[PersonInit]:
+) -> tuple[list[PersonInit], list[str]]:
     """Steps 1-4 of the module docstring on frame 0 of ``bundle``.
 
     persons: "auto" (count found) or the total number of persons (fixed ones included).
     fixed: person name -> template posed at frame 0, for persons that have one.
-    Returns the initialised (not fixed) persons, named p1, p2, ... skipping fixed names.
+    Returns the initialised (not fixed) persons, named p1, p2, ... skipping fixed names, and
+    the warnings (module docstring).
     """
-    from worker.initialisation.find_persons import find_persons
-
     fixed = dict(fixed or {})
     if persons != "auto" and (not isinstance(persons, int) or persons < max(1, len(fixed))):
         raise InitialisationError(
@@ -139,13 +176,7 @@ def initialise_persons(
     mask_map = _frame0_masks(bundle)
     masks = [np.asarray(mask_map[c.name], dtype=bool) for c in cameras]
     count = None if persons == "auto" else int(persons)
-    candidates = find_persons(cameras, mask_map, count=count)
-    while (
-        count is None
-        and len(candidates) > 1
-        and _closest_pair_m(candidates) < MIN_PERSON_SEPARATION_M
-    ):
-        candidates = find_persons(cameras, mask_map, count=len(candidates) - 1)
+    candidates, warnings = _found_candidates(cameras, mask_map, count, len(fixed))
     taken = set(_match_fixed(candidates, fixed).values())
     names = (f"p{k}" for k in range(1, 100) if f"p{k}" not in fixed)
     todo = [
@@ -204,7 +235,7 @@ def initialise_persons(
                     for c, s, img, o in zip(cameras, sils, images, occ, strict=True)
                 ]
                 person.theta = refine_pose(person.template, person.theta, obs, settings, rng)
-    return todo
+    return todo, warnings
 
 
 def _mesh_fixed(template: BodyTemplate, person_id: int):
@@ -215,7 +246,9 @@ def _mesh_fixed(template: BodyTemplate, person_id: int):
     )
 
 
-def write_initialisation(out_dir: Path, found: list[PersonInit]) -> dict[str, Path]:
+def write_initialisation(
+    out_dir: Path, found: list[PersonInit], warnings: list[str] | tuple[str, ...] = ()
+) -> dict[str, Path]:
     """Step 5: posed templates, then the record. Returns pid -> template path."""
     from worker.body.gltf_writer import template_glb_bytes
     from worker.body.template import rereference
@@ -238,10 +271,19 @@ def write_initialisation(out_dir: Path, found: list[PersonInit]) -> dict[str, Pa
                 "silhouette_energy": p.energy,
             }
             for p in found
-        }
+        },
+        "warnings": list(warnings),
     }
     write_atomic(out_dir / RECORD_NAME, json.dumps(record, indent=2).encode())
     return paths
+
+
+def initialisation_warnings(out_dir: Path) -> list[str]:
+    """The warnings of a finished initialisation in ``out_dir`` ([] when none or not done)."""
+    record = Path(out_dir) / RECORD_NAME
+    if not record.is_file():
+        return []
+    return [str(w) for w in json.loads(record.read_text()).get("warnings", [])]
 
 
 def load_initialisation(out_dir: Path) -> dict[str, Path] | None:
@@ -277,7 +319,7 @@ def initialise_bundle(
 
     bundle = load_bundle(bundle_dir, calibration, check_images="first", size_mismatch=size_mismatch)
     fixed_templates = {n: load_template(p, name=n) for n, p in (fixed or {}).items()}
-    found = initialise_persons(
+    found, warnings = initialise_persons(
         bundle, persons=persons, fixed=fixed_templates, settings=settings, seed=seed
     )
-    return write_initialisation(out_dir, found)
+    return write_initialisation(out_dir, found, warnings)

@@ -30,6 +30,21 @@
 
 Candidates are sorted by centre x, then y (world metres), so the order is stable for a scene
 and does not depend on the clustering's random start.
+
+Masks that do not agree (``consistent_hull``). The strict hull needs every view's foreground
+to cover the person, through a calibration that projects him to the same pixels. On real
+footage neither holds everywhere: skin and dark shorts in front of a similar background leave
+holes in a silhouette, and a few pixels of calibration or sync error shave every view's cone.
+Pose2Sim Demo_MultiPerson, frame 0, 4 views of 1088 x 1920 px: the walking man's strict hull
+was 0.054 m^3 in four pieces (head, arm and trunk apart), with 3 core columns where a trunk
+has ~100, so k-means cut him in two halves 1.36 m "tall". When the strict hull holds no trunk
+(no floor group of core columns of ``MIN_TRUNK_AREA_M2``), the masks' enclosed holes are
+filled (scipy ``binary_fill_holes``: background no view edge reaches is a hole of the
+silhouette, and a filled hole in one view is carved by the others) and, if that is not
+enough, the masks are widened by ``MASK_TOLERANCE_STEPS`` of the image diagonal, the first
+step whose hull holds a trunk winning. On that frame: holes filled, 3 core columns; widened by
+2.2 px, 4.4 px, ...: see ``docs/REAL_FOOTAGE.md``. A hull that holds a trunk as given (every
+synthetic bundle of the tests and benchmarks) is used unchanged.
 """
 
 from __future__ import annotations
@@ -37,6 +52,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy import ndimage
 from sklearn.cluster import KMeans
@@ -64,6 +80,9 @@ MAX_REACH_M = 1.0
 #: k-means restarts (k-means++ seeding) and its fixed random state.
 KMEANS_INIT = 8
 KMEANS_SEED = 0
+#: Widenings of the masks tried in turn when the hull holds no trunk, as fractions of each
+#: image's diagonal (module docstring); 0 is the masks with their holes filled.
+MASK_TOLERANCE_STEPS = (0.0, 0.002, 0.003, 0.004, 0.006, 0.008)
 
 
 class FindPersonsError(ValueError):
@@ -78,12 +97,33 @@ class PersonCandidate:
     height_m: top of the person's hull voxels above the floor, metres.
     points: (M, 3) float64, the person's hull voxel centres, world metres.
     voxel_m: voxel edge of ``points``, metres.
+    repair: how the masks were made to agree for the hull (``MaskRepair``); None when the
+        strict hull of the masks as given was used.
     """
 
     centre_xy: np.ndarray
     height_m: float
     points: np.ndarray
     voxel_m: float = DEFAULT_VOXEL_M
+    repair: MaskRepair | None = None
+
+
+@dataclass(frozen=True)
+class MaskRepair:
+    """What ``consistent_hull`` did to the masks: holes filled, then widened by
+    ``widened_px`` pixels (the largest over the views; 0: not widened), ``fraction`` of each
+    image's diagonal."""
+
+    fraction: float
+    widened_px: int
+
+    def describe(self) -> str:
+        if self.widened_px == 0:
+            return "the masks' enclosed holes were filled"
+        return (
+            f"the masks' enclosed holes were filled and the masks widened by up to "
+            f"{self.widened_px} px ({100 * self.fraction:.1f} % of the image diagonal)"
+        )
 
 
 def drop_small_components(hull: VisualHull, min_volume_m3: float = MIN_COMPONENT_M3) -> VisualHull:
@@ -147,21 +187,77 @@ def _person_voxels(
     return mine & np.isin(labels, np.unique(labels[trunk]))
 
 
-def _band_columns(hull: VisualHull) -> tuple[np.ndarray, np.ndarray]:
-    """Floor points (C, 2) m of the core voxel columns in the trunk band (all its columns when
-    none is core) and their voxel counts (C,)."""
+def _band_column_counts(hull: VisualHull):
+    """The hull's voxel columns in the trunk band: floor indices (C, 2) int, voxel counts (C,),
+    which are core (C,) bool and which are trunk columns (C,) bool (core, in a floor group of
+    MIN_TRUNK_AREA_M2)."""
     z = hull.points[:, 2]
     band = (z >= TRUNK_BAND_M[0]) & (z <= TRUNK_BAND_M[1])
     if not np.any(band):
-        return np.zeros((0, 2)), np.zeros(0)
+        none = np.zeros(0, bool)
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64), none, none
     cols, counts = np.unique(hull.indices[band, :2], axis=0, return_counts=True)
     core = counts >= CORE_FRACTION * (TRUNK_BAND_M[1] - TRUNK_BAND_M[0]) / hull.voxel_m
     trunk = core & _in_large_groups(cols, core, MIN_TRUNK_AREA_M2 / hull.voxel_m**2)
+    return cols, counts, core, trunk
+
+
+def _band_columns(hull: VisualHull) -> tuple[np.ndarray, np.ndarray]:
+    """Floor points (C, 2) m of the trunk columns in the trunk band (its core columns when no
+    group is large enough, all its columns when none is core) and their voxel counts (C,)."""
+    cols, counts, core, trunk = _band_column_counts(hull)
+    if len(cols) == 0:
+        return np.zeros((0, 2)), np.zeros(0)
     core = trunk if np.any(trunk) else core
     if np.any(core):
         cols, counts = cols[core], counts[core]
     xy = hull.origin[:2] + (cols + 0.5) * hull.voxel_m
     return xy, counts.astype(np.float64)
+
+
+def holds_trunk(hull: VisualHull) -> bool:
+    """Whether the hull has a floor group of core trunk-band columns of at least
+    ``MIN_TRUNK_AREA_M2`` (step 3 of the module docstring)."""
+    return len(hull.points) > 0 and bool(np.any(_band_column_counts(hull)[3]))
+
+
+def repaired_masks(
+    masks: Mapping[str, np.ndarray], fraction: float
+) -> tuple[dict[str, np.ndarray], int]:
+    """The masks with their enclosed holes filled, then dilated by a disc of radius
+    ``round(fraction * diagonal)`` pixels (each mask's own diagonal). Returns (camera name ->
+    (H, W) bool, the largest radius used, px)."""
+    out, widest = {}, 0
+    for name, mask in masks.items():
+        m = ndimage.binary_fill_holes(np.asarray(mask, dtype=bool))
+        radius = int(round(fraction * float(np.hypot(*m.shape))))
+        if radius > 0:
+            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
+            m = cv2.dilate(m.astype(np.uint8), disc) > 0
+        out[name] = m
+        widest = max(widest, radius)
+    return out, widest
+
+
+def consistent_hull(
+    cameras: Iterable[Camera] | Mapping[str, Camera],
+    masks: Mapping[str, np.ndarray],
+    **carve_args,
+) -> tuple[VisualHull, MaskRepair | None]:
+    """The cleaned hull of the masks, repaired when it holds no trunk (module docstring).
+
+    carve_args: passed to ``visual_hull.carve``. Returns (hull, the repair used or None). When
+    no repair gives a trunk the strict hull is returned, with None.
+    """
+    strict = drop_small_components(carve(cameras, masks, **carve_args))
+    if holds_trunk(strict):
+        return strict, None
+    for fraction in MASK_TOLERANCE_STEPS:
+        repaired, widened = repaired_masks(masks, fraction)
+        hull = drop_small_components(carve(cameras, repaired, **carve_args))
+        if holds_trunk(hull):
+            return hull, MaskRepair(fraction=fraction, widened_px=widened)
+    return strict, None
 
 
 def _kmeans(xy: np.ndarray, weights: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -189,8 +285,11 @@ def estimate_count(xy: np.ndarray, weights: np.ndarray) -> int:
     return most
 
 
-def split_hull(hull: VisualHull, count: int | None = None) -> list[PersonCandidate]:
-    """Persons in a (cleaned) hull: steps 2-4 of the module docstring."""
+def split_hull(
+    hull: VisualHull, count: int | None = None, repair: MaskRepair | None = None
+) -> list[PersonCandidate]:
+    """Persons in a (cleaned) hull: steps 2-4 of the module docstring. repair: how the hull's
+    masks were repaired, copied to the candidates."""
     xy, weights = _band_columns(hull)
     if len(xy) == 0:
         raise FindPersonsError(
@@ -214,6 +313,7 @@ def split_hull(hull: VisualHull, count: int | None = None) -> list[PersonCandida
                 height_m=float(pts[:, 2].max() + 0.5 * hull.voxel_m),
                 points=pts,
                 voxel_m=hull.voxel_m,
+                repair=repair,
             )
         )
     persons.sort(key=lambda p: (float(p.centre_xy[0]), float(p.centre_xy[1])))
@@ -235,11 +335,13 @@ def find_persons(
     masks: camera name -> (H, W) bool foreground.
     count: the number of persons when known; None estimates it (1..MAX_PERSONS).
     voxel_m, bounds, max_misses: passed to ``visual_hull.carve``.
-    Returns the candidates sorted by centre x, then y. Raises FindPersonsError when the hull
+    Returns the candidates sorted by centre x, then y; the masks are repaired first when their
+    strict hull holds no trunk (``consistent_hull``). Raises FindPersonsError when the hull
     holds no person.
     """
-    hull = carve(cameras, masks, voxel_m=voxel_m, bounds=bounds, max_misses=max_misses)
-    hull = drop_small_components(hull)
+    hull, repair = consistent_hull(
+        cameras, masks, voxel_m=voxel_m, bounds=bounds, max_misses=max_misses
+    )
     if len(hull.points) == 0:
         raise FindPersonsError("the visual hull is empty: no person found in the masks")
-    return split_hull(hull, count)
+    return split_hull(hull, count, repair)

@@ -20,7 +20,9 @@ the trunk that no view sees empty), so ``girth = sqrt(V_hull / (bias V_ref (H/1.
 clipped to the template's range. Cross-sections were tried first: the trunk slices at chest,
 waist and hip height were 2-24 % too long and inconsistent between persons, because an arm
 next to the trunk widens the silhouette cones of the views where it overlaps the trunk; the
-volume's error enters the girth under a square root.
+volume's error enters the girth under a square root. A candidate found in widened masks
+(``find_persons.consistent_hull``) has a hull larger than his body by the widening all round,
+so its volume says nothing of his girth: he gets girth 1 (``BodyShape``'s average).
 """
 
 from __future__ import annotations
@@ -108,6 +110,8 @@ def measure_shape(
     if len(candidate.points) < 10:
         raise SizingError(f"candidate has {len(candidate.points)} voxels: too few to size")
     height = measure_height(candidate, cameras, masks)
+    if candidate.repair is not None and candidate.repair.widened_px > 0:
+        return BodyShape(height_m=height)  # girth 1: the widened hull's volume is no measure
     volume = len(candidate.points) * candidate.voxel_m**3
     expected = HULL_VOLUME_BIAS * REFERENCE_VOLUME_M3 * (height / REFERENCE_HEIGHT_M) ** 3
     girth = float(np.sqrt(volume / expected))

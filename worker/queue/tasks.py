@@ -11,6 +11,9 @@
    retried), queued again (worker shutting down on SIGTERM: the current frame finishes, the
    job resumes on another worker), untouched (lease lost: another worker owns it now), or
    failed (any exception; the traceback goes to the record and ``error.txt``).
+
+The pipeline's warnings (``worker.queue.job_warnings``) join the record's after every frame
+and when the job ends.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from rq import Queue, get_current_job
 from api.jobs import JobState
 from worker.queue.checkpoints import resume_frame, write_atomic
 from worker.queue.connection import job_queue
+from worker.queue.job_warnings import merge_lines, read_job_warnings
 from worker.queue.layout import DataLayout
 from worker.queue.pipelines import OPTION_PIPELINE, resolve_pipeline
 from worker.queue.progress import LeaseHeartbeat, ProgressTracker, StopCheck
@@ -171,6 +175,7 @@ def _run_leased(
 
         def on_frame(report: Any) -> None:
             tracker.report(report)
+            _merge_warnings(store, job_id, generation, job_dir)
             if min_frame_s > 0.0:
                 _pace(frame_started[0], min_frame_s, stop)
             frame_started[0] = time.monotonic()
@@ -199,6 +204,7 @@ def _run_leased(
     except Exception as exc:
         if heartbeat.lost.is_set():
             return {"outcome": "lease lost"}
+        _merge_warnings(store, job_id, generation, job_dir)
         text = traceback.format_exc()
         write_atomic(job_dir / ERROR_FILE, text.encode("utf-8"))
         message = error_message(exc, layout)
@@ -206,6 +212,7 @@ def _run_leased(
         log.error("job %s failed: %s", job_id, message)
         raise
 
+    _merge_warnings(store, job_id, generation, job_dir)
     if stop.reason is None:
         _finish(
             store, job_id, generation, JobState.succeeded, results=sorted(set(produced.values()))
@@ -224,6 +231,22 @@ def _run_leased(
         store.update(job_id, back)
         return {"outcome": "requeued (worker shutting down)"}
     return {"outcome": "lease lost"}
+
+
+def _merge_warnings(store: JobStore, job_id: str, generation: int, job_dir) -> None:
+    """Add the pipeline's new warning lines to the record (none: no write)."""
+    lines = read_job_warnings(job_dir)
+    if not lines:
+        return
+
+    def change(rec: JobRecord, _pipe: Any) -> JobRecord | None:
+        merged = merge_lines(rec.warnings, lines)
+        if not _ours(rec, generation) or merged == rec.warnings:
+            return None
+        rec.warnings = merged
+        return rec
+
+    store.update(job_id, change)
 
 
 def _finish(
