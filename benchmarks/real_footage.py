@@ -23,7 +23,9 @@ ground truth. The script
    the temporal background of the frames, ``worker.initialisation.background.background_plate``,
    with the job's silhouette settings from tracks.json). IoU, precision (mesh pixels on the
    foreground) and recall (foreground pixels covered) per view; per person, the IoU of his
-   projected mesh with his region of the job's label maps (``labels/<cam>/<frame>.png``).
+   projected mesh with his region of the job's label maps (``labels/<cam>/<frame>.png``);
+4. at the overlay frames, the same scores for the strict visual hull of that foreground
+   (``hull_bound``): what a surface that every view agrees on could reach.
 
 Everything is measured on the service's own outputs; nothing is compared with ground truth
 (there is none).
@@ -39,7 +41,7 @@ import shutil
 import sys
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import cv2
@@ -144,6 +146,7 @@ class ServiceRun:
     download_s: float
     sequence_warnings: list[str]
     persons: int = DEFAULT_PERSONS
+    job_warnings: list[str] = field(default_factory=list)
 
 
 def run_service(
@@ -211,6 +214,7 @@ def run_service(
         tracking_s=finished - track_start,
         download_s=download_s,
         sequence_warnings=list(seq.warnings),
+        job_warnings=list(done.warnings),
     )
 
 
@@ -317,6 +321,43 @@ def evaluate(
                 overlays.append(path)
         print(f"  {cam}: mean IoU {np.mean(stats[cam].iou):.3f} over {n} frames", flush=True)
     return stats, pids, overlays
+
+
+#: Corners (8, 3) and triangles (12, 3) of the unit cube centred at 0, for voxel meshes.
+_CUBE_CORNERS = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+_CUBE_FACES = np.array(
+    [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+     [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
+)  # fmt: skip
+
+
+def hull_bound(bundle: Bundle, settings: SilhouetteSettings, frames: list[int]) -> list[str]:
+    """Markdown rows: per view and frame, IoU / precision / recall of the projected strict
+    visual hull (2 cm voxels drawn as cubes, ``visual_hull.carve`` of the same foreground)
+    with that foreground. The hull is the largest shape every view's foreground agrees on, so
+    its recall says how much of the foreground any surface seen by all views can explain."""
+    from worker.initialisation.visual_hull import carve
+
+    cams = list(bundle.cameras)
+    rows = ["| frame | " + " | ".join(cams) + " |", "|" + " --- |" * (1 + len(cams))]
+    for i in frames:
+        fg = {
+            cam: foreground_mask(bundle.image(cam, i), background_plate(bundle, cam), settings)
+            for cam in cams
+        }
+        hull = carve(bundle.calibration, fg)
+        corners = hull.points[:, None, :] + hull.voxel_m * _CUBE_CORNERS[None]  # (N, 8, 3)
+        faces = (_CUBE_FACES[None] + 8 * np.arange(len(hull.points))[:, None, None]).reshape(-1, 3)
+        cells = []
+        for cam in cams:
+            drawn = mesh_mask(bundle.calibration.camera(cam), corners.reshape(-1, 3), faces)
+            inter = np.count_nonzero(drawn & fg[cam])
+            cells.append(
+                f"{iou(drawn, fg[cam]):.3f} ({inter / max(1, np.count_nonzero(drawn)):.2f} / "
+                f"{inter / max(1, np.count_nonzero(fg[cam])):.2f})"
+            )
+        rows.append(f"| {bundle.frames[i]} | " + " | ".join(cells) + " |")
+    return rows
 
 
 def write_overlay(
@@ -454,12 +495,14 @@ def main(argv: list[str] | None = None) -> int:
     t1 = time.monotonic()
     bundle = load_bundle(bundle_dir, read_calibration(calibration))
     stats, pids, overlays = evaluate(bundle, run.results, overlay_frames, overlay_dir)
+    tracks = json.loads((run.results / "tracks.json").read_text())
+    bound = hull_bound(bundle, silhouette_settings(tracks), overlay_frames)
     eval_s = time.monotonic() - t1
     total_s = run_s + eval_s
     rows = table(stats, pids) + [""] + time_table(stats)
-    print("\n".join(rows))
+    print("\n".join(rows + [""] + bound))
     report = args.docs / "REAL_FOOTAGE.md"
-    write_report(report, command, run, rows, n, pids, overlays, eval_s, total_s, run.persons)
+    write_report(report, command, run, rows, bound, n, pids, overlays, eval_s, total_s, run.persons)
     print(f"wrote {report} and {len(overlays)} overlays; run kept in {work}")
     return 0
 
@@ -472,6 +515,7 @@ def write_report(
     command: str,
     run: ServiceRun,
     rows: list[str],
+    bound: list[str],
     n: int,
     pids: list[str],
     overlays: list[Path],
@@ -501,6 +545,7 @@ Written by `{command}` (`.venv/bin/python` from the repository root).
   1088 x 1920, {n} frames, Qualisys calibration, no plate, no ground truth.
 - Job: `persons: {persons}` (found, sized, posed from frame 0), default settings; job
   `{run.job_id}` {run.state}. Persons tracked: {", ".join(pids)}.
+- Job warnings: {"; ".join(run.job_warnings) or "none"}.
 - Seconds: {seconds}.
 
 IoU of the projected tracked meshes (union of the persons, every triangle filled, lens
@@ -511,6 +556,11 @@ share of the foreground the meshes cover. Per person: IoU of his projected mesh 
 of the job's label maps (`labels/<cam>/<frame>.png`), and his precision against the foreground.
 
 {chr(10).join(rows)}
+
+What any surface could reach: IoU (precision / recall) of the strict visual hull of the same
+foreground, projected, with that foreground, per view, at the overlay frames.
+
+{chr(10).join(bound)}
 
 Overlays (white: foreground outline; filled and outlined: each person's projected mesh,
 {", ".join(f"{p} {c}" for p, c in zip(pids, ("red", "blue", "green", "yellow"), strict=False))}):
