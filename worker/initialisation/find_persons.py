@@ -38,16 +38,16 @@ holes in a silhouette, and a few pixels of calibration or sync error shave every
 Pose2Sim Demo_MultiPerson, frame 0, 4 views of 1088 x 1920 px: the walking man's strict hull
 was 0.032 m^3 without a core column, so k-means cut him in two halves 1.36 m "tall"; with the
 masks' holes filled it is 0.054 m^3 in four pieces (head, arm and trunk apart), with 3 core
-columns where a trunk has ~100. When the strict hull holds no trunk
-(no floor group of core columns of ``MIN_TRUNK_AREA_M2``), the masks' enclosed holes are
-filled (scipy ``binary_fill_holes``: background no view edge reaches is a hole of the
-silhouette, and a filled hole in one view is carved by the others) and, if that is not
+columns where a trunk has ~100. When the strict hull holds no trunk (no floor group of core
+columns of ``MIN_TRUNK_AREA_M2``), the masks' enclosed holes are filled (scipy
+``binary_fill_holes``: background not connected to the image border is a hole of the
+silhouette, and what a filled hole adds in one view the other views carve away) and, if that is not
 enough, the masks are widened by ``MASK_TOLERANCE_STEPS`` of the image diagonal, the first
 step whose hull holds a trunk winning. On that frame, widened by 4 px (0.2 %): still no
 group of core columns large enough; by 7 px (0.3 %): one person, 1.74 m,
 whose count estimate is 1 and whose hull (0.18 m^3) is fatter than his body by the widening.
-A hull that holds a trunk as given (the synthetic bundles of the tests and benchmarks) is used
-unchanged.
+A hull that holds a trunk as given is used unchanged: so it was in every synthetic scene of the
+tests, in ``bench_initialisation.py 2 --seeds 0`` and on the real studio frame.
 """
 
 from __future__ import annotations
