@@ -123,16 +123,18 @@ def _match_fixed(candidates, fixed: Mapping[str, BodyTemplate]) -> dict[str, int
 
 
 def _found_candidates(cameras, mask_map, count: int | None, least: int):
-    """find_persons, asked again for one fewer while two candidates are closer than
-    MIN_PERSON_SEPARATION_M (never below ``least``). Returns (candidates, warnings)."""
-    from worker.initialisation.find_persons import find_persons
+    """The persons of the masks' hull (``find_persons``), split again into one fewer while
+    two candidates are closer than MIN_PERSON_SEPARATION_M (never below ``least``). Returns
+    (candidates, warnings)."""
+    from worker.initialisation.find_persons import consistent_hull, split_hull
 
-    candidates = find_persons(cameras, mask_map, count=count)
+    hull, repair = consistent_hull(cameras, mask_map)  # carved once for every count tried
+    candidates = split_hull(hull, count, repair)
     warnings = []
-    if candidates[0].repair is not None:
+    if repair is not None:
         warnings.append(
             "frame 0's foreground masks do not agree through the calibration (their visual "
-            f"hull holds no trunk): {candidates[0].repair.describe()} to find the persons; "
+            f"hull holds no trunk): {repair.describe()} to find the persons; "
             "check the calibration and the camera sync"
         )
     first, closest = len(candidates), None
@@ -140,7 +142,7 @@ def _found_candidates(cameras, mask_map, count: int | None, least: int):
         (gap := _closest_pair_m(candidates)) < MIN_PERSON_SEPARATION_M
     ):
         closest = gap if closest is None else closest
-        candidates = find_persons(cameras, mask_map, count=len(candidates) - 1)
+        candidates = split_hull(hull, len(candidates) - 1, repair)
     if count is not None and len(candidates) < count:
         warnings.append(
             f"persons: {count} asked, but frame 0 holds {len(candidates)}: with {first} the "

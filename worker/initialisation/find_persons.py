@@ -230,9 +230,16 @@ def repaired_masks(
     """The masks with their enclosed holes filled, then dilated by a disc of radius
     ``round(fraction * diagonal)`` pixels (each mask's own diagonal). Returns (camera name ->
     (H, W) bool, the largest radius used, px)."""
+    return _widened(_filled(masks), fraction)
+
+
+def _filled(masks: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {n: ndimage.binary_fill_holes(np.asarray(m, dtype=bool)) for n, m in masks.items()}
+
+
+def _widened(masks: Mapping[str, np.ndarray], fraction: float) -> tuple[dict[str, np.ndarray], int]:
     out, widest = {}, 0
-    for name, mask in masks.items():
-        m = ndimage.binary_fill_holes(np.asarray(mask, dtype=bool))
+    for name, m in masks.items():
         radius = int(round(fraction * float(np.hypot(*m.shape))))
         if radius > 0:
             disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
@@ -250,16 +257,20 @@ def consistent_hull(
     """The cleaned hull of the masks, repaired when it holds no trunk (module docstring).
 
     carve_args: passed to ``visual_hull.carve``. Returns (hull, the repair used or None). When
-    no repair gives a trunk the strict hull is returned, with None.
+    no repair gives a trunk the strict hull is returned, with None. Raises FindPersonsError
+    when that hull is empty.
     """
     strict = drop_small_components(carve(cameras, masks, **carve_args))
     if holds_trunk(strict):
         return strict, None
+    filled = _filled(masks)  # once: every widening step starts from the same filled masks
     for fraction in MASK_TOLERANCE_STEPS:
-        repaired, widened = repaired_masks(masks, fraction)
+        repaired, widened = _widened(filled, fraction)
         hull = drop_small_components(carve(cameras, repaired, **carve_args))
         if holds_trunk(hull):
             return hull, MaskRepair(fraction=fraction, widened_px=widened)
+    if len(strict.points) == 0:
+        raise FindPersonsError("the visual hull is empty: no person found in the masks")
     return strict, None
 
 
@@ -345,6 +356,4 @@ def find_persons(
     hull, repair = consistent_hull(
         cameras, masks, voxel_m=voxel_m, bounds=bounds, max_misses=max_misses
     )
-    if len(hull.points) == 0:
-        raise FindPersonsError("the visual hull is empty: no person found in the masks")
     return split_hull(hull, count, repair)
