@@ -16,7 +16,8 @@ ground truth. The script
    first N frames of each video as ``<cam>/<frame>.png`` parts instead, decoded here, lossless),
    submits a job with ``persons: N`` (found, sized and posed from frame 0; default 2), waits
    with progress and downloads every result (tracks.json, surfaces.npz, result.glb, label
-   maps, ...);
+   maps, ...), then opens the job in the service's web viewer (Playwright driving Debian's
+   Chromium, ``viewer_screenshots``) for two screenshots;
 3. per camera and frame, projects the tracked surface of every person (surfaces.npz vertices,
    result.glb triangles, the calibration's lens model) and fills its triangles: the union of
    the persons is compared with the foreground the tracker used (background subtraction against
@@ -97,6 +98,16 @@ RUN_FILE = "run.json"
 SUBPIXEL_BITS = 4
 """Fractional bits of the triangle vertices handed to cv2.fillPoly (1/16 px)."""
 
+CHROMIUM = "/usr/bin/chromium"
+"""Debian's Chromium, driven by Playwright for the viewer screenshots (never downloaded)."""
+
+VIEWER_VIEWPORT = {"width": 1280, "height": 800}
+VIEWER_TIMEOUT_MS = 120_000
+"""Milliseconds the viewer may take to load the job's results (100 frames of 4 views)."""
+
+VIEWER_CAMERA = "cam02"
+"""The camera view of the viewer screenshot (the one that shows both performers whole)."""
+
 
 # ---------------------------------------------------------------------- inputs
 def prepare_inputs(data: Path, frames: int | None, work: Path) -> tuple[list[Path], Path, int]:
@@ -147,6 +158,8 @@ class ServiceRun:
     sequence_warnings: list[str]
     persons: int = DEFAULT_PERSONS
     job_warnings: list[str] = field(default_factory=list)
+    viewer: list[str] = field(default_factory=list)
+    """Viewer screenshots taken while the service ran (paths), or one line saying why not."""
 
 
 def run_service(
@@ -201,6 +214,11 @@ def run_service(
             if done.state.value == "succeeded":
                 client.download_all(job.id, results)
             download_s = time.monotonic() - t1
+            viewer = (
+                viewer_screenshots(url, job.id, key, seq.n_frames // 2, work / "viewer")
+                if done.state.value == "succeeded"
+                else []
+            )
     finally:
         _stop(service)
     return ServiceRun(
@@ -215,7 +233,48 @@ def run_service(
         download_s=download_s,
         sequence_warnings=list(seq.warnings),
         job_warnings=list(done.warnings),
+        viewer=viewer,
     )
+
+
+def viewer_screenshots(url: str, job_id: str, key: str, frame: int, out: Path) -> list[str]:
+    """Open the job in the service's web viewer (Playwright driving Debian's Chromium) and
+    save two screenshots: the orbit view at frame 0 and VIEWER_CAMERA's view (footage, labels,
+    meshes, skeletons) at ``frame``. Returns their paths, or one line saying why none were
+    taken (no Chromium or playwright; the page reported an error)."""
+    if not Path(CHROMIUM).is_file():
+        return [f"no viewer screenshots: {CHROMIUM} is not installed"]
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        return ["no viewer screenshots: the playwright package is not installed"]
+    out.mkdir(parents=True, exist_ok=True)
+    problems: list[str] = []
+    shots = [out / "viewer_orbit.png", out / f"viewer_{VIEWER_CAMERA}_f{frame:06d}.png"]
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=["--headless", "--no-sandbox"])
+        try:
+            page = browser.new_page(viewport=VIEWER_VIEWPORT)
+            page.on("pageerror", lambda e: problems.append(str(e)))
+            page.goto(f"{url}/viewer/{job_id}#key={key}")
+            page.wait_for_selector("body[data-state='ready']", timeout=VIEWER_TIMEOUT_MS)
+            page.screenshot(path=str(shots[0]))
+            # The frame first, then the camera: the only images loaded are that frame's.
+            page.locator("#timeline").fill(str(frame))
+            page.wait_for_selector(f"body[data-frame='{frame}']", timeout=VIEWER_TIMEOUT_MS)
+            page.select_option("#view-select", VIEWER_CAMERA)
+            page.wait_for_selector(
+                f"body[data-images^='{VIEWER_CAMERA}/']", timeout=VIEWER_TIMEOUT_MS
+            )
+            page.screenshot(path=str(shots[1]))
+        except Exception as exc:  # a benchmark reports what went wrong and goes on
+            problems.append(f"{type(exc).__name__}: {exc}")
+        finally:
+            browser.close()
+    if problems:
+        return ["no viewer screenshots: " + "; ".join(problems)]
+    print(f"viewer screenshots: {', '.join(str(s) for s in shots)}", flush=True)
+    return [str(s) for s in shots]
 
 
 # ---------------------------------------------------------------------- projection
@@ -387,6 +446,22 @@ def write_overlay(
     palette.save(path, optimize=True)
 
 
+def copy_viewer_shots(viewer: list[str], overlay_dir: Path) -> list[Path]:
+    """The run's viewer screenshots as palette PNGs in ``overlay_dir`` (their paths), none
+    when the run took none (``viewer`` then holds the reason)."""
+    shots = []
+    for name in viewer:
+        source = Path(name)
+        if not source.is_file():
+            continue
+        target = overlay_dir / source.name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        image = Image.open(source).convert("RGB")
+        image.quantize(OVERLAY_COLOURS, dither=Image.Dither.NONE).save(target, optimize=True)
+        shots.append(target)
+    return shots
+
+
 # ---------------------------------------------------------------------- report
 def machine() -> str:
     model = ""
@@ -456,7 +531,7 @@ def main(argv: list[str] | None = None) -> int:
         type=Path,
         default=None,
         help="evaluate the run kept in this --work folder again (no service run; its "
-        "timings are those recorded in WORK/run.json)",
+        "timings and viewer screenshots are those recorded in WORK/run.json)",
     )
     args = parser.parse_args(argv)
 
@@ -495,6 +570,7 @@ def main(argv: list[str] | None = None) -> int:
     t1 = time.monotonic()
     bundle = load_bundle(bundle_dir, read_calibration(calibration))
     stats, pids, overlays = evaluate(bundle, run.results, overlay_frames, overlay_dir)
+    viewer_shots = copy_viewer_shots(run.viewer, overlay_dir)
     tracks = json.loads((run.results / "tracks.json").read_text())
     bound = hull_bound(bundle, silhouette_settings(tracks), overlay_frames)
     eval_s = time.monotonic() - t1
@@ -502,7 +578,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = table(stats, pids) + [""] + time_table(stats)
     print("\n".join(rows + [""] + bound))
     report = args.docs / "REAL_FOOTAGE.md"
-    write_report(report, command, run, rows, bound, n, pids, overlays, eval_s, total_s, run.persons)
+    write_report(
+        report, command, run, rows, bound, n, pids, overlays, viewer_shots, eval_s, total_s
+    )
     print(f"wrote {report} and {len(overlays)} overlays; run kept in {work}")
     return 0
 
@@ -519,9 +597,9 @@ def write_report(
     n: int,
     pids: list[str],
     overlays: list[Path],
+    viewer_shots: list[Path],
     eval_s: float,
     total_s: float,
-    persons: int,
 ) -> None:
     """docs/REAL_FOOTAGE.md: command, machine, timings, the table, the overlays; what follows
     REPORT_NOTES in an existing file (the observations written by hand) is kept."""
@@ -536,6 +614,15 @@ def write_report(
     images = "\n".join(
         f"![{p.stem}](real_footage/{p.name})" for p in sorted(overlays, key=lambda p: p.name)
     )
+    if viewer_shots:
+        viewer = (
+            f"The job in the service's web viewer (`GET /viewer/{run.job_id}`, Chromium driven by "
+            f"Playwright while the service ran): the orbit view at frame 0, and camera "
+            f"{VIEWER_CAMERA}'s view (footage, label map, meshes, skeletons) at frame {n // 2}.\n\n"
+            + "\n".join(f"![{p.stem}](real_footage/{p.name})" for p in viewer_shots)
+        )
+    else:
+        viewer = "; ".join(run.viewer) or "no viewer screenshots: this run predates them"
     text = f"""# Real footage: Pose2Sim Demo_MultiPerson through the service
 
 Written by `{command}` (`.venv/bin/python` from the repository root).
@@ -543,7 +630,7 @@ Written by `{command}` (`.venv/bin/python` from the repository root).
 - Machine: {machine()}; shared with other work, so the seconds vary.
 - Footage: `../shared/testdata/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson`, 4 cameras,
   1088 x 1920, {n} frames, Qualisys calibration, no plate, no ground truth.
-- Job: `persons: {persons}` (found, sized, posed from frame 0), default settings; job
+- Job: `persons: {run.persons}` (found, sized, posed from frame 0), default settings; job
   `{run.job_id}` {run.state}. Persons tracked: {", ".join(pids)}.
 - Job warnings: {"; ".join(run.job_warnings) or "none"}.
 - Seconds: {seconds}.
@@ -566,6 +653,8 @@ Overlays (white: foreground outline; filled and outlined: each person's projecte
 {", ".join(f"{p} {c}" for p, c in zip(pids, ("red", "blue", "green", "yellow"), strict=False))}):
 
 {images}
+
+{viewer}
 
 {REPORT_NOTES}{notes}"""
     path.parent.mkdir(parents=True, exist_ok=True)
