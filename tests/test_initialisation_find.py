@@ -22,6 +22,7 @@ from worker.body.human_skeleton import DEFAULT_HEIGHT_M, human_skeleton
 from worker.bundle import BundleError, load_bundle
 from worker.calibration import write_calibration_json
 from worker.calibration.ring import synthetic_ring
+from worker.initialisation.auto import initialise_persons
 from worker.initialisation.background import (
     MIN_MODE_TOLERANCE,
     BackgroundError,
@@ -31,6 +32,7 @@ from worker.initialisation.background import (
     temporal_mode,
 )
 from worker.initialisation.find_persons import (
+    FindPersonsError,
     drop_small_components,
     find_persons,
     holds_trunk,
@@ -255,3 +257,15 @@ def test_frames_a_few_pixels_wider_than_calibrated_can_be_cropped(tmp_path: Path
     assert bundle.crops == {cam: (64, 48) for cam in bundle.cameras}
     assert len(bundle.warnings) == 4 and "cropped" in bundle.warnings[0]
     json.dumps(bundle.warnings)
+
+
+def test_no_person_against_a_temporal_background_says_why(tmp_path: Path) -> None:
+    # One frame and no plate: the estimated empty scene is the frame, so nothing is foreground.
+    _tiny_bundle(tmp_path / "b", n_frames=1)
+    bundle = load_bundle(tmp_path / "b")
+    with pytest.raises(FindPersonsError) as excinfo:
+        initialise_persons(bundle, persons="auto")
+    message = str(excinfo.value)
+    assert message.startswith("the visual hull is empty")
+    assert "cameras cam00, cam01, cam02, cam03 have no plate (backgrounds/<cam>.png)" in message
+    assert "estimated from 1 of the sequence's 1 frames" in message

@@ -82,6 +82,25 @@ def _frame0_masks(bundle: Bundle) -> dict[str, np.ndarray]:
     return foreground_masks(bundle, 0)
 
 
+def _temporal_background_hint(bundle: Bundle) -> str | None:
+    """What to do when no person is found in masks made against a temporal background
+    (frame 0 without masks, cameras without plates), or None when plates or masks were used."""
+    if all(bundle.mask_path(cam, 0) is not None for cam in bundle.cameras):
+        return None
+    without = [cam for cam in bundle.cameras if bundle.background(cam) is None]
+    if not without:
+        return None
+    from worker.initialisation.background import DEFAULT_BACKGROUND_SAMPLES, sample_indices
+
+    used = len(sample_indices(bundle.n_frames, DEFAULT_BACKGROUND_SAMPLES))
+    return (
+        f"cameras {', '.join(without)} have no plate (backgrounds/<cam>.png), so their empty "
+        f"scene was estimated from {used} of the sequence's {bundle.n_frames} frames, and "
+        "whoever moves little over them is background too: upload empty-scene plates or a "
+        "longer sequence"
+    )
+
+
 def _size(candidate, cameras, masks, name: str) -> BodyTemplate:
     try:
         from worker.initialisation.sizing import size_template
@@ -178,7 +197,15 @@ def initialise_persons(
     mask_map = _frame0_masks(bundle)
     masks = [np.asarray(mask_map[c.name], dtype=bool) for c in cameras]
     count = None if persons == "auto" else int(persons)
-    candidates, warnings = _found_candidates(cameras, mask_map, count, len(fixed))
+    from worker.initialisation.find_persons import FindPersonsError
+
+    try:
+        candidates, warnings = _found_candidates(cameras, mask_map, count, len(fixed))
+    except FindPersonsError as exc:
+        hint = _temporal_background_hint(bundle)
+        if hint is None:
+            raise
+        raise FindPersonsError(f"{exc}; {hint}") from exc
     taken = set(_match_fixed(candidates, fixed).values())
     names = (f"p{k}" for k in range(1, 100) if f"p{k}" not in fixed)
     todo = [
