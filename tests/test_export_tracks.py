@@ -126,6 +126,7 @@ def test_person_arrays_hold_the_last_pose_seen(gt):
 
 
 def test_export_results_writes_every_file(bundle, gt, tmp_path):
+    from worker.bundle import load_bundle
     from worker.calibration import read_calibration
     from worker.export.label_maps import read_label_images
     from worker.export.results import export_results
@@ -135,7 +136,7 @@ def test_export_results_writes_every_file(bundle, gt, tmp_path):
     truth = {p: np.asarray(v["positions"]) for p, v in doc["persons"].items()}
     names = export_results(
         tmp_path, tracks, surfaces, templates, read_calibration(bundle / "calibration.json"),
-        read_label_images(bundle / "ground_truth" / "labels"), bundle_dir=bundle,
+        read_label_images(bundle / "ground_truth" / "labels"), bundle=load_bundle(bundle),
         ground_truth_joints=truth,
     )  # fmt: skip
     main = ["tracks.json", "surfaces.npz", "result.glb", "person_p1.bvh", "person_p2.bvh"]
@@ -203,3 +204,43 @@ def test_exports_of_real_tracker_output(bundle, tmp_path):
         assert (
             np.abs(bvh_world_positions(motion, order, tracks.up) - joints).max() < BVH_JOINT_TOL_M
         )
+
+
+def test_footage_for_the_viewer_comes_from_videos_jpegs_and_cropped_frames(tmp_path):
+    """copy_footage reads through the Bundle: an mp4 camera, a JPEG camera and a camera 3 px
+    wider than calibrated (cropped) all give the calibrated-size frames the viewer shows."""
+    import cv2
+    from PIL import Image
+
+    from worker.bundle import load_bundle
+    from worker.calibration import write_calibration_json
+    from worker.calibration.ring import synthetic_ring
+    from worker.export.results import copy_footage
+
+    width, height, n_frames, step = 64, 48, 3, 60
+    cal = synthetic_ring(3, width, height)
+    root = tmp_path / "bundle"
+    (root / "cameras").mkdir(parents=True)
+    write_calibration_json(cal, root / "calibration.json")
+    video, jpeg, wide = cal.names
+    writer = cv2.VideoWriter(
+        str(root / "cameras" / f"{video}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10.0,
+        (width, height),
+    )  # fmt: skip
+    for i in range(n_frames):
+        writer.write(np.full((height, width, 3), step * (i + 1), np.uint8))
+    writer.release()
+    for cam, extra, suffix in ((jpeg, 0, ".jpg"), (wide, 3, ".png")):
+        (root / "cameras" / cam).mkdir()
+        for i in range(n_frames):
+            frame = np.full((height, width + extra, 3), step * (i + 1), np.uint8)
+            Image.fromarray(frame).save(root / "cameras" / cam / f"{i:06d}{suffix}")
+    bundle = load_bundle(root, size_mismatch="crop")
+    out = tmp_path / "results"
+    assert copy_footage(bundle, out, [0, 2]) == 6
+    for cam in cal.names:
+        for i in (0, 2):
+            image = cv2.imread(str(out / "frames" / cam / f"{i:06d}.jpg"))
+            assert image.shape == (height, width, 3)
+            assert abs(float(image.mean()) - step * (i + 1)) < 6.0  # JPEG / mp4v, grey levels
+        assert not (out / "frames" / cam / "000001.jpg").exists()

@@ -71,6 +71,7 @@ def _playwright():
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Results folder of a synthetic bundle's ground truth (all exports, labels, footage)."""
+    from worker.bundle import load_bundle
     from worker.calibration import read_calibration
     from worker.export.ground_truth_tracks import ground_truth_tracks
     from worker.export.label_maps import read_label_images
@@ -93,7 +94,7 @@ def exported(tmp_path_factory: pytest.TempPathFactory) -> Path:
         templates,
         read_calibration(bundle / "calibration.json"),
         read_label_images(bundle / "ground_truth" / "labels"),
-        bundle_dir=bundle,
+        bundle=load_bundle(bundle),
         ground_truth_joints={p: np.array(v["positions"]) for p, v in gt["persons"].items()},
     )
     (root / "results" / "bundle_labels").symlink_to(bundle / "ground_truth" / "labels")

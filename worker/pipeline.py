@@ -201,7 +201,7 @@ def run_capture(
         surfaces,
         seq.templates,
         bundle.calibration,
-        bundle_dir=bundle_dir,
+        bundle=bundle,
         ground_truth_joints=_ground_truth_joints(bundle_dir, seq, n),
     )
     return {"tracks": "tracks.json", "surfaces": "surfaces.npz", "labels": LABELS_DIR} | {

@@ -5,7 +5,7 @@ result.glb                    skinned, animated persons with refined surfaces (g
 person_<id>.bvh               one BVH per person (bvh_export)
 calibration.json              the calibration used (the viewer's camera view needs it)
 labels/<cam>/<frame>.png      colourised label maps (label_maps), if given
-frames/<cam>/<frame>.jpg      the footage, if a bundle folder is given (camera view)
+frames/<cam>/<frame>.jpg      the footage, if the bundle is given (camera view)
 quality.json                  per-frame quality for the viewer: residuals, global flags,
                               errors against ground truth when given
 """
@@ -21,6 +21,7 @@ import numpy as np
 
 from api.tracks import TracksDocument
 from worker.body.template import BodyTemplate
+from worker.bundle import Bundle
 from worker.calibration import Calibration, write_calibration_json
 from worker.export.bvh_export import write_person_bvh
 from worker.export.gltf_result import write_result_glb
@@ -66,21 +67,22 @@ def quality_document(
     }
 
 
-def copy_footage(bundle_dir: str | Path, results_dir: str | Path, frames: list[str]) -> int:
-    """Copy the bundle's cameras/<cam>/<frame>.png of ``frames`` as JPEG into
-    results_dir/frames/<cam>/; returns the number of images written."""
+def copy_footage(bundle: Bundle, results_dir: str | Path, frame_indices: list[int]) -> int:
+    """Write frames ``frame_indices`` of every camera of ``bundle`` as JPEG into
+    results_dir/frames/<cam>/<frame>.jpg; returns the number of images written.
+
+    Read through the Bundle, so frames uploaded as PNG, JPEG or video all reach the viewer,
+    cropped to the calibrated size when the bundle was loaded with ``size_mismatch="crop"``.
+    """
     n = 0
-    for cam_dir in sorted(p for p in (Path(bundle_dir) / "cameras").iterdir() if p.is_dir()):
-        out = Path(results_dir) / FRAMES_DIR / cam_dir.name
-        for frame in frames:
-            src = cam_dir / f"{frame}.png"
-            if not src.is_file():
-                continue
-            image = cv2.imread(str(src), cv2.IMREAD_COLOR)
-            out.mkdir(parents=True, exist_ok=True)
-            cv2.imwrite(
-                str(out / f"{frame}.jpg"), image, [cv2.IMWRITE_JPEG_QUALITY, FOOTAGE_JPEG_QUALITY]
-            )
+    for cam in bundle.cameras:
+        out = Path(results_dir) / FRAMES_DIR / cam
+        out.mkdir(parents=True, exist_ok=True)
+        for i in frame_indices:
+            bgr = cv2.cvtColor(bundle.image(cam, i), cv2.COLOR_RGB2BGR)
+            path = out / f"{bundle.frames[i]}.jpg"
+            if not cv2.imwrite(str(path), bgr, [cv2.IMWRITE_JPEG_QUALITY, FOOTAGE_JPEG_QUALITY]):
+                raise OSError(f"cannot write {path}")
             n += 1
     return n
 
@@ -93,7 +95,7 @@ def export_results(
     calibration: Calibration,
     label_maps: Mapping[str, Mapping[str, np.ndarray]] | None = None,
     *,
-    bundle_dir: str | Path | None = None,
+    bundle: Bundle | None = None,
     ground_truth_joints: Mapping[str, np.ndarray] | None = None,
 ) -> list[str]:
     """Write all results (module docstring) into ``job_results_dir``; returns the names
@@ -101,8 +103,7 @@ def export_results(
 
     surfaces: {pid: (F, V, 3)} metres world; templates: {pid: BodyTemplate}; label_maps:
     {camera: {frame id: (H, W) uint8 person map}} (None: those under labels/, if any);
-    bundle_dir: the sequence bundle, to copy
-    its footage for the viewer; ground_truth_joints: {pid: (F, J, 3)} metres, for quality.json.
+    bundle: the sequence, whose footage of the tracked frames is copied for the viewer; ground_truth_joints: {pid: (F, J, 3)} metres, for quality.json.
     """
     out = Path(job_results_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -122,6 +123,6 @@ def export_results(
         label_maps = read_label_images(out / RAW_LABELS_DIR)
     if label_maps is not None:
         names += [p.relative_to(out).as_posix() for p in write_label_maps(out, label_maps)]
-    if bundle_dir is not None:
-        copy_footage(bundle_dir, out, [f.frame for f in tracks.frames])
+    if bundle is not None:
+        copy_footage(bundle, out, [f.index for f in tracks.frames])
     return names
