@@ -1,6 +1,6 @@
 """Calibrations: camera rigs uploaded on their own (``POST /v1/calibrations``).
 
-Any format ``worker.calibration`` reads is accepted (``calibration.json``, EasyMocap
+Any format ``worker.vision.calibration`` reads is accepted (``calibration.json``, EasyMocap
 ``intri.yml`` + ``extri.yml`` in a zip, anipose / Pose2Sim ``.toml``, Qualisys ``.qca.txt``);
 the answer is the normalised calibration (metres, OpenCV conventions:
 ``x_cam = R X + t``, ``pixel = K distort(x_cam / z)``).

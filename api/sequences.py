@@ -16,7 +16,7 @@ from pydantic import BaseModel, Field
 SizeMismatch = Literal["error", "crop"]
 """What ``POST /v1/sequences?size_mismatch=`` does with frames whose size is not the
 calibrated size: refuse them (``error``, the default), or crop frames at most a few pixels
-larger (worker.bundle.MAX_CROP_PX) to the calibrated size at the right and bottom (``crop``)."""
+larger (worker.vision.bundle.MAX_CROP_PX) to the calibrated size at the right and bottom (``crop``)."""
 
 SIZE_MISMATCH_PARAMETER = "size_mismatch"
 """Query parameter of ``POST /v1/sequences`` that takes a SizeMismatch."""

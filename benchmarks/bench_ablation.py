@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from worker.synth.bundle_writer import SynthOptions, synthesize
-from worker.tracking.evaluate import LOST_FRAME_MM
-from worker.tracking.run import track_bundle
-from worker.tracking.settings import SurfaceRefinementSettings, TrackingSettings
+from worker.vision.synth.bundle_writer import SynthOptions, synthesize
+from worker.vision.tracking.evaluate import LOST_FRAME_MM
+from worker.vision.tracking.run import track_bundle
+from worker.vision.tracking.settings import SurfaceRefinementSettings, TrackingSettings
 
 #: Variant name -> (pipeline, surface refinement on).
 VARIANTS: dict[str, tuple[str, bool]] = {

@@ -23,13 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from worker.body.gltf_template import load_template
-from worker.bundle import load_bundle
-from worker.export.tracks_io import read_surfaces
-from worker.tracking.evaluate import evaluate
-from worker.tracking.run import track_bundle
-from worker.tracking.settings import SurfaceRefinementSettings, TrackingSettings
-from worker.tracking.surface_refinement import vertex_normals
+from worker.vision.body.gltf_template import load_template
+from worker.vision.bundle import load_bundle
+from worker.vision.export.tracks_io import read_surfaces
+from worker.vision.tracking.evaluate import evaluate
+from worker.vision.tracking.run import track_bundle
+from worker.vision.tracking.settings import SurfaceRefinementSettings, TrackingSettings
+from worker.vision.tracking.surface_refinement import vertex_normals
 
 #: Every this many frames the error is split along / across the true normals (normals cost).
 NORMAL_SPLIT_STRIDE = 5

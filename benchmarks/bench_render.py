@@ -1,4 +1,4 @@
-"""Benchmark of the ray-cast renderer (worker.render): prints a table, asserts nothing.
+"""Benchmark of the ray-cast renderer (worker.vision.render): prints a table, asserts nothing.
 
 Scene: two closed ~7k-vertex "persons" (torso-and-legs capsule, head, two arms: trimesh
 primitives, 1.7 m tall, 0.5 m apart), 8 cameras on a ring of radius 3.5 m at 1.5 m height
@@ -20,8 +20,8 @@ import numpy as np
 import open3d as o3d
 import trimesh
 
-from worker.cameras import Camera
-from worker.render import RayCache, RenderMesh, SceneRenderer
+from worker.vision.cameras import Camera
+from worker.vision.render import RayCache, RenderMesh, SceneRenderer
 
 PERSON_HEIGHT_M = 1.7
 PERSON_SPACING_M = 0.5

@@ -2,7 +2,7 @@
 
 On a synthetic bundle (``troupe synth`` options below, cached under --cache by its options),
 every evaluated frame t+1 is segmented given the GROUND-TRUTH persons of frame t (surfaces and
-poses, worker.segmentation.ground_truth); appearance models are fitted to the ground-truth
+poses, worker.vision.segmentation.ground_truth); appearance models are fitted to the ground-truth
 labels of frame 0 and frame t, with parts from the models rendered into those frames. Reports
 the labelling accuracy over the foreground pixels (mask and true person; paper Sec. 6.2.2) per
 camera and overall, identity swaps, and wall-clock / CPU seconds of the stages: appearance fit,
@@ -34,16 +34,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from worker.bundle import load_bundle
-from worker.render import colorize_persons
-from worker.segmentation.appearance import LabelledView, fit_appearance, part_map
-from worker.segmentation.evaluate import accuracy_report, identity_swaps
-from worker.segmentation.ground_truth import ground_truth_person_states, load_bundle_templates
-from worker.segmentation.labels import LabelSpace
-from worker.segmentation.segment import segment_frame, view_pool
-from worker.segmentation.settings import SegmentationSettings
-from worker.segmentation.shape_prior import compute_shape_prior
-from worker.synth.bundle_writer import SynthOptions, synthesize
+from worker.vision.bundle import load_bundle
+from worker.vision.render import colorize_persons
+from worker.vision.segmentation.appearance import LabelledView, fit_appearance, part_map
+from worker.vision.segmentation.evaluate import accuracy_report, identity_swaps
+from worker.vision.segmentation.ground_truth import (
+    ground_truth_person_states,
+    load_bundle_templates,
+)
+from worker.vision.segmentation.labels import LabelSpace
+from worker.vision.segmentation.segment import segment_frame, view_pool
+from worker.vision.segmentation.settings import SegmentationSettings
+from worker.vision.segmentation.shape_prior import compute_shape_prior
+from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
 #: Degraded data: similar-toned clothes, sensor noise (grey levels std), silhouette noise.
 DEGRADED = dict(similar_tones=True, sensor_noise=4.0, silhouette_noise=0.02)

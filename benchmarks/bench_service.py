@@ -37,9 +37,9 @@ import numpy as np
 
 from client.client import Timeouts, TroupeClient
 from server.auth import create_key
-from worker.calibration import synthetic_ring, write_calibration_json
-from worker.queue.embedded_redis import free_port
-from worker.queue.layout import DataLayout
+from worker.jobs.embedded_redis import free_port
+from worker.jobs.layout import DataLayout
+from worker.vision.calibration import synthetic_ring, write_calibration_json
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from worker.synth.bundle_writer import SynthOptions, synthesize
+from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
 
 def main() -> None:

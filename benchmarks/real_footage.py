@@ -21,7 +21,7 @@ ground truth. The script
 3. per camera and frame, projects the tracked surface of every person (surfaces.npz vertices,
    result.glb triangles, the calibration's lens model) and fills its triangles: the union of
    the persons is compared with the foreground the tracker used (background subtraction against
-   the temporal background of the frames, ``worker.initialisation.background.background_plate``,
+   the temporal background of the frames, ``worker.vision.foreground.background.background_plate``,
    with the job's silhouette settings from tracks.json). IoU, precision (mesh pixels on the
    foreground) and recall (foreground pixels covered) per view; per person, the IoU of his
    projected mesh with his region of the job's label maps (``labels/<cam>/<frame>.png``);
@@ -55,14 +55,14 @@ sys.path.insert(0, str(REPO_ROOT))
 
 from client.client import TroupeClient  # noqa: E402
 from server.auth import create_key  # noqa: E402
-from worker.bundle import Bundle, load_bundle  # noqa: E402
-from worker.calibration import read_calibration  # noqa: E402
-from worker.cameras import Camera  # noqa: E402
-from worker.demo import _free_port, _start_service, _stop, _wait_healthy  # noqa: E402
-from worker.initialisation.background import background_plate  # noqa: E402
-from worker.queue.layout import DataLayout  # noqa: E402
-from worker.tracking.settings import SilhouetteSettings  # noqa: E402
-from worker.tracking.silhouettes import foreground_mask  # noqa: E402
+from worker.cli.demo import _free_port, _start_service, _stop, _wait_healthy  # noqa: E402
+from worker.jobs.layout import DataLayout  # noqa: E402
+from worker.vision.bundle import Bundle, load_bundle  # noqa: E402
+from worker.vision.calibration import read_calibration  # noqa: E402
+from worker.vision.cameras import Camera  # noqa: E402
+from worker.vision.foreground.background import background_plate  # noqa: E402
+from worker.vision.foreground.subtraction import foreground_mask  # noqa: E402
+from worker.vision.tracking.settings import SilhouetteSettings  # noqa: E402
 
 DEFAULT_DATA = (
     REPO_ROOT.parent / "shared/testdata/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson"
@@ -395,7 +395,7 @@ def hull_bound(bundle: Bundle, settings: SilhouetteSettings, frames: list[int]) 
     visual hull (2 cm voxels drawn as cubes, ``visual_hull.carve`` of the same foreground)
     with that foreground. The hull is the largest shape every view's foreground agrees on, so
     its recall says how much of the foreground any surface seen by all views can explain."""
-    from worker.initialisation.visual_hull import carve
+    from worker.vision.initialisation.visual_hull import carve
 
     cams = list(bundle.cameras)
     rows = ["| frame | " + " | ".join(cams) + " |", "|" + " --- |" * (1 + len(cams))]
@@ -637,7 +637,7 @@ Written by `{command}` (`.venv/bin/python` from the repository root).
 
 IoU of the projected tracked meshes (union of the persons, every triangle filled, lens
 distortion included) with the foreground the tracker used (background subtraction against the
-temporal background, `worker/initialisation/background.py`, the job's silhouette settings), per
+temporal background, `worker/vision/foreground/background.py`, the job's silhouette settings), per
 view, mean over the frames. Precision: share of the mesh pixels on the foreground; recall:
 share of the foreground the meshes cover. Per person: IoU of his projected mesh with his region
 of the job's label maps (`labels/<cam>/<frame>.png`), and his precision against the foreground.

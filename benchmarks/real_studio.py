@@ -16,19 +16,19 @@ cameras (``train/<cam>.jpg``). No masks, no 3D ground truth. The script
    frame itself, so their foreground would be empty and would carve the whole visual hull
    away), their views as frame ``00001`` (the JPEG bytes as they are), the plates as
    ``backgrounds/<cam>.png`` (decoded, lossless), ``calibration.json`` converted from the
-   EasyMocap pair by ``worker.calibration.read_calibration`` and kept to those six cameras;
+   EasyMocap pair by ``worker.vision.calibration.read_calibration`` and kept to those six cameras;
 2. records what the size check says about the 3 px: ``load_bundle`` in-process and the
    service's 422 to an upload without ``size_mismatch``;
 3. initialises the persons (default ``persons: auto``): through the HTTP service (the default,
    as ``benchmarks/real_footage.py``: ``troupe serve --workers 1``, the bundle uploaded as a zip
    with ``size_mismatch=crop``, a job, its one frame tracked too) or, with ``--in-process``,
-   ``worker.initialisation.auto.initialise_bundle`` (the code the job's ``initialising`` stage
+   ``worker.vision.initialisation.auto.initialise_bundle`` (the code the job's ``initialising`` stage
    calls, same default settings and seed) with ``size_mismatch="crop"``;
 4. in every view projects the initialised mesh (``initialisation/templates/<pid>.glb``, posed
    at frame 0; with the service also the frame tracked from it, surfaces.npz + result.glb) with
    the calibration's lens model, fills its triangles (``real_footage.mesh_mask``) and compares
    it with the foreground of background subtraction against the plate
-   (``worker.tracking.silhouettes.foreground_mask``, default ``SilhouetteSettings``): IoU,
+   (``worker.vision.foreground.subtraction.foreground_mask``, default ``SilhouetteSettings``): IoU,
    precision (mesh pixels on the foreground) and recall (foreground pixels covered); the same
    inside the person's cylinder (radius ``ROI_RADIUS_M`` about the centre the finder
    returned, floor to stature + ``ROI_HEADROOM_M``), which leaves out what the plates differ
@@ -55,11 +55,11 @@ sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
 
 from real_footage import iou, machine, mesh_mask, result_faces, write_overlay  # noqa: E402
 
-from worker.bundle import Bundle, BundleError, load_bundle  # noqa: E402
-from worker.calibration import Calibration, read_calibration, write_calibration_json  # noqa: E402
-from worker.cameras import Camera  # noqa: E402
-from worker.tracking.settings import SilhouetteSettings  # noqa: E402
-from worker.tracking.silhouettes import foreground_mask  # noqa: E402
+from worker.vision.bundle import Bundle, BundleError, load_bundle  # noqa: E402
+from worker.vision.calibration import Calibration, read_calibration, write_calibration_json  # noqa: E402
+from worker.vision.cameras import Camera  # noqa: E402
+from worker.vision.foreground.subtraction import foreground_mask  # noqa: E402
+from worker.vision.tracking.settings import SilhouetteSettings  # noqa: E402
 
 DEFAULT_DATA = REPO_ROOT.parent / "shared/testdata/zhu-lebin__trackmesh_gui"
 DEFAULT_WORK = Path("/tmp/troupe-real-studio")
@@ -181,7 +181,7 @@ def persons_request(persons: str) -> str | int:
 
 def run_in_process(bundle: Path, persons: str, work: Path) -> tuple[str, float]:
     """Step 3 in-process: ``initialise_bundle`` with crop. Returns (out dir, seconds)."""
-    from worker.initialisation.auto import initialise_bundle
+    from worker.vision.initialisation.auto import initialise_bundle
 
     out = work / "initialisation"
     t0 = time.monotonic()
@@ -212,9 +212,9 @@ def run_service(bundle: Path, persons: str, work: Path, run: Run) -> None:
     download. Fills the service fields of ``run``."""
     from client.client import ApiError, TroupeClient
     from server.auth import create_key
-    from worker.demo import _free_port, _start_service, _stop, _wait_healthy
-    from worker.pipeline import INITIALISATION_DIR
-    from worker.queue.layout import DataLayout
+    from worker.capture.driver import INITIALISATION_DIR
+    from worker.cli.demo import _free_port, _start_service, _stop, _wait_healthy
+    from worker.jobs.layout import DataLayout
 
     data = work / "data"
     data.mkdir()
@@ -268,8 +268,8 @@ def run_service(bundle: Path, persons: str, work: Path, run: Run) -> None:
 def initialised_meshes(init_dir: Path) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], dict]:
     """({pid: (vertices (V, 3) m world, faces (T, 3) int)} of the templates posed at frame 0,
     the initialisation record)."""
-    from worker.body.gltf_template import load_template
-    from worker.initialisation.auto import RECORD_NAME
+    from worker.vision.body.gltf_template import load_template
+    from worker.vision.initialisation.auto import RECORD_NAME
 
     record = json.loads((init_dir / RECORD_NAME).read_text())
     meshes = {}
@@ -547,9 +547,9 @@ def verdict(views: list[ViewScores]) -> str:
 def finder_note(bundle: Bundle) -> str:
     """What ``find_persons`` alone makes of frame 0 with the count estimated (the merge of
     close candidates in ``auto.initialise_persons`` comes after it)."""
-    from worker.initialisation.auto import MIN_PERSON_SEPARATION_M, _closest_pair_m
-    from worker.initialisation.background import foreground_masks
-    from worker.initialisation.find_persons import find_persons
+    from worker.vision.foreground.background import foreground_masks
+    from worker.vision.initialisation.auto import MIN_PERSON_SEPARATION_M, _closest_pair_m
+    from worker.vision.initialisation.find_persons import find_persons
 
     found = find_persons(bundle.calibration, foreground_masks(bundle, 0))
     if len(found) < 2:
@@ -647,7 +647,7 @@ def write_report(
     else:
         seconds = f"initialisation {run.initialising_s:.1f}, evaluation {eval_s:.1f}"
         how = (
-            "in-process: `worker.initialisation.auto.initialise_bundle(..., persons="
+            "in-process: `worker.vision.initialisation.auto.initialise_bundle(..., persons="
             f"{run.persons!r}, size_mismatch='crop')`, the code the job's `initialising` "
             "stage calls, default settings, seed 0."
         )

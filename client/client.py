@@ -215,7 +215,7 @@ BARE_VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")
 BARE_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 BARE_TOP_FILES = ("calibration.json", "initial_poses.json")
 """What a list of files is sent as (the client imports only ``api``, so these repeat
-worker.bundle's suffixes): a video per camera, a still frame, a top-level bundle file."""
+worker.vision.bundle's suffixes): a video per camera, a still frame, a top-level bundle file."""
 
 
 def is_bundle_folder(folder: Path) -> bool:

@@ -24,10 +24,10 @@ from server.errors import install_error_handlers
 from server.routes import calibrations, jobs, results, sequences, templates, viewer
 from server.settings import Settings
 from server.storage import ResourceStore
-from worker.queue.connection import connect, job_queue
-from worker.queue.embedded_redis import ensure_redis
-from worker.queue.layout import DataLayout
-from worker.queue.store import JobStore
+from worker.jobs.connection import connect, job_queue
+from worker.jobs.embedded_redis import ensure_redis
+from worker.jobs.layout import DataLayout
+from worker.jobs.store import JobStore
 
 log = logging.getLogger(__name__)
 

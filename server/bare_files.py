@@ -11,7 +11,7 @@ field name                          stored as
 ``<cam>/<frame>.png`` (.jpg .jpeg)  ``cameras/<cam>/<frame>.png``: one image per frame
 ``calibration.json``,               as named
 ``initial_poses.json``
-``cameras/...``, ``backgrounds/``   as named: the bundle layout (``worker.bundle``)
+``cameras/...``, ``backgrounds/``   as named: the bundle layout (``worker.vision.bundle``)
 ``<cam>.png``, ``masks/<cam>/``
 ``<frame>.png``, ``templates/``
 ``<person>.glb``
@@ -38,7 +38,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 
 from api.errors import ARCHIVE_TOO_LARGE, BAD_FILE_NAMES, BAD_MULTIPART, EMPTY_UPLOAD
 from server.zip_safety import MAX_PROBLEMS, ArchiveError, Unpacked, ZipLimits, path_problem
-from worker.bundle import (
+from worker.vision.bundle import (
     CALIBRATION_FILE,
     IMAGE_SUFFIXES,
     INITIAL_POSES_FILE,

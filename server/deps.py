@@ -15,8 +15,8 @@ from server.auth import KeyRing
 from server.errors import ApiProblem
 from server.settings import Settings
 from server.storage import ResourceStore
-from worker.queue.layout import DataLayout
-from worker.queue.store import JobStore
+from worker.jobs.layout import DataLayout
+from worker.jobs.store import JobStore
 
 API_KEY_HEADER = "X-API-Key"
 """Header carrying the API key (``Authorization: Bearer <key>`` is accepted too)."""

@@ -8,8 +8,8 @@ from typing import Literal
 from pydantic import AliasChoices, Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from worker.queue.connection import DEFAULT_QUEUE
-from worker.queue.settings import DEFAULT_DATA_DIR
+from worker.jobs.connection import DEFAULT_QUEUE
+from worker.jobs.settings import DEFAULT_DATA_DIR
 
 GIB = 1024**3
 

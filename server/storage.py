@@ -20,8 +20,8 @@ from typing import TypeVar
 
 from pydantic import BaseModel
 
-from worker.queue.checkpoints import write_atomic
-from worker.queue.layout import DataLayout
+from worker.jobs.checkpoints import write_atomic
+from worker.jobs.layout import DataLayout
 
 META_FILE = "meta.json"
 

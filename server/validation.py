@@ -1,5 +1,5 @@
-"""Checking what arrived: bundles (``worker.bundle.load_bundle``), calibrations
-(``worker.calibration.read_calibration``) and templates (``load_template``), turned into the
+"""Checking what arrived: bundles (``worker.vision.bundle.load_bundle``), calibrations
+(``worker.vision.calibration.read_calibration``) and templates (``load_template``), turned into the
 4xx answers that list every problem."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from PIL import Image, UnidentifiedImageError
 from api.errors import INVALID_BUNDLE, INVALID_CALIBRATION, INVALID_TEMPLATE, UNSUPPORTED_FORMAT
 from api.sequences import SIZE_MISMATCH_PARAMETER
 from server.errors import ApiProblem
-from worker.bundle import (
+from worker.vision.bundle import (
     IMAGE_SUFFIXES,
     MAX_CROP_PX,
     VIDEO_SUFFIXES,
@@ -21,8 +21,8 @@ from worker.bundle import (
     BundleError,
     load_bundle,
 )
-from worker.calibration import Calibration, CalibrationError, read_calibration
-from worker.cameras import Camera
+from worker.vision.calibration import Calibration, CalibrationError, read_calibration
+from worker.vision.cameras import Camera
 
 PROVISIONAL_FOCAL_PX = 1000.0
 """Focal length of the stand-in cameras used to check a bundle uploaded without a
@@ -148,7 +148,7 @@ def read_uploaded_calibration(path: Path) -> Calibration:
 
 def read_uploaded_template(path: Path, name: str) -> tuple[int, int]:
     """(joints, vertices) of a rigged glb; ApiProblem 422 when it does not load."""
-    from worker.body.gltf_template import load_template
+    from worker.vision.body.gltf_template import load_template
 
     try:
         template = load_template(path, name)

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from worker.calibration.ring import synthetic_ring
-from worker.cameras import Camera
+from worker.vision.calibration.ring import synthetic_ring
+from worker.vision.cameras import Camera
 
 
 def body_ring(n_cameras: int, size_px: int) -> list[Camera]:

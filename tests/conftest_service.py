@@ -22,7 +22,7 @@ from service_fixtures import (
     tree_snapshot,
 )
 
-from worker.queue.embedded_redis import EmbeddedRedis
+from worker.jobs.embedded_redis import EmbeddedRedis
 
 
 @pytest.fixture(scope="session")
@@ -49,7 +49,7 @@ def live_api(redis_server: EmbeddedRedis, tmp_path_factory: pytest.TempPathFacto
     """The app under a real uvicorn (thread) on the session's Redis, database LIVE_REDIS_DB."""
     from server.app import create_app
     from server.settings import Settings
-    from worker.queue.layout import DataLayout
+    from worker.jobs.layout import DataLayout
 
     url = f"redis://127.0.0.1:{redis_server.port}/{LIVE_REDIS_DB}"
     with redis.Redis.from_url(url) as client:

@@ -23,8 +23,8 @@ import cv2
 import httpx
 import numpy as np
 
-from worker.calibration import synthetic_ring, write_calibration_json
-from worker.queue.embedded_redis import free_port
+from worker.jobs.embedded_redis import free_port
+from worker.vision.calibration import synthetic_ring, write_calibration_json
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -273,7 +273,7 @@ class LiveApi:
 
     def drain(self) -> None:
         """Run every queued job now, in this process (RQ burst mode)."""
-        from worker.queue.settings import WorkerSettings
+        from worker.jobs.settings import WorkerSettings
         from worker.queue.worker_main import run_worker
 
         run_worker(
@@ -294,8 +294,8 @@ def submit_direct(
 
     from api.jobs import JobState
     from server.storage import new_id
-    from worker.queue.spec import JobSpec
-    from worker.queue.store import JobRecord, utcnow
+    from worker.jobs.spec import JobSpec
+    from worker.jobs.store import JobRecord, utcnow
 
     job_id = new_id("jobs")
     job_dir = layout.job_dir(job_id)

@@ -71,9 +71,9 @@ def test_results_json_is_written(quick_report) -> None:
 
 # ---------------------------------------------------------------------- the profiles
 def test_default_profile_is_the_settings_defaults() -> None:
-    from worker.segmentation.settings import SegmentationSettings
-    from worker.tracking.profiles import profile
-    from worker.tracking.settings import TrackingSettings
+    from worker.vision.segmentation.settings import SegmentationSettings
+    from worker.vision.tracking.profiles import profile
+    from worker.vision.tracking.settings import TrackingSettings
 
     p = profile("default")
     assert p.tracking == TrackingSettings()
@@ -85,7 +85,7 @@ def test_default_profile_is_the_settings_defaults() -> None:
 
 
 def test_paper_profile_switches_every_settable_shortcut_off() -> None:
-    from worker.tracking.profiles import profile
+    from worker.vision.tracking.profiles import profile
 
     p = profile("paper")
     assert p.tracking.global_.render_scale == 1.0
@@ -112,7 +112,7 @@ def test_paper_profile_switches_every_settable_shortcut_off() -> None:
 
 
 def test_unknown_profile_is_refused() -> None:
-    from worker.tracking.profiles import ProfileError, profile
+    from worker.vision.tracking.profiles import ProfileError, profile
 
     with pytest.raises(ProfileError, match="unknown profile 'fast'"):
         profile("fast")

@@ -10,12 +10,12 @@ import scipy.sparse as sp
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from worker.body.bone_heat import (
+from worker.vision.body.bone_heat import (
     BoneHeatError,
     bone_heat_weights,
     closest_points_on_segments,
 )
-from worker.body.skinning import skin
+from worker.vision.body.skinning import skin
 
 # Tolerances, all in one place.
 ROW_SUM_TOL = 1e-12  # |sum_m w_m - 1| per vertex

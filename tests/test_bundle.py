@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from worker.bundle import BundleError, load_bundle
-from worker.calibration import read_calibration
-from worker.cameras import Camera
+from worker.vision.bundle import BundleError, load_bundle
+from worker.vision.calibration import read_calibration
+from worker.vision.cameras import Camera
 
 WIDTH, HEIGHT = 32, 24
 """Frame size of the test bundles, pixels."""

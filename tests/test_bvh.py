@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from worker.synth.bvh import BvhError, BvhMotion, read_bvh, write_bvh
-from worker.synth.retarget import source_leg_length
+from worker.vision.synth.bvh import BvhError, BvhMotion, read_bvh, write_bvh
+from worker.vision.synth.retarget import source_leg_length
 
 BVH_DIR = Path("beemsoft__webxr-handtracking-playground/public/shared/bvh")
 LEAD = BVH_DIR / "60/60_10_scaled.bvh"

@@ -1,4 +1,4 @@
-"""Tests of worker.calibration: real EasyMocap / Pose2Sim TOML / Qualisys files, round trips
+"""Tests of worker.vision.calibration: real EasyMocap / Pose2Sim TOML / Qualisys files, round trips
 through every writer, refusal of bad calibrations, and the synthetic camera ring."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import pytest
 import tomli_w
 from PIL import Image
 
-from worker.calibration import (
+from worker.vision.calibration import (
     Calibration,
     CalibrationError,
     read_calibration,
@@ -25,9 +25,9 @@ from worker.calibration import (
     write_easymocap,
     write_toml,
 )
-from worker.calibration.easymocap import estimate_image_size
-from worker.calibration.json_format import calibration_from_dict, calibration_to_dict
-from worker.cameras import Camera, CameraError
+from worker.vision.calibration.easymocap import estimate_image_size
+from worker.vision.calibration.json_format import calibration_from_dict, calibration_to_dict
+from worker.vision.cameras import Camera, CameraError
 
 ROUND_TRIP_TOL = 1e-9
 """Every array of a calibration after write -> read (absolute)."""

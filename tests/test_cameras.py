@@ -1,4 +1,4 @@
-"""Tests of worker.cameras: projection against OpenCV, exact back-projection, Plücker lines,
+"""Tests of worker.vision.cameras: projection against OpenCV, exact back-projection, Plücker lines,
 reduced-resolution ray grids and the pixel-centre convention."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from worker.cameras import Camera, CameraError, undistort_normalized
+from worker.vision.cameras import Camera, CameraError, undistort_normalized
 
 PROJECT_REL_TOL = 1e-9
 """Relative agreement with cv2.projectPoints (per point, pixel-vector norm)."""

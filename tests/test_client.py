@@ -34,8 +34,8 @@ from client.client import (
     Unauthorized,
     Unprocessable,
 )
-from client.service_cli import register
-from worker.queue.embedded_redis import free_port
+from worker.cli.service import register
+from worker.jobs.embedded_redis import free_port
 
 pytest_plugins = ["conftest_service"]
 

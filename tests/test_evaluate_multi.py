@@ -17,7 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from api.tracks import FrameTracks, PersonFrame, PersonInfo, TracksDocument
-from worker.tracking.evaluate import evaluate
+from worker.vision.tracking.evaluate import evaluate
 
 CAMERAS = ("cam00", "cam01", "cam02")
 N_FRAMES = 4
@@ -204,7 +204,7 @@ def test_without_label_maps_the_entries_are_null(tmp_path):
 
 
 def test_missing_label_map_is_an_error(tmp_path):
-    from worker.tracking.evaluate import EvaluationError
+    from worker.vision.tracking.evaluate import EvaluationError
 
     bundle, tracks = _bundle(tmp_path, 2)
     (tracks / "labels" / "cam01" / "000003.png").unlink()
@@ -213,7 +213,7 @@ def test_missing_label_map_is_an_error(tmp_path):
 
 
 def test_cli_prints_accuracy_and_swaps(tmp_path):
-    from client.cli import app
+    from worker.cli.main import app
 
     bundle, tracks = _bundle(tmp_path, 3)
     result = CliRunner().invoke(app, ["eval", str(bundle), str(tracks)])

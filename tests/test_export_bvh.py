@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from worker.export.bvh_export import (
+from worker.vision.export.bvh_export import (
     bvh_world_positions,
     depth_first_order,
     person_bvh_motion,
     write_person_bvh,
 )
-from worker.export.tracks_io import TracksError, person_arrays
-from worker.synth.bvh import read_bvh
+from worker.vision.export.tracks_io import TracksError, person_arrays
+from worker.vision.synth.bvh import read_bvh
 
 #: Joint positions parsed back vs tracks.json, metres (issue 6: 1 mm).
 JOINT_TOL_M = 1e-3
@@ -26,8 +26,8 @@ BUNDLE = dict(persons=2, cameras=4, frames=5, width=96, height=72, motion="hug")
 
 @pytest.fixture(scope="module")
 def gt(tmp_path_factory):
-    from worker.export.ground_truth_tracks import ground_truth_tracks
-    from worker.synth.bundle_writer import SynthOptions, synthesize
+    from worker.vision.export.ground_truth_tracks import ground_truth_tracks
+    from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
     bundle = tmp_path_factory.mktemp("bvh") / "bundle"
     synthesize(bundle, SynthOptions(**BUNDLE))
@@ -52,7 +52,7 @@ def test_bvh_round_trip_reproduces_joint_positions(gt, tmp_path):
 
 def test_bvh_of_random_poses_round_trips(gt, tmp_path):
     """Large joint angles (near gimbal lock for some) still reproduce the joints."""
-    from worker.synth.bvh import write_bvh
+    from worker.vision.synth.bvh import write_bvh
 
     tracks, _, templates = gt
     template = templates["p1"]

@@ -14,13 +14,13 @@ import pygltflib
 import pytest
 from scipy.spatial.transform import Rotation
 
-from worker.export.gltf_result import (
+from worker.vision.export.gltf_result import (
     read_joint_tracks,
     result_gltf,
     up_to_y_rotation,
     write_result_glb,
 )
-from worker.export.tracks_io import TracksError, person_arrays
+from worker.vision.export.tracks_io import TracksError, person_arrays
 
 #: Joint positions read back from result.glb vs tracks.json, metres (issue 6: 1e-5 m).
 JOINT_TOL_M = 1e-5
@@ -39,8 +39,8 @@ _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
 
 @pytest.fixture(scope="module")
 def gt(tmp_path_factory):
-    from worker.export.ground_truth_tracks import ground_truth_tracks
-    from worker.synth.bundle_writer import SynthOptions, synthesize
+    from worker.vision.export.ground_truth_tracks import ground_truth_tracks
+    from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
     bundle = tmp_path_factory.mktemp("gltf") / "bundle"
     synthesize(bundle, SynthOptions(**BUNDLE))

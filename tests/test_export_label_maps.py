@@ -6,13 +6,13 @@ import cv2
 import numpy as np
 import pytest
 
-from worker.export.label_maps import (
+from worker.vision.export.label_maps import (
     LabelMapError,
     label_map_rgba,
     read_label_images,
     write_label_maps,
 )
-from worker.render.colorize import person_palette
+from worker.vision.render.colorize import person_palette
 
 SEED = 3
 SHAPE = (30, 40)

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from worker.export.ground_truth_tracks import JOINT_MATCH_TOL_M, rest_pose_globals
-from worker.export.tracks_io import (
+from worker.vision.export.ground_truth_tracks import JOINT_MATCH_TOL_M, rest_pose_globals
+from worker.vision.export.tracks_io import (
     TracksError,
     person_arrays,
     read_surfaces,
@@ -30,7 +30,7 @@ BUNDLE = dict(persons=2, cameras=4, frames=5, width=96, height=72, motion="hug")
 
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory):
-    from worker.synth.bundle_writer import SynthOptions, synthesize
+    from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
     out = tmp_path_factory.mktemp("tracks") / "bundle"
     synthesize(out, SynthOptions(**BUNDLE))
@@ -39,7 +39,7 @@ def bundle(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def gt(bundle):
-    from worker.export.ground_truth_tracks import ground_truth_tracks
+    from worker.vision.export.ground_truth_tracks import ground_truth_tracks
 
     return ground_truth_tracks(bundle)
 
@@ -126,10 +126,10 @@ def test_person_arrays_hold_the_last_pose_seen(gt):
 
 
 def test_export_results_writes_every_file(bundle, gt, tmp_path):
-    from worker.bundle import load_bundle
-    from worker.calibration import read_calibration
-    from worker.export.label_maps import read_label_images
-    from worker.export.results import export_results
+    from worker.vision.bundle import load_bundle
+    from worker.vision.calibration import read_calibration
+    from worker.vision.export.label_maps import read_label_images
+    from worker.vision.export.results import export_results
 
     tracks, surfaces, templates = gt
     doc = json.loads((bundle / "ground_truth" / "joints.json").read_text())
@@ -159,9 +159,9 @@ def test_export_results_colourises_the_pipelines_raw_labels(bundle, gt, tmp_path
     """No label maps given: the raw maps the pipeline wrote under labels/ are colourised."""
     import cv2
 
-    from worker.calibration import read_calibration
-    from worker.export.label_maps import label_map_rgba
-    from worker.export.results import export_results
+    from worker.vision.calibration import read_calibration
+    from worker.vision.export.label_maps import label_map_rgba
+    from worker.vision.export.results import export_results
 
     tracks, surfaces, templates = gt
     raw = tmp_path / "labels" / "cam00"
@@ -179,14 +179,14 @@ def test_export_results_colourises_the_pipelines_raw_labels(bundle, gt, tmp_path
 
 @pytest.mark.slow
 def test_exports_of_real_tracker_output(bundle, tmp_path):
-    """The tracker's own tracks.json (worker.tracking.run, 2 frames) exports and reads back."""
-    from worker.body.gltf_template import load_template
-    from worker.calibration import read_calibration
-    from worker.export.bvh_export import bvh_world_positions, depth_first_order
-    from worker.export.gltf_result import read_joint_tracks
-    from worker.export.results import export_results
-    from worker.synth.bvh import read_bvh
-    from worker.tracking.run import track_bundle
+    """The tracker's own tracks.json (worker.vision.tracking.run, 2 frames) exports and reads back."""
+    from worker.vision.body.gltf_template import load_template
+    from worker.vision.calibration import read_calibration
+    from worker.vision.export.bvh_export import bvh_world_positions, depth_first_order
+    from worker.vision.export.gltf_result import read_joint_tracks
+    from worker.vision.export.results import export_results
+    from worker.vision.synth.bvh import read_bvh
+    from worker.vision.tracking.run import track_bundle
 
     track_bundle(bundle, tmp_path / "tracked", frames=2)
     tracks = read_tracks(tmp_path / "tracked")
@@ -212,10 +212,10 @@ def test_footage_for_the_viewer_comes_from_videos_jpegs_and_cropped_frames(tmp_p
     import cv2
     from PIL import Image
 
-    from worker.bundle import load_bundle
-    from worker.calibration import write_calibration_json
-    from worker.calibration.ring import synthetic_ring
-    from worker.export.results import copy_footage
+    from worker.vision.bundle import load_bundle
+    from worker.vision.calibration import write_calibration_json
+    from worker.vision.calibration.ring import synthetic_ring
+    from worker.vision.export.results import copy_footage
 
     width, height, n_frames, step = 64, 48, 3, 60
     cal = synthetic_ring(3, width, height)

@@ -6,7 +6,7 @@ at render_scale 1 (a 200-pixel grid here is about the 0.25 grid of a 1000 x 1000
 grid pixel ~ 2 cm at 4.2 m). The wrong local minima are a limb twisted about its own bone axis
 (upper arm -120 deg, thigh 180 deg), the case of paper Fig. 3: the bent forearm / shank points
 the wrong way and contour correspondences cannot turn it back. Checked outside these tests (the
-local optimiser belongs to another module): worker.tracking.local_optimisation started there,
+local optimiser belongs to another module): worker.vision.tracking.local_optimisation started there,
 on these silhouettes, without texture, keeps them (limb errors 731 and 541 mm after it, from
 759 and 725 mm); at 75 / 80 deg twists it recovers by itself. The prediction is the truth with
 8 deg of seeded noise per DoF.
@@ -24,20 +24,20 @@ import pytest
 from body_scenes import body_ring, joint_dofs
 from scipy.spatial.transform import Rotation
 
-from worker.body.human_template import human_template
-from worker.body.skinning import dual_quaternion_skinning, linear_blend_skinning
-from worker.cameras import Camera
-from worker.render import RenderMesh, SceneRenderer
-from worker.tracking.global_optimisation import (
+from worker.vision.body.human_template import human_template
+from worker.vision.body.skinning import dual_quaternion_skinning, linear_blend_skinning
+from worker.vision.cameras import Camera
+from worker.vision.render import RenderMesh, SceneRenderer
+from worker.vision.tracking.global_optimisation import (
     GlobalOptimisationError,
     annealing_beta,
     global_optimisation,
     isa_select,
     particle_count,
 )
-from worker.tracking.observations import observe
-from worker.tracking.settings import GlobalOptimisationSettings, TrackingSettings
-from worker.tracking.silhouette_energy import (
+from worker.vision.tracking.observations import observe
+from worker.vision.tracking.settings import GlobalOptimisationSettings, TrackingSettings
+from worker.vision.tracking.silhouette_energy import (
     SilhouetteEnergy,
     SilhouetteEnergyError,
     build_energy_mesh,
@@ -57,7 +57,7 @@ START_ERROR_MM = 150.0
 """The wrong minimum must be at least this far off (so that the recovery means something)."""
 
 SKINNING_TOL_M = 1e-12
-"""Batched skinning against worker.body.skinning, metres."""
+"""Batched skinning against worker.vision.body.skinning, metres."""
 
 ENERGY_TOL = 1e-9
 """Equal energies (same render, different evaluation paths), absolute."""
@@ -516,7 +516,7 @@ def test_recovers_a_limb_twisted_into_a_wrong_minimum(
 def test_both_estimates_recover_the_arm(scene):
     """The weighted mean and the best particle both land near the truth (over 6 seeds each,
     arm / leg scenes above: mean limb error 13.4 / 11.3 mm for "best", the default, 10.1 /
-    8.2 mm for "mean"; see worker.tracking.global_optimisation)."""
+    8.2 mm for "mean"; see worker.vision.tracking.global_optimisation)."""
     template, skeleton, truth = scene["template"], scene["skeleton"], scene["truth"]
     joints = ("shoulder_r", "elbow_r", "wrist_r")
     dofs = joint_dofs(skeleton, *joints)

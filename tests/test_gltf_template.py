@@ -1,5 +1,5 @@
 """Rigged glTF templates: loading real skins, posing them with their own animations, and the
-.glb writer's round trip (worker.body.gltf_template, worker.body.gltf_writer).
+.glb writer's round trip (worker.vision.body.gltf_template, worker.vision.body.gltf_writer).
 
 The reference skinning here is written independently of the loader: its own accessor reader,
 its own quaternion and node-hierarchy code, jointMatrix_j = G_j @ IBM_j and
@@ -19,7 +19,7 @@ import pygltflib
 import pytest
 import trimesh
 
-from worker.body.gltf_template import (
+from worker.vision.body.gltf_template import (
     GltfTemplateError,
     angles_for_axes,
     joint_transforms_from_rig,
@@ -31,15 +31,15 @@ from worker.body.gltf_template import (
     sample_channel,
     template_from_rig,
 )
-from worker.body.gltf_writer import (
+from worker.vision.body.gltf_writer import (
     GltfWriteError,
     template_glb_bytes,
     top_weights,
     write_template_glb,
 )
-from worker.body.human_skeleton import BODY_PARTS, human_skeleton, part_of_joint_indices
-from worker.body.template import BodyTemplate
-from worker.body.twists import rigid_transform
+from worker.vision.body.human_skeleton import BODY_PARTS, human_skeleton, part_of_joint_indices
+from worker.vision.body.template import BodyTemplate
+from worker.vision.body.twists import rigid_transform
 
 #: Posed vertices vs glTF skinning of the same frame (the issue's figure), metres.
 VERTEX_TOL_M = 1e-6
@@ -76,7 +76,7 @@ N_TIMES = 5
 
 # --------------------------------------------------------------------------- independent glTF
 class Reference:
-    """A minimal glTF reader and skinning, independent of worker.body.gltf_template (tightly
+    """A minimal glTF reader and skinning, independent of worker.vision.body.gltf_template (tightly
     packed float / unsigned-int accessors only, which is what the sample files use)."""
 
     DTYPES = {5121: "<u1", 5123: "<u2", 5125: "<u4", 5126: "<f4"}
@@ -796,8 +796,8 @@ def test_writer_round_trip_real_model(tmp_path, loaded):
 
 @pytest.fixture(scope="module")
 def human():
-    """The parametric human template (worker.body.human_template), built once."""
-    module = pytest.importorskip("worker.body.human_template")
+    """The parametric human template (worker.vision.body.human_template), built once."""
+    module = pytest.importorskip("worker.vision.body.human_template")
     return module.human_template(name="p1", colors={"head": (0.9, 0.7, 0.6)})
 
 

@@ -11,7 +11,7 @@ import pytest
 import trimesh
 from PIL import Image
 
-from worker.body.human_mesh import (
+from worker.vision.body.human_mesh import (
     MAX_TARGET_VERTICES,
     MIN_TARGET_VERTICES,
     REGIONS,
@@ -23,14 +23,14 @@ from worker.body.human_mesh import (
     check_closed_genus0,
     human_mesh,
 )
-from worker.body.human_skeleton import BODY_PARTS
-from worker.body.human_template import (
+from worker.vision.body.human_skeleton import BODY_PARTS
+from worker.vision.body.human_template import (
     DEFAULT_PART_COLOR,
     MIN_WEIGHT,
     human_template,
     limit_influences,
 )
-from worker.body.template import TemplateError
+from worker.vision.body.template import TemplateError
 
 #: Mesh height (z extent) vs requested stature, relative.
 HEIGHT_REL_TOL = 0.02

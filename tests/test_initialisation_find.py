@@ -17,13 +17,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from worker.body.human_mesh import BodyShape, human_mesh
-from worker.body.human_skeleton import DEFAULT_HEIGHT_M, human_skeleton
-from worker.bundle import BundleError, load_bundle
-from worker.calibration import write_calibration_json
-from worker.calibration.ring import synthetic_ring
-from worker.initialisation.auto import initialise_persons
-from worker.initialisation.background import (
+from worker.vision.body.human_mesh import BodyShape, human_mesh
+from worker.vision.body.human_skeleton import DEFAULT_HEIGHT_M, human_skeleton
+from worker.vision.bundle import BundleError, load_bundle
+from worker.vision.calibration import write_calibration_json
+from worker.vision.calibration.ring import synthetic_ring
+from worker.vision.foreground.background import (
     MIN_MODE_TOLERANCE,
     BackgroundError,
     foreground_masks,
@@ -31,7 +30,8 @@ from worker.initialisation.background import (
     temporal_background,
     temporal_mode,
 )
-from worker.initialisation.find_persons import (
+from worker.vision.initialisation.auto import initialise_persons
+from worker.vision.initialisation.find_persons import (
     FindPersonsError,
     drop_small_components,
     find_persons,
@@ -39,8 +39,8 @@ from worker.initialisation.find_persons import (
     repaired_masks,
     split_hull,
 )
-from worker.initialisation.sizing import measure_shape
-from worker.initialisation.visual_hull import carve
+from worker.vision.initialisation.sizing import measure_shape
+from worker.vision.initialisation.visual_hull import carve
 
 IMAGE_PX = 320
 """Side of the test images, pixels (about 1.1 cm per pixel at the ring's centre)."""

@@ -1,4 +1,4 @@
-"""First-frame pose search (worker/initialisation/first_pose.py, issue 8).
+"""First-frame pose search (worker/vision/initialisation/first_pose.py, issue 8).
 
 Scene: the parametric human (1.75 m) in a walking step (left hip 0.4 rad, knee 0.8 rad, arms
 lowered, right elbow bent), turned to a heading of 100 degrees about the vertical through the
@@ -14,15 +14,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from worker.body.human_template import human_template
-from worker.body.twists import exp_twist
-from worker.calibration.ring import synthetic_ring
-from worker.initialisation.canonical_poses import (
+from worker.vision.body.human_template import human_template
+from worker.vision.body.twists import exp_twist
+from worker.vision.calibration.ring import synthetic_ring
+from worker.vision.initialisation.canonical_poses import (
     CANONICAL_POSES_DEG,
     CanonicalPoseError,
     canonical_joint_angles,
 )
-from worker.initialisation.first_pose import (
+from worker.vision.initialisation.first_pose import (
     FirstPoseError,
     FirstPoseSettings,
     initial_pose,
@@ -30,8 +30,8 @@ from worker.initialisation.first_pose import (
     placement_twist,
     seed_poses,
 )
-from worker.initialisation.split import label_foreground, proxy_mesh
-from worker.render import RenderMesh, SceneRenderer
+from worker.vision.initialisation.split import label_foreground, proxy_mesh
+from worker.vision.render import RenderMesh, SceneRenderer
 
 # ---------------------------------------------------------------- tolerances (one place)
 HEADING_TOL_DEG = 20.0
@@ -111,7 +111,7 @@ def test_canonical_poses_within_limits_and_named():
 
 
 def test_unknown_dof_is_refused():
-    from worker.body.skeleton import Joint, Skeleton
+    from worker.vision.body.skeleton import Joint, Skeleton
 
     tiny = Skeleton([Joint(name="pelvis", parent=-1, position=np.zeros(3), axes=np.zeros((0, 3)))])
     with pytest.raises(CanonicalPoseError, match="not in the skeleton"):

@@ -8,7 +8,7 @@ import scipy.sparse as sp
 import trimesh
 from scipy.spatial import Delaunay
 
-from worker.body.laplacian import (
+from worker.vision.body.laplacian import (
     COT_MAX,
     MeshShapeError,
     cotangent_laplacian,

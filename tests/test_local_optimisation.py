@@ -7,13 +7,13 @@ import cv2
 import numpy as np
 import pytest
 
-from worker.body.human_skeleton import BODY_PARTS
-from worker.body.human_template import human_template
-from worker.body.twists import exp_twist, log_twist
-from worker.calibration.ring import synthetic_ring
-from worker.render import RenderMesh, SceneRenderer
-from worker.synth.scene import Studio, cloth_texture, clothing_palettes, face_shading
-from worker.tracking.correspondences import (
+from worker.vision.body.human_skeleton import BODY_PARTS
+from worker.vision.body.human_template import human_template
+from worker.vision.body.twists import exp_twist, log_twist
+from worker.vision.calibration.ring import synthetic_ring
+from worker.vision.render import RenderMesh, SceneRenderer
+from worker.vision.synth.scene import Studio, cloth_texture, clothing_palettes, face_shading
+from worker.vision.tracking.correspondences import (
     CONTOUR,
     TEXTURE,
     ContourGenerator,
@@ -24,7 +24,7 @@ from worker.tracking.correspondences import (
     match_features,
     texture_correspondences,
 )
-from worker.tracking.local_optimisation import (
+from worker.vision.tracking.local_optimisation import (
     LocalOptimisationError,
     compose_update,
     gauss_newton_step,
@@ -32,9 +32,9 @@ from worker.tracking.local_optimisation import (
     point_jacobian,
     point_to_ray_residuals,
 )
-from worker.tracking.observations import observe
-from worker.tracking.prediction import PredictionError, fit_autoregression, predict_pose
-from worker.tracking.settings import TrackingSettings
+from worker.vision.tracking.observations import observe
+from worker.vision.tracking.prediction import PredictionError, fit_autoregression, predict_pose
+from worker.vision.tracking.settings import TrackingSettings
 
 # Tolerances and scene sizes, all in one place.
 JOINT_ERROR_MM = 10.0  # mean joint position error after the local optimisation (brief)

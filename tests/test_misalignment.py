@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from body_scenes import body_ring
 
-from worker.body.human_template import human_template
-from worker.render import RenderMesh, SceneRenderer
-from worker.tracking.correspondences import (
+from worker.vision.body.human_template import human_template
+from worker.vision.render import RenderMesh, SceneRenderer
+from worker.vision.tracking.correspondences import (
     CONTOUR,
     TEXTURE,
     ContourGenerator,
@@ -16,15 +16,15 @@ from worker.tracking.correspondences import (
     contour_correspondences,
     outline_vertices,
 )
-from worker.tracking.misalignment import (
+from worker.vision.tracking.misalignment import (
     MisalignmentError,
     detect_misalignment,
     label_limbs,
     limb_energies,
     projection_dof,
 )
-from worker.tracking.observations import observe
-from worker.tracking.settings import GlobalOptimisationSettings, TrackingSettings
+from worker.vision.tracking.observations import observe
+from worker.vision.tracking.settings import GlobalOptimisationSettings, TrackingSettings
 
 # Tolerances and scene sizes, all in one place.
 ENERGY_RTOL = 1e-9  # eq. (5) on hand-made correspondences, relative

@@ -8,19 +8,19 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from worker.body.human_skeleton import human_skeleton
-from worker.synth.bvh import read_bvh
-from worker.synth.motions import MOTIONS, MotionError, make_motion
-from worker.synth.motions_contact import (
+from worker.vision.body.human_skeleton import human_skeleton
+from worker.vision.synth.bvh import read_bvh
+from worker.vision.synth.motions import MOTIONS, MotionError, make_motion
+from worker.vision.synth.motions_contact import (
     Timeline,
     arc_blend,
     partner_frame,
     to_frame,
     torso_clearance,
 )
-from worker.synth.motions_ik import PointIK, joint_point_specs
-from worker.synth.motions_plot import stick_figure_strip
-from worker.synth.motions_pose import (
+from worker.vision.synth.motions_ik import PointIK, joint_point_specs
+from worker.vision.synth.motions_plot import stick_figure_strip
+from worker.vision.synth.motions_pose import (
     lowest_foot_height,
     root_pose,
     root_twist,
@@ -28,7 +28,7 @@ from worker.synth.motions_pose import (
     turn_about_origin,
     yaw_rotation,
 )
-from worker.synth.retarget import fit_retarget, retarget_bvh, retarget_bvh_group
+from worker.vision.synth.retarget import fit_retarget, retarget_bvh, retarget_bvh_group
 
 BVH_DIR = Path("beemsoft__webxr-handtracking-playground/public/shared/bvh")
 

@@ -5,18 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from worker.body.human_skeleton import human_skeleton
-from worker.calibration.ring import synthetic_ring
-from worker.synth.bundle_writer import RING_HEIGHTS_M, RING_LOOK_AT_M, RING_RADIUS_M
-from worker.synth.motions import MOTIONS, make_motion
-from worker.synth.motions_crossing import (
+from worker.vision.body.human_skeleton import human_skeleton
+from worker.vision.calibration.ring import synthetic_ring
+from worker.vision.synth.bundle_writer import RING_HEIGHTS_M, RING_LOOK_AT_M, RING_RADIUS_M
+from worker.vision.synth.motions import MOTIONS, make_motion
+from worker.vision.synth.motions_crossing import (
     CROSSING_HALF_PERIOD_S,
     CrossingError,
     crossing_lines,
     crossing_phases,
 )
-from worker.synth.motions_plot import stick_figure_strip
-from worker.synth.motions_pose import lowest_foot_height, torso_centres
+from worker.vision.synth.motions_plot import stick_figure_strip
+from worker.vision.synth.motions_pose import lowest_foot_height, torso_centres
 
 FPS = 10.0
 N_FRAMES = 100  # 10 s: more than the motion's period (2 x CROSSING_HALF_PERIOD_S = 9.6 s)

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from worker.pipeline import CaptureError, run_capture
-from worker.synth.bundle_writer import SynthOptions, synthesize
+from worker.capture.driver import CaptureError, run_capture
+from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
 #: Surfaces of a resumed and an uninterrupted run, metres.
 RESUME_TOL_M = 0.0

@@ -1,4 +1,4 @@
-"""`persons: auto` jobs (worker/pipeline.py + worker/initialisation/auto.py, issue 8): persons
+"""`persons: auto` jobs (worker/capture/driver.py + worker/vision/initialisation/auto.py, issue 8): persons
 found, sized and posed from frame 0, templates written into the job before frame 0, tracking
 unchanged after that, and a resumed job reuses the initialisation instead of redoing it."""
 
@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from worker.pipeline import INITIALISATION_DIR, CaptureError, _persons_request, run_capture
-from worker.synth.bundle_writer import SynthOptions, synthesize
+from worker.capture.driver import INITIALISATION_DIR, CaptureError, _persons_request, run_capture
+from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
 #: Reduced search budget for the tiny bundle (the defaults are for real runs).
 FAST_INIT = {"headings": 8, "top_seeds": 1, "iterations": 8, "particles": 120, "rounds": 1}
@@ -70,7 +70,7 @@ def test_auto_job_initialises_then_tracks_and_resumes(bundle, tmp_path):
     stamp = template.stat().st_mtime_ns
 
     # The found template, posed at frame 0, is near the truth.
-    from worker.body.gltf_template import load_template
+    from worker.vision.body.gltf_template import load_template
 
     t = load_template(template, name="p1")
     gt = json.loads((bundle / "ground_truth" / "joints.json").read_text())["persons"]["p1"]
@@ -99,9 +99,9 @@ def test_uploaded_templates_take_the_nearest_candidates():
     initialised: each template takes the candidate nearest its pelvis on the floor."""
     from types import SimpleNamespace
 
-    from worker.body.human_template import human_template
-    from worker.body.template import rereference
-    from worker.initialisation.auto import _match_fixed
+    from worker.vision.body.human_template import human_template
+    from worker.vision.body.template import rereference
+    from worker.vision.initialisation.auto import _match_fixed
 
     base = human_template()
     theta = base.skeleton.zero_pose()
@@ -118,7 +118,7 @@ def test_uploaded_templates_take_the_nearest_candidates():
 def test_a_count_above_the_persons_present_tracks_fewer_and_says_so(bundle, tmp_path):
     """Asked for 2 persons in a 1-person bundle, k-means cuts the one hull into halves closer
     than two trunks can be: the initialisation keeps one person and the job warns."""
-    from worker.queue.job_warnings import read_job_warnings
+    from worker.jobs.job_warnings import read_job_warnings
 
     job = tmp_path / "job"
     result, progress = _run(bundle, job, 2, stop_after=2)

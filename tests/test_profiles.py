@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from body_scenes import body_ring, joint_dofs
 
-from worker.body.human_template import human_template
-from worker.render import RenderMesh, SceneRenderer
-from worker.tracking.observations import observe
-from worker.tracking.profiles import profile
-from worker.tracking.silhouette_energy import SilhouetteEnergy
+from worker.vision.body.human_template import human_template
+from worker.vision.render import RenderMesh, SceneRenderer
+from worker.vision.tracking.observations import observe
+from worker.vision.tracking.profiles import profile
+from worker.vision.tracking.silhouette_energy import SilhouetteEnergy
 
 N_CAMERAS = 4
 IMAGE_SIZE_PX = 200

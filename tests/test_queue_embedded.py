@@ -11,7 +11,7 @@ from pathlib import Path
 
 import redis
 
-from worker.queue.embedded_redis import (
+from worker.jobs.embedded_redis import (
     URL_FILE,
     EmbeddedRedis,
     ensure_redis,
@@ -64,7 +64,7 @@ def test_shared_server_between_processes(tmp_path: Path) -> None:
         assert owner.owner is not None
         assert (tmp_path / URL_FILE).read_text().strip() == owner.url
         code = (
-            "import sys; from worker.queue.embedded_redis import ensure_redis; "
+            "import sys; from worker.jobs.embedded_redis import ensure_redis; "
             f"s = ensure_redis({str(tmp_path)!r}); print(s.url, s.owner is None); s.close()"
         )
         out = subprocess.run(

@@ -25,11 +25,11 @@ from service_fixtures import (
 )
 
 from api.jobs import JobState
-from worker.queue.connection import connect, job_queue
-from worker.queue.embedded_redis import EmbeddedRedis
-from worker.queue.layout import DataLayout
-from worker.queue.settings import WorkerSettings
-from worker.queue.store import JobStore
+from worker.jobs.connection import connect, job_queue
+from worker.jobs.embedded_redis import EmbeddedRedis
+from worker.jobs.layout import DataLayout
+from worker.jobs.settings import WorkerSettings
+from worker.jobs.store import JobStore
 from worker.queue.worker_main import run_worker
 
 pytest_plugins = ["conftest_service"]

@@ -1,4 +1,4 @@
-"""SIGKILL with the real capture pipeline (``pipeline: capture``, worker.pipeline.run_capture):
+"""SIGKILL with the real capture pipeline (``pipeline: capture``, worker.capture.driver.run_capture):
 a worker process tracking a tiny synthetic bundle is killed after at least one finished frame,
 the lease reaper of a second worker puts the job back in the queue, the second worker resumes
 from the last per-frame checkpoint, and the results equal an uninterrupted run's."""
@@ -26,12 +26,12 @@ from service_fixtures import (
 )
 
 from api.jobs import JobState
-from worker.queue.connection import connect, job_queue
-from worker.queue.layout import DataLayout
-from worker.queue.settings import WorkerSettings
-from worker.queue.store import JobStore
+from worker.jobs.connection import connect, job_queue
+from worker.jobs.layout import DataLayout
+from worker.jobs.settings import WorkerSettings
+from worker.jobs.store import JobStore
 from worker.queue.worker_main import run_worker
-from worker.synth.bundle_writer import SynthOptions, synthesize
+from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
 pytest_plugins = ["conftest_service"]
 

@@ -11,17 +11,17 @@ from rq.job import Job
 
 from api.jobs import JobState
 from api.progress import FrameProgress
-from worker.queue.checkpoints import (
+from worker.jobs.checkpoints import (
     finished_frames,
     last_finished_frame,
     resume_frame,
     save_checkpoint,
     write_atomic,
 )
-from worker.queue.connection import connect, job_queue
-from worker.queue.progress import ProgressTracker, as_frame_progress
+from worker.jobs.connection import connect, job_queue
+from worker.jobs.progress import ProgressTracker, as_frame_progress
+from worker.jobs.store import JobRecord, JobStore, new_job_id, rq_job_id, utcnow
 from worker.queue.reaper import reap
-from worker.queue.store import JobRecord, JobStore, new_job_id, rq_job_id, utcnow
 
 pytest_plugins = ["conftest_service"]
 
@@ -200,7 +200,7 @@ def test_frame_progress_from_objects() -> None:
 
 
 def test_pipeline_warnings_join_the_record_once(store_queue, tmp_path: Path) -> None:
-    from worker.queue.job_warnings import JOB_WARNINGS_FILE, add_job_warnings
+    from worker.jobs.job_warnings import JOB_WARNINGS_FILE, add_job_warnings
     from worker.queue.tasks import _merge_warnings
 
     store, queue = store_queue

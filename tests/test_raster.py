@@ -1,4 +1,4 @@
-"""Z-buffer label rasteriser (worker.render.raster) against the ray caster on the same grids."""
+"""Z-buffer label rasteriser (worker.vision.render.raster) against the ray caster on the same grids."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ from test_render import (
     two_person_scene,
 )
 
-from worker.render import RenderError, RenderMesh, SceneRenderer
-from worker.render.raster import RasterGrid, rasterize_labels
-from worker.segmentation.shape_prior import ray_labels
+from worker.vision.render import RenderError, RenderMesh, SceneRenderer
+from worker.vision.render.raster import RasterGrid, rasterize_labels
+from worker.vision.segmentation.shape_prior import ray_labels
 
 #: Raster depths of the sphere's triangles (~8 cm) against ray-cast ones on the distorted
 #: golden camera, metres (measured 1.3e-4).
@@ -133,7 +133,7 @@ def test_bad_input_is_refused_with_the_field_named():
 def test_part_map_is_the_ray_cast_part_of_each_labelled_pixel():
     """The appearance fit's part map (rasterised at full resolution): the part the ray caster
     sees at every pixel labelled with the person it shows, off edges; -1 elsewhere."""
-    from worker.segmentation.appearance import _part_map_of_meshes
+    from worker.vision.segmentation.appearance import _part_map_of_meshes
 
     meshes = two_person_scene()
     for cam in golden_cameras():
@@ -154,7 +154,7 @@ def test_raster_layers_are_the_ray_cast_front_layers(scale):
     """person, part, face, mesh and depth of a two-person render equal the ray caster's off
     label edges; depths agree where both hit (to RASTER_DEPTH_TOL_M: under lens distortion
     the rasteriser interpolates depth across the straight image of a triangle)."""
-    from worker.render.raster import raster_layers
+    from worker.vision.render.raster import raster_layers
 
     meshes = two_person_scene()
     cams = golden_cameras()
@@ -183,7 +183,7 @@ def test_load_kernels_leaves_every_kernel_compiled_for_the_render_types():
     """load_kernels (a worker's warm-up) renders one triangle through both entry points, so
     the two kernels Python calls (the others are compiled into them) are loaded with the
     argument types of every later render and none is loaded mid-frame."""
-    from worker.render import raster
+    from worker.vision.render import raster
 
     raster.load_kernels()
     for kernel in (raster._label_samples, raster._front_view):

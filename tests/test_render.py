@@ -1,4 +1,4 @@
-"""Ray-cast renderer (worker.render): analytic depths, grids, back faces, golden images.
+"""Ray-cast renderer (worker.vision.render): analytic depths, grids, back faces, golden images.
 
 Golden images: ``tests/golden/render_<camera>_<layer>.png``. Person and part maps are palette
 PNGs (index = person id, index = part id + 1; 0 = background) so that they are exact labels and
@@ -18,8 +18,8 @@ import pytest
 import trimesh
 from PIL import Image
 
-from worker.cameras import Camera
-from worker.render import (
+from worker.vision.cameras import Camera
+from worker.vision.render import (
     RayCache,
     RenderError,
     RenderMesh,
@@ -31,7 +31,7 @@ from worker.render import (
     region_of_interest,
     render_layers,
 )
-from worker.render.colorize import part_palette, person_palette
+from worker.vision.render.colorize import part_palette, person_palette
 
 # ---------------------------------------------------------------- tolerances (one place)
 ANALYTIC_DEPTH_TOL_M = 1e-6
@@ -450,7 +450,7 @@ def test_back_faces_of_partly_interpenetrating_spheres():
 
 
 def test_cast_bound_leaves_unresolved_rays_as_background(monkeypatch):
-    import worker.render.scene as scene_module
+    import worker.vision.render.scene as scene_module
 
     cam = pinhole("c", 33, 150.0, eye=[0.0, 0.0, 0.0], target=[0.0, 1.0, 0.0])
     hand = pole_sphere_mesh([0.0, 3.0, 0.0], 0.1, 1, axis=[0.0, 1.0, 0.0])

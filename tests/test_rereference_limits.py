@@ -1,6 +1,6 @@
 """Re-referenced templates (posed at frame 0) keep the rest skeleton's motions and joint limits.
 
-worker.body.template.rereference stores each joint's frame-0 angles as ``reference_angles``;
+worker.vision.body.template.rereference stores each joint's frame-0 angles as ``reference_angles``;
 the joint then moves by L(a0)^-1 L(a0 + theta) and its limits bound a0 + theta (the rest-pose
 angles), so a wrist cannot spin beyond its anatomical range however the template was posed.
 """
@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from worker.body.human_skeleton import human_skeleton
-from worker.body.skeleton import ROOT_DOF
-from worker.body.template import BodyTemplate, rereference
-from worker.body.twists import exp_twist, log_twist
+from worker.vision.body.human_skeleton import human_skeleton
+from worker.vision.body.skeleton import ROOT_DOF
+from worker.vision.body.template import BodyTemplate, rereference
+from worker.vision.body.twists import exp_twist, log_twist
 
 #: Agreement of two exact rigid-transform computations (float64 round-off).
 EXACT_TOL = 1e-9
@@ -107,8 +107,8 @@ def test_rereferenced_wrist_cannot_spin_beyond_the_rest_limit():
 
 
 def test_reference_angles_survive_the_gltf_round_trip(tmp_path):
-    from worker.body.gltf_template import load_template
-    from worker.body.gltf_writer import write_template_glb
+    from worker.vision.body.gltf_template import load_template
+    from worker.vision.body.gltf_writer import write_template_glb
 
     tmpl = _tiny_template()
     theta0 = _random_pose(tmpl.skeleton, np.random.default_rng(4))

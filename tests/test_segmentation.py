@@ -11,23 +11,26 @@ import cv2
 import numpy as np
 import pytest
 
-from worker.bundle import load_bundle
-from worker.render import colorize_persons
-from worker.segmentation.appearance import LabelledView, fit_appearance, part_map
-from worker.segmentation.contours import person_boundaries
-from worker.segmentation.evaluate import accuracy_report, is_identity_swap
-from worker.segmentation.ground_truth import ground_truth_person_states, load_bundle_templates
-from worker.segmentation.labels import LabelSpace
-from worker.segmentation.segment import (
+from worker.vision.bundle import load_bundle
+from worker.vision.render import colorize_persons
+from worker.vision.segmentation.appearance import LabelledView, fit_appearance, part_map
+from worker.vision.segmentation.contours import person_boundaries
+from worker.vision.segmentation.evaluate import accuracy_report, is_identity_swap
+from worker.vision.segmentation.ground_truth import (
+    ground_truth_person_states,
+    load_bundle_templates,
+)
+from worker.vision.segmentation.labels import LabelSpace
+from worker.vision.segmentation.segment import (
     segment_frame,
     segment_view,
     segment_view_detailed,
     view_pool,
 )
-from worker.segmentation.settings import SegmentationSettings
-from worker.segmentation.shape_prior import compute_shape_prior
-from worker.segmentation.state import SegmentationError
-from worker.synth.bundle_writer import SynthOptions, synthesize
+from worker.vision.segmentation.settings import SegmentationSettings
+from worker.vision.segmentation.shape_prior import compute_shape_prior
+from worker.vision.segmentation.state import SegmentationError
+from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
 #: Overall labelling accuracy required on frame 2 (measured 1.000 with the defaults; the
 #: 160-pixel images leave arms 2-3 px wide, so a few pixels weigh a lot).

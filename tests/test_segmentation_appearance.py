@@ -1,4 +1,4 @@
-"""Per-part RGB Gaussian mixtures of eq. (16)-(17) (worker.segmentation.appearance)."""
+"""Per-part RGB Gaussian mixtures of eq. (16)-(17) (worker.vision.segmentation.appearance)."""
 
 from __future__ import annotations
 
@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from worker.segmentation.appearance import (
+from worker.vision.segmentation.appearance import (
     GaussianMixture,
     LabelledView,
     fit_appearance,
     fit_mixture,
 )
-from worker.segmentation.labels import LabelSpace
-from worker.segmentation.settings import AppearanceSettings
-from worker.segmentation.state import SegmentationError, SegmentationShapeError
+from worker.vision.segmentation.labels import LabelSpace
+from worker.vision.segmentation.settings import AppearanceSettings
+from worker.vision.segmentation.state import SegmentationError, SegmentationShapeError
 
 #: Log densities compared with scipy's, nats.
 LOG_DENSITY_ATOL = 1e-9
@@ -104,7 +104,7 @@ def _reference_region_samples(image, regions, n_regions, radius, min_samples):
 @pytest.mark.parametrize("radius, min_samples", [(1, 30), (2, 1), (0, 3)])
 def test_region_samples_equal_one_erosion_per_region(radius, min_samples):
     """Blobs of 5 regions (some touching the border, one tiny) on a 60 x 50 label image."""
-    from worker.segmentation.appearance import _region_samples
+    from worker.vision.segmentation.appearance import _region_samples
 
     rng = np.random.default_rng(7)
     regions = np.full((60, 50), -1, dtype=np.int16)
@@ -144,7 +144,7 @@ def test_batched_em_is_scikit_learns_em():
     k-means++ start, same EM steps and stopping rule, parameters equal to rounding."""
     from sklearn.mixture import GaussianMixture as SkGaussianMixture
 
-    from worker.segmentation.appearance import fit_mixtures
+    from worker.vision.segmentation.appearance import fit_mixtures
 
     rng = np.random.default_rng(4)
     settings = AppearanceSettings()
@@ -178,7 +178,7 @@ def test_batched_em_from_a_start_is_scikit_learns_em_from_initial_parameters():
     Gaussians is ignored (k-means++)."""
     from sklearn.mixture import GaussianMixture as SkGaussianMixture
 
-    from worker.segmentation.appearance import GaussianMixture, fit_mixtures
+    from worker.vision.segmentation.appearance import GaussianMixture, fit_mixtures
 
     rng = np.random.default_rng(7)
     settings = AppearanceSettings()
@@ -212,7 +212,7 @@ def test_batched_em_from_a_start_is_scikit_learns_em_from_initial_parameters():
 def test_appearance_model_survives_its_arrays():
     """appearance_to_arrays / appearance_from_arrays (a checkpoint) keep every mixture, the
     fallback flags and the label space exactly."""
-    from worker.segmentation.appearance import appearance_from_arrays, appearance_to_arrays
+    from worker.vision.segmentation.appearance import appearance_from_arrays, appearance_to_arrays
 
     rng = np.random.default_rng(2)
     labels = LabelSpace(np.array([1, 2]), np.array([0, 2, 5]))

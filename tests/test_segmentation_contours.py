@@ -1,12 +1,12 @@
-"""Contour labelling of paper Sec. 5.3 (worker.segmentation.contours)."""
+"""Contour labelling of paper Sec. 5.3 (worker.vision.segmentation.contours)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from worker.segmentation.contours import label_contours, person_boundaries, window_mean_depth
-from worker.segmentation.state import SegmentationShapeError
+from worker.vision.segmentation.contours import label_contours, person_boundaries, window_mean_depth
+from worker.vision.segmentation.state import SegmentationShapeError
 
 #: Depths compared after float32 box filters, metres.
 DEPTH_ATOL_M = 1e-5

@@ -1,11 +1,11 @@
-"""Labelling accuracy and identity swaps (worker.segmentation.evaluate)."""
+"""Labelling accuracy and identity swaps (worker.vision.segmentation.evaluate)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from worker.segmentation.evaluate import (
+from worker.vision.segmentation.evaluate import (
     accuracy_report,
     identity_assignment,
     identity_swaps,

@@ -1,4 +1,4 @@
-"""MRF of eq. (12)-(14) and its alpha-expansion solver (worker.segmentation.mrf)."""
+"""MRF of eq. (12)-(14) and its alpha-expansion solver (worker.vision.segmentation.mrf)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from worker.segmentation.mrf import (
+from worker.vision.segmentation.mrf import (
     alpha_expansion,
     binary_cut,
     expansion_move,
@@ -16,7 +16,7 @@ from worker.segmentation.mrf import (
     node_index,
     pairwise_weights,
 )
-from worker.segmentation.state import SegmentationError, SegmentationShapeError
+from worker.vision.segmentation.state import SegmentationError, SegmentationShapeError
 
 #: Energies compared after float64 sums of a few hundred terms, nats.
 ENERGY_ATOL = 1e-9

@@ -1,4 +1,4 @@
-"""3D shape prior of paper Sec. 5.2.1-5.2.2 (worker.segmentation.shape_prior).
+"""3D shape prior of paper Sec. 5.2.1-5.2.2 (worker.vision.segmentation.shape_prior).
 
 Constructed scenes, one camera on the -y axis looking along +y (world z up):
 
@@ -16,14 +16,14 @@ import numpy as np
 import pytest
 import trimesh
 
-from worker.body.skeleton import Joint, Skeleton
-from worker.body.template import BodyTemplate
-from worker.cameras import Camera
-from worker.render import RenderLayers, RenderMesh, SceneRenderer
-from worker.segmentation.labels import LabelSpace
-from worker.segmentation.proxy import build_proxy, skin_lbs_batch
-from worker.segmentation.settings import ShapePriorSettings
-from worker.segmentation.shape_prior import (
+from worker.vision.body.skeleton import Joint, Skeleton
+from worker.vision.body.template import BodyTemplate
+from worker.vision.cameras import Camera
+from worker.vision.render import RenderLayers, RenderMesh, SceneRenderer
+from worker.vision.segmentation.labels import LabelSpace
+from worker.vision.segmentation.proxy import build_proxy, skin_lbs_batch
+from worker.vision.segmentation.settings import ShapePriorSettings
+from worker.vision.segmentation.shape_prior import (
     accumulate,
     combined_labels,
     compute_shape_prior,
@@ -31,7 +31,7 @@ from worker.segmentation.shape_prior import (
     sample_weights,
     view_energy,
 )
-from worker.segmentation.state import PersonState, SegmentationShapeError
+from worker.vision.segmentation.state import PersonState, SegmentationShapeError
 
 #: Image size of the constructed camera, pixels.
 IMAGE_PX = 128
@@ -325,7 +325,7 @@ def test_part_box_footprints_leave_the_prior_as_casting_every_ray(scene, monkeyp
     """Rays outside every part box are not cast and rays outside two persons' boxes are not
     searched for back faces (ray_footprints.py): the prior is the same as casting and
     searching all rays."""
-    from worker.segmentation import ray_footprints
+    from worker.vision.segmentation import ray_footprints
 
     cam = _camera()
     if scene == "hand_in_chest":

@@ -1,5 +1,5 @@
 """Frames whose persons stand apart in every view are labelled by nearest box, not by the MRF
-(worker/segmentation/separation.py).
+(worker/vision/segmentation/separation.py).
 
 Bundles: 2 persons walking on a circle, apart (4 cameras of 160 x 160, 3 frames), and 2
 persons hugging (the same size). Frame 2 is segmented given the ground truth of frame 1.
@@ -10,17 +10,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from worker.bundle import load_bundle
-from worker.segmentation.for_tracking import FrameSegmenter
-from worker.segmentation.ground_truth import ground_truth_person_states, load_bundle_templates
-from worker.segmentation.separation import (
+from worker.vision.bundle import load_bundle
+from worker.vision.segmentation.for_tracking import FrameSegmenter
+from worker.vision.segmentation.ground_truth import (
+    ground_truth_person_states,
+    load_bundle_templates,
+)
+from worker.vision.segmentation.separation import (
     boxes_apart,
     label_by_boxes,
     person_boxes,
     separated_views,
 )
-from worker.segmentation.settings import SegmentationSettings
-from worker.synth.bundle_writer import SynthOptions, synthesize
+from worker.vision.segmentation.settings import SegmentationSettings
+from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
 #: Frame segmented, given the ground truth of the one before.
 FRAME = 2

@@ -108,7 +108,7 @@ def test_job_with_template_and_separate_calibration(
     seq = http.post("/v1/sequences", content=folder_zip).json()
     assert seq["has_calibration"] is False
     cal_path = tmp_path / "cal.json"
-    from worker.calibration import synthetic_ring, write_calibration_json
+    from worker.vision.calibration import synthetic_ring, write_calibration_json
 
     write_calibration_json(synthetic_ring(4, BUNDLE_WIDTH, BUNDLE_HEIGHT), cal_path)
     cal = http.post("/v1/calibrations", content=cal_path.read_bytes()).json()

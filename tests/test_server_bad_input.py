@@ -95,7 +95,7 @@ def test_wrong_calibration_shapes(http, unchanged) -> None:
 
 
 def test_calibration_for_other_cameras(http, stored_sequence, unchanged, tmp_path: Path) -> None:
-    from worker.calibration import Calibration, synthetic_ring, write_calibration_json
+    from worker.vision.calibration import Calibration, synthetic_ring, write_calibration_json
 
     ring = synthetic_ring(4, BUNDLE_WIDTH, BUNDLE_HEIGHT)
     renamed = Calibration(tuple(
@@ -116,7 +116,7 @@ def test_calibration_for_other_cameras(http, stored_sequence, unchanged, tmp_pat
 
 
 def test_calibration_of_other_size_on_upload(http, unchanged, tmp_path: Path) -> None:
-    from worker.calibration import synthetic_ring, write_calibration_json
+    from worker.vision.calibration import synthetic_ring, write_calibration_json
 
     write_calibration_json(synthetic_ring(4, 2 * BUNDLE_WIDTH, BUNDLE_HEIGHT), tmp_path / "c.json")
     cal = http.post("/v1/calibrations", content=(tmp_path / "c.json").read_bytes()).json()

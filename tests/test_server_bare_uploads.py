@@ -23,7 +23,7 @@ from typer.testing import CliRunner
 
 from api import errors
 from client.client import TroupeClient, Unprocessable, bare_files
-from worker.bundle import load_bundle
+from worker.vision.bundle import load_bundle
 
 pytest_plugins = ["conftest_service"]
 
@@ -138,7 +138,7 @@ def test_client_uploads_a_folder_of_videos_and_a_list_of_images(
 def test_cli_upload_takes_several_files(live_api, api_key: str, tmp_path: Path) -> None:
     import typer
 
-    from client.service_cli import register
+    from worker.cli.service import register
 
     app = typer.Typer()
     register(app)

@@ -12,8 +12,8 @@ from service_fixtures import start_server, start_worker, stop_process
 
 from client.client import TroupeClient
 from server.auth import create_key
-from worker.queue.layout import DataLayout
-from worker.synth.bundle_writer import SynthOptions, synthesize
+from worker.jobs.layout import DataLayout
+from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
 pytest_plugins = ["conftest_service"]
 

@@ -20,7 +20,7 @@ from service_fixtures import (
 
 from client.client import NotFound, TroupeClient
 from server.auth import create_key
-from worker.queue.layout import DataLayout
+from worker.jobs.layout import DataLayout
 
 pytest_plugins = ["conftest_service"]
 

@@ -20,16 +20,16 @@ from service_fixtures import (
 from typer.testing import CliRunner
 
 from api import errors
-from client.cli import app as troupe_app
 from client.client import TroupeClient
-from client.service_cli import register
-from worker.bundle import load_bundle
-from worker.calibration import synthetic_ring, write_calibration_json
+from worker.cli.main import app as troupe_app
+from worker.cli.service import register
+from worker.vision.bundle import load_bundle
+from worker.vision.calibration import synthetic_ring, write_calibration_json
 
 pytest_plugins = ["conftest_service"]
 
 EXTRA_PX = 3
-"""How much wider than calibrated the frames are, pixels (within worker.bundle.MAX_CROP_PX)."""
+"""How much wider than calibrated the frames are, pixels (within worker.vision.bundle.MAX_CROP_PX)."""
 
 CAMERAS = 4
 

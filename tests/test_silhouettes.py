@@ -7,10 +7,17 @@ import cv2
 import numpy as np
 import pytest
 
-from worker.body.human_template import human_template
-from worker.calibration.ring import synthetic_ring
-from worker.render import RenderMesh, SceneRenderer
-from worker.synth.scene import (
+from worker.vision.body.human_template import human_template
+from worker.vision.calibration.ring import synthetic_ring
+from worker.vision.foreground.subtraction import (
+    SilhouetteError,
+    colour_distance,
+    foreground_mask,
+    open_by_reconstruction,
+    remove_small_components,
+)
+from worker.vision.render import RenderMesh, SceneRenderer
+from worker.vision.synth.scene import (
     LIGHT_DIRECTION,
     Studio,
     add_sensor_noise,
@@ -18,14 +25,7 @@ from worker.synth.scene import (
     clothing_palettes,
     face_shading,
 )
-from worker.tracking.settings import SilhouetteSettings
-from worker.tracking.silhouettes import (
-    SilhouetteError,
-    colour_distance,
-    foreground_mask,
-    open_by_reconstruction,
-    remove_small_components,
-)
+from worker.vision.tracking.settings import SilhouetteSettings
 
 # Tolerances and scene parameters, all in one place.
 MIN_IOU = 0.97  # brief: IoU against the ground-truth mask, every view

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from worker.body.human_skeleton import BODY_PARTS, human_skeleton, part_of_joint_indices
-from worker.body.skeleton import Joint, Skeleton, SkeletonError
-from worker.body.twists import (
+from worker.vision.body.human_skeleton import BODY_PARTS, human_skeleton, part_of_joint_indices
+from worker.vision.body.skeleton import Joint, Skeleton, SkeletonError
+from worker.vision.body.twists import (
     TwistShapeError,
     exp_twist,
     hat,

@@ -10,7 +10,7 @@ import scipy.sparse as sp
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from worker.body.dual_quaternion import (
+from worker.vision.body.dual_quaternion import (
     DegenerateDualQuaternionError,
     DualQuaternionShapeError,
     NotRigidError,
@@ -18,7 +18,7 @@ from worker.body.dual_quaternion import (
     matrices_to_dual_quaternions,
     quaternion_multiply,
 )
-from worker.body.skinning import (
+from worker.vision.body.skinning import (
     SkinningShapeError,
     dual_quaternion_skinning,
     linear_blend_skinning,

@@ -1,4 +1,4 @@
-"""Surface refinement (paper Sec. 4.2, eq. (10)-(11)): worker/tracking/surface_refinement.py.
+"""Surface refinement (paper Sec. 4.2, eq. (10)-(11)): worker/vision/tracking/surface_refinement.py.
 
 Scenes: the parametric human template (6000 vertices) seen by a ring of 8 cameras of 300 x 300
 pixels with a 20 degree field of view aimed at the torso, about 5 mm per pixel at the body
@@ -16,14 +16,14 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import trimesh
 
-from worker.body.human_template import human_template
-from worker.body.laplacian import cotangent_laplacian
-from worker.calibration.ring import synthetic_ring
-from worker.cameras import Camera
-from worker.render import RenderMesh, SceneRenderer
-from worker.tracking.observations import ViewObservation, observe
-from worker.tracking.settings import SurfaceRefinementSettings
-from worker.tracking.surface_refinement import (
+from worker.vision.body.human_template import human_template
+from worker.vision.body.laplacian import cotangent_laplacian
+from worker.vision.calibration.ring import synthetic_ring
+from worker.vision.cameras import Camera
+from worker.vision.render import RenderMesh, SceneRenderer
+from worker.vision.tracking.observations import ViewObservation, observe
+from worker.vision.tracking.settings import SurfaceRefinementSettings
+from worker.vision.tracking.surface_refinement import (
     ImageConstraints,
     LaplacianSystem,
     MeshTopology,
@@ -449,8 +449,8 @@ def _carried_after(carry: str, frames: int, cameras, offset_m: float) -> np.ndar
     """The tracker's carried reference surface after ``frames`` frames whose refinement
     each moved every vertex by ``offset_m`` along +x from the skinned surface, at the
     reference pose (so reference offsets equal posed ones)."""
-    from worker.tracking.settings import TrackingSettings
-    from worker.tracking.tracker import PersonTracker
+    from worker.vision.tracking.settings import TrackingSettings
+    from worker.vision.tracking.tracker import PersonTracker
 
     template = human_template()
     settings = TrackingSettings(refinement=SurfaceRefinementSettings(carry=carry))

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from worker.synth.bundle_writer import SynthOptions, synthesize
+from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
 #: Small bundles keep the test fast; the layout does not depend on size.
 SMALL = dict(persons=2, cameras=4, frames=3, width=96, height=96, seed=3, motion="hug")
@@ -37,7 +37,7 @@ def small_bundle(tmp_path_factory) -> Path:
 
 
 def test_layout_and_loader(small_bundle):
-    from worker.bundle import load_bundle
+    from worker.vision.bundle import load_bundle
 
     b = load_bundle(small_bundle, check_images="all")
     assert len(b.cameras) == 4 and b.n_frames == 3
@@ -51,8 +51,8 @@ def test_layout_and_loader(small_bundle):
 
 
 def test_ground_truth_is_consistent(small_bundle):
-    from worker.body.gltf_template import load_template
-    from worker.bundle import load_bundle
+    from worker.vision.body.gltf_template import load_template
+    from worker.vision.bundle import load_bundle
 
     b = load_bundle(small_bundle)
     doc = json.loads((small_bundle / "ground_truth" / "joints.json").read_text())
@@ -120,8 +120,8 @@ def test_bad_options_refused():
 
 def test_docs_frame(small_bundle, artifacts):
     """One frame of a close-contact bundle for people to look at: 4 cameras + label maps."""
-    from worker.bundle import load_bundle
-    from worker.demo import overview_image
+    from worker.cli.demo import overview_image
+    from worker.vision.bundle import load_bundle
 
     b = load_bundle(small_bundle)
     pic = overview_image(b, 1, b.cameras[:4])

@@ -1,4 +1,4 @@
-"""Algorithm 2 with persons tracked in worker processes (worker/tracking/person_process.py):
+"""Algorithm 2 with persons tracked in worker processes (worker/vision/tracking/person_process.py):
 the same tracks as in-process, exact checkpoint/resume, and no worker left behind."""
 
 from __future__ import annotations
@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from worker.bundle import load_bundle
-from worker.child_processes import process_exists
-from worker.segmentation.settings import SegmentationSettings
-from worker.synth.bundle_writer import SynthOptions, synthesize
-from worker.tracking.person_process import PersonProcessError
-from worker.tracking.run import SequenceTracker
-from worker.tracking.settings import TrackingSettings
+from worker.vision.bundle import load_bundle
+from worker.vision.child_processes import process_exists
+from worker.vision.segmentation.settings import SegmentationSettings
+from worker.vision.synth.bundle_writer import SynthOptions, synthesize
+from worker.vision.tracking.person_process import PersonProcessError
+from worker.vision.tracking.run import SequenceTracker
+from worker.vision.tracking.settings import TrackingSettings
 
 #: Frames tracked (frame 0 is the templates' pose).
 FRAMES = 3
@@ -92,7 +92,7 @@ def _same(a: dict, b: dict) -> None:
 
 def _same_appearance(seq: SequenceTracker, arrays: dict) -> None:
     """The resumed segmenter holds the checkpoint's appearance model, mixture for mixture."""
-    from worker.tracking.run import APPEARANCE_KEY
+    from worker.vision.tracking.run import APPEARANCE_KEY
 
     saved = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(APPEARANCE_KEY)}
     assert saved.keys() == {"counts", "weights", "means", "covariances", "part_fallback"}
@@ -134,11 +134,11 @@ def test_workers_gone_after_an_error(hug_bundle):
 
 _KILLED_PARENT = """
 import os, sys
-from worker.body.gltf_template import load_template
-from worker.bundle import load_bundle
-from worker.segmentation.segment import view_pool
-from worker.tracking.person_process import PersonProcesses
-from worker.tracking.settings import TrackingSettings
+from worker.vision.body.gltf_template import load_template
+from worker.vision.bundle import load_bundle
+from worker.vision.segmentation.segment import view_pool
+from worker.vision.tracking.person_process import PersonProcesses
+from worker.vision.tracking.settings import TrackingSettings
 
 bundle = load_bundle(sys.argv[1])
 path = bundle.templates["p1"]
@@ -201,7 +201,7 @@ def test_three_persons_on_two_processes_track_like_one(three_person_bundle):
 def test_default_processes_one_per_person_at_most_two_per_core(monkeypatch):
     """AUTO_PROCESSES: one person in-process, else a process per person up to two per core
     (a third person on two cores gets a process of his own instead of queueing behind one)."""
-    import worker.tracking.settings as settings_module
+    import worker.vision.tracking.settings as settings_module
 
     monkeypatch.setattr(settings_module, "available_cores", lambda: 2)
     auto = TrackingSettings()

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 from service_fixtures import BOX_H, BOX_W, make_bundle
 
-from worker.bundle import load_bundle
-from worker.tracking.run import _silhouette
-from worker.tracking.settings import TrackingSettings
+from worker.vision.bundle import load_bundle
+from worker.vision.tracking.run import _silhouette
+from worker.vision.tracking.settings import TrackingSettings
 
 #: Share of the box's pixels that may be missed or the image's pixels wrongly set (the
 #: silhouette filters smooth the box's corners).

@@ -71,12 +71,12 @@ def _playwright():
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Results folder of a synthetic bundle's ground truth (all exports, labels, footage)."""
-    from worker.bundle import load_bundle
-    from worker.calibration import read_calibration
-    from worker.export.ground_truth_tracks import ground_truth_tracks
-    from worker.export.label_maps import read_label_images
-    from worker.export.results import export_results
-    from worker.synth.bundle_writer import SynthOptions, synthesize
+    from worker.vision.bundle import load_bundle
+    from worker.vision.calibration import read_calibration
+    from worker.vision.export.ground_truth_tracks import ground_truth_tracks
+    from worker.vision.export.label_maps import read_label_images
+    from worker.vision.export.results import export_results
+    from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
     root = tmp_path_factory.mktemp("viewer")
     bundle = root / "bundle"
@@ -106,7 +106,7 @@ def _put_job(live_api, api_key: str, state: str, results: Path | None, **extra) 
     import redis
 
     from server.storage import new_id
-    from worker.queue.store import JobRecord, JobStore, utcnow
+    from worker.jobs.store import JobRecord, JobStore, utcnow
 
     owner = api_key.split("_")[1]
     job_id = new_id("jobs")
@@ -276,7 +276,7 @@ def test_viewer_shows_failed_and_missing_results(live_api, api_key, browser_page
 
 def test_viewer_shows_progress_of_running_job(live_api, api_key, exported, browser_page):
     from api.progress import Progress
-    from worker.queue.store import JobStore
+    from worker.jobs.store import JobStore
 
     page, problems = browser_page
     job_id = _put_job(live_api, api_key, "running", None)

@@ -31,7 +31,7 @@ class SuiteConfig:
     stages: the bundles of the per-stage table (runs shared with the other sections).
     cameras / persons / resolution: the scaling sweeps (one bundle per point); persons: walkers
     apart in every view (their frames are labelled without the MRF,
-    worker/segmentation/separation.py); persons_crossing: persons crossing in front of each
+    worker/vision/segmentation/separation.py); persons_crossing: persons crossing in front of each
     other (every frame segmented).
     service: the bundle of the worker-count jobs; jobs queued per worker count; worker counts.
     """

@@ -2,7 +2,7 @@
 
 A bundle is synthesised once into the work folder under its name (the same options give the
 same bytes, so a cached bundle is the bundle). A tracking run is
-``worker.tracking.run.track_bundle`` with a progress callback that records per frame: wall
+``worker.vision.tracking.run.track_bundle`` with a progress callback that records per frame: wall
 seconds and each person's stage seconds (``FrameEstimate.stage_seconds``); with several
 persons the person maps it writes (``out/labels``, the label maps the persons were tracked on)
 are scored against the ground truth (paper Sec. 6.2.2). Frame 0 is the
@@ -18,14 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from worker.bundle import load_bundle
-from worker.export.label_maps import RAW_LABELS_DIR, read_label_images
-from worker.segmentation.evaluate import accuracy_report
-from worker.segmentation.settings import SegmentationSettings
-from worker.synth.bundle_writer import SynthOptions, synthesize
-from worker.tracking.evaluate import evaluate
-from worker.tracking.run import TrackProgress, track_bundle
-from worker.tracking.settings import TrackingSettings
+from worker.vision.bundle import load_bundle
+from worker.vision.export.label_maps import RAW_LABELS_DIR, read_label_images
+from worker.vision.segmentation.evaluate import accuracy_report
+from worker.vision.segmentation.settings import SegmentationSettings
+from worker.vision.synth.bundle_writer import SynthOptions, synthesize
+from worker.vision.tracking.evaluate import evaluate
+from worker.vision.tracking.run import TrackProgress, track_bundle
+from worker.vision.tracking.settings import TrackingSettings
 
 #: Stage name of the per-frame time outside the persons' Algorithm 1 (with several persons
 #: mostly the multi-person segmentation of Sec. 5; also reading the images).

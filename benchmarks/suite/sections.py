@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from worker.tracking.profiles import PROFILES, profile
+from worker.vision.tracking.profiles import PROFILES, profile
 
 from . import plots
 from .config import PAPER_HEIGHT_PX, PAPER_WIDTH_PX, SuiteConfig
@@ -322,7 +322,7 @@ def profiles(ctx: Context) -> Section:
     spec = ctx.config.profiles
     runs = {name: ctx.run(spec, name) for name in PROFILES}
     sec.text(
-        f"Both profiles of `worker/tracking/profiles.py` on bundle `{spec.name}` "
+        f"Both profiles of `worker/vision/tracking/profiles.py` on bundle `{spec.name}` "
         f"({spec.describe()}), in the same run; the paper's two-person footage (Hug among it) "
         f"is {PAPER_WIDTH_PX}x{PAPER_HEIGHT_PX} (its Table 1), the size at which the default's "
         "fixed-side renders are shortcuts (on small images they are not). `paper`: the "
@@ -409,7 +409,7 @@ def scaling(ctx: Context) -> Section:
         "time grow no faster than linearly, i.e. k <= 1. Two persons sweeps: `walk`, persons "
         "on a circle (two of them stay apart in every view, so that their frames are labelled "
         "by nearest person without the appearance fit, the shape prior and the MRF, "
-        "`worker/segmentation/separation.py`; three overlap in the views and are segmented "
+        "`worker/vision/segmentation/separation.py`; three overlap in the views and are segmented "
         "in full); `crossing`, persons who cross in front of each other, so that every frame "
         "is segmented in full. The judged exponent is that of the wall seconds. Beside it, the "
         "CPU seconds per frame (this process and its workers, all threads) and their exponent: "

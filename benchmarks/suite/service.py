@@ -22,8 +22,8 @@ import httpx
 
 from client.client import TroupeClient
 from server.auth import create_key
-from worker.queue.embedded_redis import free_port
-from worker.queue.layout import DataLayout
+from worker.jobs.embedded_redis import free_port
+from worker.jobs.layout import DataLayout
 
 #: Seconds ``troupe serve`` may take to answer /healthz.
 SERVER_START_TIMEOUT_S = 90.0
@@ -60,7 +60,7 @@ class WorkerCountResult:
 def _troupe() -> list[str]:
     """The ``troupe`` command of this interpreter's environment."""
     exe = Path(sys.executable).with_name("troupe")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "client.cli"]
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "worker.cli.main"]
 
 
 def _env(data_dir: Path) -> dict[str, str]:

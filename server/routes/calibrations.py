@@ -1,4 +1,4 @@
-"""``/v1/calibrations``: upload (any format worker.calibration reads), list, get, delete."""
+"""``/v1/calibrations``: upload (any format worker.vision.calibration reads), list, get, delete."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from server.storage import new_id, utcnow
 from server.uploads import receive_body
 from server.validation import check_calibration_name, read_uploaded_calibration
 from server.zip_safety import ArchiveError, ZipLimits, safe_extract
-from worker.calibration import Calibration, write_calibration_json
+from worker.vision.calibration import Calibration, write_calibration_json
 
 router = APIRouter(prefix="/calibrations", tags=["calibrations"])
 

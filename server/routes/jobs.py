@@ -27,11 +27,11 @@ from server.deps import JobsDep, OwnerDep, Services, ServicesDep, queue_unavaila
 from server.errors import ApiProblem, error_responses
 from server.storage import new_id
 from server.validation import validate_bundle
-from worker.calibration import read_calibration
-from worker.queue.pipelines import OPTION_PIPELINE, PIPELINES
-from worker.queue.spec import JobSpec, template_copy
-from worker.queue.store import JobRecord, JobStore, utcnow
+from worker.capture.pipelines import OPTION_PIPELINE, PIPELINES
+from worker.jobs.spec import JobSpec, template_copy
+from worker.jobs.store import JobRecord, JobStore, utcnow
 from worker.queue.tasks import OPTION_MIN_FRAME_S
+from worker.vision.calibration import read_calibration
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 

@@ -18,8 +18,8 @@ from server.storage import new_id, utcnow
 from server.uploads import check_declared_length, receive_body
 from server.validation import validate_bundle
 from server.zip_safety import ArchiveError, ZipLimits, bundle_root, safe_extract
-from worker.bundle import MAX_CROP_PX
-from worker.calibration import read_calibration
+from worker.vision.bundle import MAX_CROP_PX
+from worker.vision.calibration import read_calibration
 
 router = APIRouter(prefix="/sequences", tags=["sequences"])
 

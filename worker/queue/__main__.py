@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from worker.queue.settings import WorkerSettings
+from worker.jobs.settings import WorkerSettings
 from worker.queue.worker_main import run_worker
 
 

@@ -28,7 +28,7 @@ from rq.exceptions import NoSuchJobError
 from rq.job import Job, JobStatus
 
 from api.jobs import JobState
-from worker.queue.store import JobRecord, JobStore, utcnow
+from worker.jobs.store import JobRecord, JobStore, utcnow
 
 log = logging.getLogger(__name__)
 

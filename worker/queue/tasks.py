@@ -12,7 +12,7 @@
    job resumes on another worker), untouched (lease lost: another worker owns it now), or
    failed (any exception; the traceback goes to the record and ``error.txt``).
 
-The pipeline's warnings (``worker.queue.job_warnings``) join the record's after every frame
+The pipeline's warnings (``worker.jobs.job_warnings``) join the record's after every frame
 and when the job ends.
 """
 
@@ -30,15 +30,15 @@ from typing import Any
 from rq import Queue, get_current_job
 
 from api.jobs import JobState
-from worker.queue.checkpoints import resume_frame, write_atomic
-from worker.queue.connection import job_queue
-from worker.queue.job_warnings import merge_lines, read_job_warnings
-from worker.queue.layout import DataLayout
-from worker.queue.pipelines import OPTION_PIPELINE, resolve_pipeline
-from worker.queue.progress import LeaseHeartbeat, ProgressTracker, StopCheck
-from worker.queue.settings import WorkerSettings
-from worker.queue.spec import JobSpec
-from worker.queue.store import JobRecord, JobStore, utcnow
+from worker.capture.pipelines import OPTION_PIPELINE, resolve_pipeline
+from worker.jobs.checkpoints import resume_frame, write_atomic
+from worker.jobs.connection import job_queue
+from worker.jobs.job_warnings import merge_lines, read_job_warnings
+from worker.jobs.layout import DataLayout
+from worker.jobs.progress import LeaseHeartbeat, ProgressTracker, StopCheck
+from worker.jobs.settings import WorkerSettings
+from worker.jobs.spec import JobSpec
+from worker.jobs.store import JobRecord, JobStore, utcnow
 
 log = logging.getLogger(__name__)
 

@@ -22,12 +22,12 @@ import uuid
 from rq import SimpleWorker
 from rq.serializers import JSONSerializer
 
-from worker.queue.connection import connect, job_queue
-from worker.queue.embedded_redis import SharedEmbeddedRedis, ensure_redis
-from worker.queue.layout import DataLayout
+from worker.jobs.connection import connect, job_queue
+from worker.jobs.embedded_redis import SharedEmbeddedRedis, ensure_redis
+from worker.jobs.layout import DataLayout
+from worker.jobs.settings import WorkerSettings
+from worker.jobs.store import JobStore
 from worker.queue.reaper import Reaper, reap
-from worker.queue.settings import WorkerSettings
-from worker.queue.store import JobStore
 from worker.queue.tasks import WorkerContext, set_context
 
 log = logging.getLogger(__name__)

@@ -1,0 +1,354 @@
+"""`persons: auto`: persons, templates and first poses from the frames and the calibration.
+
+``initialise_bundle`` runs, on frame 0 of a bundle:
+
+1. foreground masks: the bundle's ``masks/`` when it has them, else background subtraction
+   against its plates or a temporal background (``background.foreground_masks``);
+2. person finding (``find_persons``: visual hull, clustering on the floor), K given or found;
+3. template sizing per person (``sizing.size_template``);
+4. first poses (``first_pose``), one person after the other: the foreground is split between
+   the persons' meshes (``split``; persons not yet posed stand in as their templates in the
+   reference pose), then, once everyone is posed, every person is refined once more against
+   the split by the posed meshes (local + misaligned-limb global optimisation);
+5. writes ``out_dir/templates/<pid>.glb`` posed at frame 0 (the bundle convention of
+   DESIGN.md: tracking starts at Theta = 0 from them) and ``out_dir/initialisation.json``
+   (centres, heights, poses, energies, warnings), the latter last: it marks the
+   initialisation done.
+
+Warnings (the record's ``warnings``, one line each; the job shows them): the masks had to be
+repaired for the hull (``find_persons.consistent_hull``), or fewer persons were found than
+asked. Two candidates closer than ``MIN_PERSON_SEPARATION_M`` are one person cut in two, with
+the count estimated or given alike: asked for 2 persons in Pose2Sim's Demo_MultiPerson, whose
+second person stands still and so is background, k-means cut the one walking man into halves
+0.09 m apart. The finder is asked again for one fewer, and the warning says so.
+
+Persons found are named p1, p2, ... in the finder's order (centre x, then y). Templates given
+for some persons (``fixed``: already posed at frame 0) take the candidates nearest to their
+pelvis; only the others are initialised, with the fixed persons' meshes as occluders.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from worker.vision.body.template import BodyTemplate
+from worker.vision.bundle import Bundle, load_bundle
+from worker.vision.calibration import Calibration
+from worker.vision.initialisation.first_pose import (
+    FirstPoseSettings,
+    initial_pose_search,
+    refine_pose,
+)
+from worker.vision.tracking.observations import observe
+
+#: Name of the record written after the templates: its presence marks a finished initialisation.
+RECORD_NAME = "initialisation.json"
+#: Folder of the posed templates under ``out_dir``.
+TEMPLATES_DIR = "templates"
+#: Two persons' trunk axes are at least this far apart on the floor, metres (a hugging pair:
+#: ~0.35 m). Candidates closer than this are one person split in two and the finder is asked
+#: again for one person fewer (module docstring).
+MIN_PERSON_SEPARATION_M = 0.25
+
+
+class InitialisationError(ValueError):
+    """The bundle cannot be initialised as asked (no person found, bad count)."""
+
+
+@dataclass
+class PersonInit:
+    """What the initialisation found for one person: ground position (2,) m, stature m, the
+    template (reference pose), its first-frame pose theta (D,) and E_S there (eq. (7))."""
+
+    pid: str
+    centre_xy: np.ndarray
+    height_m: float
+    template: BodyTemplate
+    theta: np.ndarray
+    energy: float = float("nan")
+
+
+def _frame0_masks(bundle: Bundle) -> dict[str, np.ndarray]:
+    masks = {cam: bundle.mask(cam, 0) for cam in bundle.cameras}
+    if all(m is not None for m in masks.values()):
+        return masks
+    from worker.vision.foreground.background import foreground_masks
+
+    return foreground_masks(bundle, 0)
+
+
+def _temporal_background_hint(bundle: Bundle) -> str | None:
+    """What to do when no person is found in masks made against a temporal background
+    (frame 0 without masks, cameras without plates), or None when plates or masks were used."""
+    if all(bundle.mask_path(cam, 0) is not None for cam in bundle.cameras):
+        return None
+    without = [cam for cam in bundle.cameras if bundle.background(cam) is None]
+    if not without:
+        return None
+    from worker.vision.foreground.background import DEFAULT_BACKGROUND_SAMPLES, sample_indices
+
+    used = len(sample_indices(bundle.n_frames, DEFAULT_BACKGROUND_SAMPLES))
+    return (
+        f"cameras {', '.join(without)} have no plate (backgrounds/<cam>.png), so their empty "
+        f"scene was estimated from {used} of the sequence's {bundle.n_frames} frames, and "
+        "whoever moves little over them is background too: upload empty-scene plates or a "
+        "longer sequence"
+    )
+
+
+def _size(candidate, cameras, masks, name: str) -> BodyTemplate:
+    try:
+        from worker.vision.initialisation.sizing import size_template
+    except ImportError:  # FALLBACK (until sizing.py lands): stature only, average girth
+        from worker.vision.body.human_template import BodyShape, human_template
+
+        return human_template(BodyShape(height_m=float(candidate.height_m)), name=name)
+    return size_template(candidate, cameras, masks, name=name)[1]
+
+
+def _mesh(person: PersonInit, person_id: int, theta: np.ndarray | None = None):
+    from worker.vision.initialisation.split import proxy_mesh
+
+    return proxy_mesh(person.template, person.centre_xy, person_id, theta)
+
+
+def _closest_pair_m(candidates) -> float:
+    """Smallest floor distance between two candidates' centres, metres."""
+    xy = np.array([c.centre_xy for c in candidates], dtype=np.float64)
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+    return float(d[np.triu_indices(len(xy), 1)].min())
+
+
+def _match_fixed(candidates, fixed: Mapping[str, BodyTemplate]) -> dict[str, int]:
+    """Candidate index taken by each fixed template: nearest pelvis on the floor (Hungarian)."""
+    from scipy.optimize import linear_sum_assignment
+
+    if not fixed:
+        return {}
+    names = list(fixed)
+    cost = np.array(
+        [
+            [np.linalg.norm(c.centre_xy - fixed[n].skeleton.positions[0][:2]) for c in candidates]
+            for n in names
+        ]
+    )
+    rows, cols = linear_sum_assignment(cost)
+    return {names[r]: int(c) for r, c in zip(rows, cols, strict=True)}
+
+
+def _found_candidates(cameras, mask_map, count: int | None, least: int):
+    """The persons of the masks' hull (``find_persons``), split again into one fewer while
+    two candidates are closer than MIN_PERSON_SEPARATION_M (never below ``least``). Returns
+    (candidates, warnings)."""
+    from worker.vision.initialisation.find_persons import consistent_hull, split_hull
+
+    hull, repair = consistent_hull(cameras, mask_map)  # carved once for every count tried
+    candidates = split_hull(hull, count, repair)
+    warnings = []
+    if repair is not None:
+        warnings.append(
+            "frame 0's foreground masks do not agree through the calibration (their visual "
+            f"hull holds no trunk): {repair.describe()} to find the persons; "
+            "check the calibration and the camera sync"
+        )
+    first, closest = len(candidates), None
+    while len(candidates) > max(1, least) and (
+        (gap := _closest_pair_m(candidates)) < MIN_PERSON_SEPARATION_M
+    ):
+        closest = gap if closest is None else closest
+        candidates = split_hull(hull, len(candidates) - 1, repair)
+    if count is not None and len(candidates) < count:
+        warnings.append(
+            f"persons: {count} asked, but frame 0 holds {len(candidates)}: with {first} the "
+            f"closest two stood {closest:.2f} m apart, closer than two persons' trunks can be "
+            f"({MIN_PERSON_SEPARATION_M} m), so one person was cut in two; a person who stands "
+            f"still all along is background without a plate (backgrounds/<cam>.png); "
+            f"{len(candidates)} tracked"
+        )
+    return candidates, warnings
+
+
+def initialise_persons(
+    bundle: Bundle,
+    *,
+    persons: str | int = "auto",
+    fixed: Mapping[str, BodyTemplate] | None = None,
+    settings: FirstPoseSettings | None = None,
+    seed: int = 0,
+) -> tuple[list[PersonInit], list[str]]:
+    """Steps 1-4 of the module docstring on frame 0 of ``bundle``.
+
+    persons: "auto" (count found) or the total number of persons (fixed ones included).
+    fixed: person name -> template posed at frame 0, for persons that have one.
+    Returns the initialised (not fixed) persons, named p1, p2, ... skipping fixed names, and
+    the warnings (module docstring).
+    """
+    fixed = dict(fixed or {})
+    if persons != "auto" and (not isinstance(persons, int) or persons < max(1, len(fixed))):
+        raise InitialisationError(
+            f"persons: expected 'auto' or a count >= {max(1, len(fixed))}, got {persons!r}"
+        )
+    cameras = list(bundle.calibration.cameras)
+    mask_map = _frame0_masks(bundle)
+    masks = [np.asarray(mask_map[c.name], dtype=bool) for c in cameras]
+    count = None if persons == "auto" else int(persons)
+    from worker.vision.initialisation.find_persons import FindPersonsError
+
+    try:
+        candidates, warnings = _found_candidates(cameras, mask_map, count, len(fixed))
+    except FindPersonsError as exc:
+        hint = _temporal_background_hint(bundle)
+        if hint is None:
+            raise
+        raise FindPersonsError(f"{exc}; {hint}") from exc
+    taken = set(_match_fixed(candidates, fixed).values())
+    names = (f"p{k}" for k in range(1, 100) if f"p{k}" not in fixed)
+    todo = [
+        PersonInit(
+            pid=(pid := next(names)),
+            centre_xy=np.asarray(c.centre_xy, dtype=np.float64),
+            height_m=float(c.height_m),
+            template=_size(c, cameras, mask_map, pid),
+            theta=np.zeros(0),
+        )
+        for i, c in enumerate(candidates)
+        if i not in taken
+    ]
+    if not todo and not fixed:
+        raise InitialisationError("no person found in frame 0")
+    images = [bundle.image(c.name, 0) for c in cameras]
+    fixed_meshes = [
+        _mesh_fixed(t, 200 + k) for k, t in enumerate(fixed.values())
+    ]  # ids only tell meshes apart
+    settings = FirstPoseSettings() if settings is None else settings
+
+    from threadpoolctl import threadpool_limits
+
+    from worker.vision.initialisation.split import person_views
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        for k, person in enumerate(todo):  # sequential search, others posed or proxies
+            others = fixed_meshes + [
+                _mesh(o, 1 + j, o.theta if o.theta.size else None)
+                for j, o in enumerate(todo)
+                if j != k
+            ]
+            sils, occ = person_views(person.template, cameras, masks, person.centre_xy, others)
+            result = initial_pose_search(
+                person.template,
+                cameras,
+                images,
+                sils,
+                person.centre_xy,
+                occluded=occ,
+                settings=settings,
+                seed=seed + k,
+            )
+            person.theta, person.energy = result.theta, result.energy
+        if len(todo) + len(fixed) > 1:  # once more, everyone posed
+            rng = np.random.default_rng([seed, 1])
+            for k, person in enumerate(todo):
+                others = fixed_meshes + [
+                    _mesh(o, 1 + j, o.theta) for j, o in enumerate(todo) if j != k
+                ]
+                sils, occ = person_views(
+                    person.template, cameras, masks, person.centre_xy, others, theta=person.theta
+                )
+                obs = [
+                    observe(c, s, img, o)
+                    for c, s, img, o in zip(cameras, sils, images, occ, strict=True)
+                ]
+                person.theta = refine_pose(person.template, person.theta, obs, settings, rng)
+    return todo, warnings
+
+
+def _mesh_fixed(template: BodyTemplate, person_id: int):
+    from worker.vision.render import RenderMesh
+
+    return RenderMesh(
+        template.vertices, template.faces, person_id, template.face_parts.astype(np.int16)
+    )
+
+
+def write_initialisation(
+    out_dir: Path, found: list[PersonInit], warnings: list[str] | tuple[str, ...] = ()
+) -> dict[str, Path]:
+    """Step 5: posed templates, then the record. Returns pid -> template path."""
+    from worker.jobs.checkpoints import write_atomic
+    from worker.vision.body.gltf_writer import template_glb_bytes
+    from worker.vision.body.template import rereference
+
+    out_dir = Path(out_dir)
+    paths = {}
+    for p in found:
+        path = out_dir / TEMPLATES_DIR / f"{p.pid}.glb"
+        write_atomic(path, template_glb_bytes(rereference(p.template, p.theta, name=p.pid)))
+        paths[p.pid] = path
+    record = {
+        "persons": {
+            p.pid: {
+                "template": f"{TEMPLATES_DIR}/{p.pid}.glb",
+                "centre_xy_m": [float(x) for x in p.centre_xy],
+                "height_m": p.height_m,
+                "shape": p.template.metadata.get("shape"),
+                "theta": [float(x) for x in p.theta],
+                "silhouette_energy": p.energy,
+            }
+            for p in found
+        },
+        "warnings": list(warnings),
+    }
+    write_atomic(out_dir / RECORD_NAME, json.dumps(record, indent=2).encode())
+    return paths
+
+
+def initialisation_warnings(out_dir: Path) -> list[str]:
+    """The warnings of a finished initialisation in ``out_dir`` ([] when none or not done)."""
+    record = Path(out_dir) / RECORD_NAME
+    if not record.is_file():
+        return []
+    return [str(w) for w in json.loads(record.read_text()).get("warnings", [])]
+
+
+def load_initialisation(out_dir: Path) -> dict[str, Path] | None:
+    """pid -> template path of a finished initialisation in ``out_dir``, or None."""
+    record = Path(out_dir) / RECORD_NAME
+    if not record.is_file():
+        return None
+    persons = json.loads(record.read_text())["persons"]
+    return {pid: Path(out_dir) / p["template"] for pid, p in persons.items()}
+
+
+def initialise_bundle(
+    bundle_dir: str | Path,
+    *,
+    persons: str | int = "auto",
+    out_dir: str | Path,
+    calibration: Calibration | None = None,
+    fixed: Mapping[str, Path] | None = None,
+    settings: FirstPoseSettings | None = None,
+    seed: int = 0,
+    size_mismatch: str = "error",
+) -> dict[str, Path]:
+    """Find, size and pose the persons of frame 0 and write their templates (module
+    docstring). An ``out_dir`` that already holds a finished initialisation is reused as it
+    is (a resumed job does not redo it). fixed: person name -> uploaded template path (posed
+    at frame 0). size_mismatch: ``load_bundle``'s ("crop": frames a few pixels larger than
+    calibrated are cropped). Returns pid -> template path of the initialised persons."""
+    out_dir = Path(out_dir)
+    done = load_initialisation(out_dir)
+    if done is not None:
+        return done
+    from worker.vision.body.gltf_template import load_template
+
+    bundle = load_bundle(bundle_dir, calibration, check_images="first", size_mismatch=size_mismatch)
+    fixed_templates = {n: load_template(p, name=n) for n, p in (fixed or {}).items()}
+    found, warnings = initialise_persons(
+        bundle, persons=persons, fixed=fixed_templates, settings=settings, seed=seed
+    )
+    return write_initialisation(out_dir, found, warnings)

@@ -1,0 +1,335 @@
+"""Particle-based global optimisation of the labelled DoF (paper Sec. 4.1.2, eq. (6)-(9)).
+
+Interacting simulated annealing (ISA; Gall et al. [54], [6]) on
+
+    E(x) = E_S(P^-1(x)) + gamma ||x - P(theta_hat)||^2                      (eq. (6), (9))
+
+where x in R^h are the labelled DoF (the projection P keeps the others at the local optimum),
+E_S is the silhouette energy of eq. (7)-(8) (``worker.vision.tracking.silhouette_energy``) and
+theta_hat the autoregressive prediction. With N = min(20 h, 300) particles and T = 15
+iterations:
+
+* initial particles: x_i = (1 - a_i) P(theta_local) + a_i P(theta_hat) + N(0, sigma_0^2), a_i
+  evenly spaced in [0, 1] (the two end particles are the two hypotheses themselves, undiffused);
+* iteration t: energies E_i; weights pi_i ~ exp(-beta_t (E_i - min E)); the schedule beta_t is
+  *adaptive*: the smallest beta >= beta_{t-1} whose effective sample size
+  (sum pi)^2 / sum pi^2 is SURVIVAL_RATE * N (Deutscher & Reid's annealed particle filter uses
+  the same survival-rate rule; it needs no knowledge of the scale of E, which for E_S depends on
+  lambda, on the image size and on the person);
+* selection (the interaction of ISA): particle i is kept with probability pi_i / max_j pi_j,
+  otherwise replaced by a particle drawn with probability proportional to pi;
+* mutation: x_i += N(0, Sigma_t), Sigma_t = MUTATION_SCALE * the sample covariance of the
+  selected particles (+ a small floor), so the search narrows as the particles concentrate
+  ("dynamic variance scheme" of [54]); joint limits are enforced by clipping.
+
+After the last weighting the estimate is the best particle seen in any iteration (``"best"``,
+the default) or the weighted mean of the final particles (``"mean"``, one more evaluation).
+Measured on the twisted-limb scenes of tests/test_global_optimisation.py (6 seeds each, 8 views
+at 200 x 200): mean / largest limb-joint error with the initial diffusion of 0.05 rad, arm
+10.4 / 18.2 mm (best) vs 11.0 / 19.3 mm (mean), leg 8.8 / 13.0 mm vs 11.3 / 22.4 mm; with
+the default 0.2 rad (``GlobalOptimisationSettings.diffusion_rad``, chosen on 200 frames of
+wrestling), arm 13.4 / 16.2 mm vs 10.1 / 21.1 mm, leg 11.3 / 16.6 mm vs 8.2 / 11.0 mm
+(the test scenes with ``rng`` seeds 0 to 5). "best" is the default:
+E is evaluated exactly for every particle, so the returned pose never has a higher eq. (6)
+energy than either hypothesis (the two undiffused end particles); and a weighted mean of
+particles left in two basins (a limb twisted either way) lies between them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from worker.vision.body.template import BodyTemplate
+from worker.vision.tracking.observations import ViewObservation
+from worker.vision.tracking.settings import GlobalOptimisationSettings, TrackingSettings
+from worker.vision.tracking.silhouette_energy import EnergyMesh, SilhouetteEnergy
+
+SURVIVAL_RATE = 0.5
+"""Effective sample size after weighting, fraction of N, that fixes beta_t (adaptive schedule)."""
+
+MUTATION_SCALE = 0.4
+"""c < 1 of Sigma_t = c * sample covariance (dynamic variance scheme of [54])."""
+
+MIN_MUTATION_STD_RAD = 0.005
+"""Floor of the mutation std of an angle (joint or root rotation), radians."""
+
+MIN_MUTATION_STD_M = 0.002
+"""Floor of the mutation std of a root translation component v, metres."""
+
+DEFAULT_DIFFUSION_M = 0.02
+"""Std of the initial Gaussian diffusion of the root translation v, metres (the angles use
+``GlobalOptimisationSettings.diffusion_rad``)."""
+
+BETA_SEARCH_STEPS = 60
+"""Bisection steps on log(beta) when fitting the survival rate."""
+
+Estimate = Literal["best", "mean"]
+DEFAULT_ESTIMATE: Estimate = "best"
+
+
+class GlobalOptimisationError(ValueError):
+    """Bad shape or value handed to the global optimisation."""
+
+
+@dataclass(frozen=True)
+class GlobalResult:
+    """Outcome of one global optimisation.
+
+    theta: (D,) float64, the pose P^-1(x*) (radians, and metres for root v).
+    energy: E of eq. (6) at theta. silhouette_energy: its E_S part (eq. (7)).
+    energy_local: E at theta_local, for comparison.
+    n_particles: N. iterations: T.
+    best_energies: (T,) lowest E among the particles of each iteration.
+    betas: (T,) the annealing schedule beta_t used (1 / energy units).
+    estimate: "best" or "mean".
+    """
+
+    theta: np.ndarray
+    energy: float
+    n_particles: int
+    iterations: int
+    silhouette_energy: float = 0.0
+    energy_local: float = 0.0
+    best_energies: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    betas: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    estimate: str = DEFAULT_ESTIMATE
+
+
+def particle_count(h: int, settings: GlobalOptimisationSettings | None = None) -> int:
+    """N = min(particles_per_dof * h, max_particles) (paper: min(20 h, 300))."""
+    settings = GlobalOptimisationSettings() if settings is None else settings
+    return int(min(settings.particles_per_dof * int(h), settings.max_particles))
+
+
+def annealing_beta(
+    energies: np.ndarray, beta_min: float = 0.0, survival_rate: float = SURVIVAL_RATE
+) -> float:
+    """Smallest beta >= beta_min with effective sample size <= survival_rate * N.
+
+    energies: (N,) float64. ESS(beta) = (sum w)^2 / sum w^2, w = exp(-beta (E - min E)),
+    falls from N at beta = 0 to the number of minimisers as beta -> inf. Returns beta_min when
+    ESS(beta_min) is already at or below the target, and beta_min when all energies are equal.
+    """
+    energies = np.asarray(energies, dtype=np.float64)
+    n = energies.size
+    spread = energies - energies.min()
+    scale = float(spread.max(initial=0.0))
+    if n < 2 or scale <= 0.0:
+        return float(beta_min)
+    target = survival_rate * n
+
+    def ess(beta: float) -> float:
+        w = np.exp(-beta * spread)
+        return float(w.sum() ** 2 / (w * w).sum())
+
+    if beta_min > 0.0 and ess(beta_min) <= target:
+        return float(beta_min)
+    # Bracket in units of 1 / spread; ESS >= (number of minimisers), so the top may not reach.
+    lo, hi = np.log(max(beta_min, 1e-6 / scale)), np.log(1e6 / scale)
+    if ess(np.exp(hi)) > target:
+        return float(np.exp(hi))
+    for _ in range(BETA_SEARCH_STEPS):
+        mid = 0.5 * (lo + hi)
+        if ess(np.exp(mid)) > target:
+            lo = mid
+        else:
+            hi = mid
+    return float(max(np.exp(hi), beta_min))
+
+
+def _normalised_weights(energies: np.ndarray, beta: float) -> np.ndarray:
+    w = np.exp(-beta * (energies - energies.min()))
+    return w / w.sum()
+
+
+def isa_select(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """ISA selection: indices (N,) of the particles after selection.
+
+    Particle i stays with probability w_i / max w, else it is replaced by one drawn in
+    proportion to w (Gall et al. [54], Sec. 3.2). weights: (N,) normalised.
+    """
+    n = weights.size
+    keep = rng.random(n) < weights / weights.max()
+    out = np.arange(n)
+    replace = np.flatnonzero(~keep)
+    if replace.size:
+        out[replace] = rng.choice(n, size=replace.size, p=weights)
+    return out
+
+
+def _mutation_factor(particles: np.ndarray, floor_std: np.ndarray) -> np.ndarray:
+    """Lower-triangular L with L L^T = MUTATION_SCALE * cov(particles) + diag(floor^2)."""
+    h = particles.shape[1]
+    if particles.shape[0] > 1:
+        cov = np.atleast_2d(np.cov(particles, rowvar=False))
+    else:
+        cov = np.zeros((h, h))
+    sigma = MUTATION_SCALE * cov + np.diag(floor_std**2)
+    try:
+        return np.linalg.cholesky(sigma)
+    except np.linalg.LinAlgError:  # numerically indefinite: clip the spectrum
+        values, vectors = np.linalg.eigh(sigma)
+        return vectors * np.sqrt(np.maximum(values, floor_std.min() ** 2))
+
+
+def global_optimisation(
+    template: BodyTemplate,
+    theta_local: np.ndarray,
+    theta_prediction: np.ndarray,
+    dof_indices: np.ndarray,
+    observations: Sequence[ViewObservation],
+    visible_parts: Sequence[Collection[int]] | None,
+    *,
+    settings: TrackingSettings | GlobalOptimisationSettings | None = None,
+    rng: np.random.Generator | int | None = None,
+    estimate: Estimate = DEFAULT_ESTIMATE,
+    mesh: EnergyMesh | None = None,
+    surface: np.ndarray | None = None,
+    diffusion_m: float = DEFAULT_DIFFUSION_M,
+    nthreads: int = 0,
+) -> GlobalResult:
+    """Minimise eq. (6) over the DoF ``dof_indices`` by interacting simulated annealing.
+
+    template: the person's BodyTemplate. theta_local: (D,) local optimum (Sec. 4.1.1); the DoF
+    outside ``dof_indices`` stay at it (the labelled ones are clamped to the joint limits). theta_prediction: (D,) autoregressive prediction
+    theta_hat. dof_indices: (h,) int indices into Theta (the labelled sub-space of P).
+    observations: one ViewObservation per view. visible_parts: per view the part ids visible in
+    the previous frame, or None (all visible). settings: TrackingSettings (its ``global_``
+    part and ``skinning`` are used) or GlobalOptimisationSettings; default settings if None.
+    rng: numpy Generator or seed (default: TrackingSettings.seed). estimate: "best" or "mean"
+    (module docstring). mesh, surface: see SilhouetteEnergy. diffusion_m: initial diffusion
+    of root translation DoF, metres. nthreads: ray-casting threads (0 = all).
+    Returns a GlobalResult; with h = 0 the local pose and its energy, no particles.
+    """
+    method = "dqs"
+    seed = 0
+    if isinstance(settings, TrackingSettings):
+        method, seed, settings = settings.skinning, settings.seed, settings.global_
+    settings = GlobalOptimisationSettings() if settings is None else settings
+    if not isinstance(rng, np.random.Generator):
+        rng = np.random.default_rng(seed if rng is None else rng)
+    if estimate not in ("best", "mean"):
+        raise GlobalOptimisationError(f"estimate: expected 'best' or 'mean', got {estimate!r}")
+    skeleton = template.skeleton
+    d = skeleton.n_dof
+    theta_local = np.asarray(theta_local, dtype=np.float64)
+    theta_prediction = np.asarray(theta_prediction, dtype=np.float64)
+    for name, value in (("theta_local", theta_local), ("theta_prediction", theta_prediction)):
+        if value.shape != (d,):
+            raise GlobalOptimisationError(f"{name}: expected shape ({d},), got {value.shape}")
+    dofs = np.asarray(dof_indices, dtype=np.int64).reshape(-1)
+    if dofs.size and (dofs.min() < 0 or dofs.max() >= d or np.unique(dofs).size != dofs.size):
+        raise GlobalOptimisationError(
+            f"dof_indices: expected distinct indices in 0..{d - 1}, got {dofs.tolist()}"
+        )
+    theta_prediction = skeleton.clamp(theta_prediction)
+    gamma = float(settings.gamma)
+
+    energy_s = SilhouetteEnergy(
+        template,
+        observations,
+        visible_parts,
+        theta_reference=theta_local,
+        moving_dofs=dofs,
+        theta_prediction=theta_prediction,
+        lambda_f=settings.lambda_f,
+        render_scale=settings.render_scale,
+        roi_margin_fraction=settings.roi_margin_fraction,
+        mesh=mesh,
+        mesh_vertices=settings.energy_mesh_vertices,
+        surface=surface,
+        method=method,
+        nthreads=nthreads,
+    )
+    x_hat = theta_prediction[dofs]
+
+    def full_pose(x: np.ndarray) -> np.ndarray:  # P^-1: (N, h) -> (N, D)
+        thetas = np.tile(theta_local, (x.shape[0], 1))
+        thetas[:, dofs] = x
+        return thetas
+
+    def energy(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # (E, E_S), eq. (6)
+        e_s = energy_s(full_pose(x))
+        return e_s + gamma * np.sum((x - x_hat) ** 2, axis=1), e_s
+
+    e_local, e_s_local = energy(theta_local[dofs][None])
+    h = dofs.size
+    if h == 0:
+        return GlobalResult(
+            theta=theta_local.copy(),
+            energy=float(e_local[0]),
+            n_particles=0,
+            iterations=0,
+            silhouette_energy=float(e_s_local[0]),
+            energy_local=float(e_local[0]),
+            estimate=estimate,
+        )
+
+    n = max(particle_count(h, settings), 2)
+    low = skeleton.lower_limits[dofs]
+    high = skeleton.upper_limits[dofs]
+    translation = dofs < 3  # root v components (metres); everything else is an angle
+    diffusion = np.where(translation, diffusion_m, settings.diffusion_rad)
+    floor_std = np.where(translation, MIN_MUTATION_STD_M, MIN_MUTATION_STD_RAD)
+
+    x_local = np.clip(theta_local[dofs], low, high)
+    a = np.linspace(0.0, 1.0, n)[:, None]
+    x = (1.0 - a) * x_local + a * x_hat
+    x[1:-1] += rng.normal(size=(n - 2, h)) * diffusion
+    x = np.clip(x, low, high)
+
+    best_x, best_e, best_s = x_local.copy(), np.inf, np.inf
+    best_energies = np.zeros(settings.iterations)
+    betas = np.zeros(settings.iterations)
+    beta = 0.0
+    weights = np.full(n, 1.0 / n)
+    for t in range(settings.iterations):
+        e, e_s = energy(x)
+        i = int(np.argmin(e))
+        if e[i] < best_e:
+            best_x, best_e, best_s = x[i].copy(), float(e[i]), float(e_s[i])
+        best_energies[t] = e[i]
+        beta = annealing_beta(e, beta)
+        betas[t] = beta
+        weights = _normalised_weights(e, beta)
+        if t == settings.iterations - 1:
+            break
+        x = x[isa_select(weights, rng)]
+        factor = _mutation_factor(x, floor_std)
+        x = np.clip(x + rng.normal(size=x.shape) @ factor.T, low, high)
+
+    if estimate == "mean":
+        mean = np.clip(weights @ x, low, high)
+        e_mean, e_s_mean = energy(mean[None])
+        out_x, out_e, out_s = mean, float(e_mean[0]), float(e_s_mean[0])
+    else:
+        out_x, out_e, out_s = best_x, best_e, best_s
+    return GlobalResult(
+        theta=full_pose(out_x[None])[0],
+        energy=out_e,
+        n_particles=n,
+        iterations=settings.iterations,
+        silhouette_energy=out_s,
+        energy_local=float(e_local[0]),
+        best_energies=best_energies,
+        betas=betas,
+        estimate=estimate,
+    )
+
+
+__all__ = [
+    "DEFAULT_DIFFUSION_M",
+    "DEFAULT_ESTIMATE",
+    "GlobalOptimisationError",
+    "GlobalResult",
+    "MUTATION_SCALE",
+    "SURVIVAL_RATE",
+    "annealing_beta",
+    "global_optimisation",
+    "isa_select",
+    "particle_count",
+]

@@ -1,0 +1,234 @@
+"""Every parameter of the tracker (paper Sec. 4 and 5), a named default with its unit.
+
+A run records the settings it used (``TrackingSettings.model_dump()`` goes into tracks.json).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from worker.vision.child_processes import available_cores
+
+#: ``TrackingSettings.processes`` value that picks one process per person, at most
+#: ``PROCESSES_PER_CORE`` per core.
+AUTO_PROCESSES = 0
+#: Worker processes per core that AUTO_PROCESSES allows. With one per core, a third person on
+#: two cores doubled the frame's person time (two persons in one process, one after the
+#: other, while the other process idled); three processes share the two cores instead.
+#: walk, 3 persons, 4 cameras, 300 x 300, 7 frames, seed 0, two alternating rounds: median
+#: 3.74 / 2.98 s per frame with 2 processes, 3.05 / 2.41 s with 3 (about 10 % more CPU).
+PROCESSES_PER_CORE = 2
+
+
+class LocalOptimisationSettings(BaseModel):
+    """Sec. 4.1.1: contour + SIFT correspondences, point-to-ray least squares eq. (3)-(4)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    iterations: int = Field(8, ge=1, description="Gauss-Newton iterations of eq. (4) per frame")
+    alpha_first: float = Field(2.0, description="sum w^T = alpha sum w^C in the first iteration")
+    alpha_after: float = Field(0.1, description="the same ratio in later iterations")
+    beta: float = Field(
+        0.05, ge=0, description="weight of the regulariser beta*theta_j = beta*theta_hat_j, m/rad"
+    )
+    autoregression_coefficients: tuple[float, float, float] = Field(
+        (3.0, -3.0, 1.0), description="3rd-order AR prediction theta_hat = a1 t-1 + a2 t-2 + a3 t-3"
+    )
+    contour_search_px: float = Field(
+        40.0, gt=0, description="largest model-to-image contour distance accepted, pixels"
+    )
+    texture_outlier_px: float = Field(
+        6.0,
+        gt=0,
+        description="texture correspondences with larger reprojection error are dropped, pixels",
+    )
+    sift_ratio: float = Field(0.75, gt=0, lt=1, description="Lowe's ratio test for SIFT matches")
+    sift_min_inside_sizes: float = Field(
+        1.0,
+        ge=0,
+        description="SIFT keypoints are kept only this many keypoint sizes (blob diameters) "
+        "inside the person's silhouette: a blob reaching the silhouette describes the "
+        "occluding contour, not the surface (a head's whole disc turns with the body, not "
+        "with the face; salsa, 8 cameras x 1000 x 1000, 60 frames: head vertex error 26.4 mm "
+        "at 0, 25.3 at 0.6, 7.6 at 1, 6.1 at 1.5); 0 keeps all (the paper)",
+    )
+    occlusion_margin_px: int = Field(
+        2,
+        ge=0,
+        description="model outline vertices projecting within this many pixels of another "
+        "person's pixels get no contour correspondence (eq. (3) and eq. (5)): there the "
+        "person's own contour may lie hidden just under the occluder's edge, pixels; 0: only "
+        "those projecting onto the other person (crossing, 3 persons x 4 cameras x 300 x 300, "
+        "frames 1-3 at the true pose: 4 of 9 person-frames over E_bar at 0, none at 2)",
+    )
+    max_contour_points_per_view: int = Field(
+        400, ge=10, description="contour correspondences kept per view (subsampled evenly)"
+    )
+    contour_render_side_px: int | None = Field(
+        192,
+        ge=8,
+        description="the model contour of Sec. 4.1.1 is found on a render of about this many "
+        "pixels along the projected body box's longer side (never above full resolution), "
+        "pixels; None: at full image resolution (the paper)",
+    )
+
+
+class GlobalOptimisationSettings(BaseModel):
+    """Sec. 4.1.2: misalignment detection eq. (5) and interacting simulated annealing eq. (6)-(9)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    misalignment_threshold_mm2: float = Field(
+        400.0, gt=0, description="E_bar of eq. (5), mm^2 (20 mm RMSE)"
+    )
+    misalignment_search_px: float = Field(
+        1000.0,
+        gt=0,
+        description="search radius of the closest-point contour correspondences of eq. (5), "
+        "pixels: the paper's closest point, so that a limb far from the image contour keeps its "
+        "correspondences (and its large error) instead of losing them to the local "
+        "optimisation's contour_search_px",
+    )
+    coverage_threshold_mm2: float | None = Field(
+        None,
+        gt=0,
+        description="a limb is also misaligned when the image contour matched back to its "
+        "outline lies this far from it, mean squared, mm^2 (the coverage test of "
+        "misalignment.py, not in the paper; e.g. 400); None, the default: eq. (5) only",
+    )
+    iterations: int = Field(15, ge=1, description="annealing iterations")
+    particles_per_dof: int = Field(20, ge=1, description="particles = this * h")
+    max_particles: int = Field(300, ge=1, description="upper bound on the particle count")
+    whole_space_fraction: float = Field(
+        0.5,
+        gt=0,
+        le=1,
+        description="optimise all DoF when more than this share of joints is labelled",
+    )
+    lambda_f: float = Field(80.0, description="lambda of g_F = lambda / Z_F, eq. (8)")
+    gamma: float = Field(0.01, ge=0, description="weight of E_R, eq. (6)")
+    diffusion_rad: float = Field(
+        0.2,
+        gt=0,
+        description="std of the initial Gaussian diffusion of the angles, rad (the paper's "
+        "'Gaussian kernel', its width not given; wrestle, 2 persons x 8 cameras x 1000x1000, "
+        "200 frames: joint error 17.8 / 19.7 mm at 0.05, 15.2 / 18.6 at 0.2, 16.9 / 18.9 at "
+        "0.3)",
+    )
+    render_scale: float = Field(
+        0.25,
+        gt=0,
+        le=1,
+        description="resolution of the silhouette renders of E_S, fraction of full",
+    )
+    energy_mesh_vertices: int | None = Field(
+        1000,
+        ge=4,
+        description="E_S of eq. (7) renders a copy of the template decimated to about this "
+        "many vertices; None: the full template mesh (the paper)",
+    )
+    roi_margin_fraction: float | None = Field(
+        0.25,
+        ge=0,
+        description="E_S is evaluated in a region of interest around the silhouette and the "
+        "projected reference and predicted bodies, this fraction of the box's larger side "
+        "wider on every side; None: the whole image (the paper)",
+    )
+
+
+class SurfaceRefinementSettings(BaseModel):
+    """Sec. 4.2: Laplacian surface refinement eq. (10)-(11)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    enabled: bool = True
+    iterations: int = Field(
+        8, ge=0, description="deformations per frame, correspondences recomputed"
+    )
+    alpha: float = Field(0.5, ge=0, description="weight of the image constraints of eq. (10)")
+    blend_lambda: float = Field(0.1, ge=0, le=1, description="V = lambda V^r + (1 - lambda) V^p")
+    carry: Literal["template", "accumulate"] = Field(
+        "template",
+        description="S^p of that blend: the template skinned at the frame's pose ('template'), "
+        "or the skinned surface carried from the previous frame, so that the refinements "
+        "accumulate ('accumulate'); worker.vision.tracking.tracker",
+    )
+    contour_search_px: float = Field(
+        20.0, gt=0, description="largest contour distance used, pixels"
+    )
+    iterate_from: Literal["previous", "skinned"] = Field(
+        "previous",
+        description="each deformation starts from the previous one's result, the differential "
+        "coordinates and weights taken there ('previous': the paper's 'several iterations of "
+        "the deformation, using lower weights'), or every one solves eq. (10) anew from the "
+        "skinned V^p ('skinned'); worker.vision.tracking.surface_refinement",
+    )
+    displacement: Literal["normal", "free"] = Field(
+        "normal",
+        description="unknowns of eq. (10): each vertex moves along its normal of V^p only "
+        "('normal'), or anywhere ('free', V^r as the paper writes it); "
+        "worker.vision.tracking.surface_refinement",
+    )
+    laplacian_unit_m: float = Field(
+        1e-3,
+        gt=0,
+        description="length unit of the Laplacian term of eq. (10), metres (mm, as the paper)",
+    )
+
+
+class SilhouetteSettings(BaseModel):
+    """Sec. 3: foreground by background subtraction when no masks are given."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    colour_threshold: float = Field(
+        30.0, gt=0, description="colour distance threshold, grey levels"
+    )
+    chroma_weight: float = Field(
+        2.0,
+        ge=0,
+        description="weight of the chromaticity distance (shadows change brightness, not hue)",
+    )
+    shadow_brightness_range: tuple[float, float] = Field(
+        (0.5, 0.97), description="brightness ratio of a soft shadow to the background"
+    )
+    min_blob_area_px: int = Field(
+        80, ge=0, description="connected components smaller are removed, px"
+    )
+    morphology_radius_px: int = Field(2, ge=0, description="opening/closing radius, pixels")
+
+
+class TrackingSettings(BaseModel):
+    """All tracker settings of one run."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    local: LocalOptimisationSettings = LocalOptimisationSettings()
+    global_: GlobalOptimisationSettings = Field(GlobalOptimisationSettings(), alias="global")
+    refinement: SurfaceRefinementSettings = SurfaceRefinementSettings()
+    silhouettes: SilhouetteSettings = SilhouetteSettings()
+    skinning: str = Field("dqs", pattern="^(dqs|lbs)$", description="eq. (1) blending")
+    pipeline: str = Field(
+        "local+global",
+        pattern="^(local\\+global|local|global)$",
+        description="pose stages of Algorithm 1: local + global (the paper), local only, or "
+        "global only (every frame, on the whole space; ablation of Fig. 10)",
+    )
+    seed: int = Field(0, description="random seed of the particle optimiser")
+    processes: int = Field(
+        AUTO_PROCESSES,
+        ge=0,
+        description="worker processes of a multi-person job: persons tracked in parallel "
+        "(round-robin over the processes) and views segmented in parallel; 1: all in-process; "
+        "0: one per person, at most two per core (the results are the same)",
+    )
+
+    def worker_processes(self, n_persons: int) -> int:
+        """Processes a job of ``n_persons`` persons runs with (1: in-process)."""
+        if n_persons <= 1:
+            return 1
+        if self.processes == AUTO_PROCESSES:
+            return max(1, min(n_persons, PROCESSES_PER_CORE * available_cores()))
+        return self.processes

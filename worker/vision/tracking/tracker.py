@@ -1,0 +1,356 @@
+"""Algorithm 1 of the paper: pose and shape estimation of one person, frame after frame.
+
+    prediction (3rd-order autoregression) -> local optimisation (Sec. 4.1.1, eq. (3)-(4))
+    -> misalignment test (eq. (5)) -> global optimisation of the labelled limbs if needed
+    (Sec. 4.1.2, eq. (6)-(9)) -> skinning (eq. (1)) -> surface refinement (Sec. 4.2,
+    eq. (10)-(11)) -> V = lambda V^r + (1 - lambda) V^p carried to the next frame.
+
+The refined surface is carried between frames in the template's reference pose: the
+refinement offset of every vertex is rotated back by its dominant bone (so skinning the carried
+surface at the new pose applies T_i(Theta^{t+1}) to the adapted surface, as Algorithm 1 does).
+Which mesh is S^p in the paper's V = lambda V^r + (1 - lambda) V^p is open to two readings
+(``SurfaceRefinementSettings.carry``): "template" (default), the template skinned at this
+frame's pose, so that the adapted surface stays within lambda of one frame's refinement of
+the template ("lambda = 0.1 ... enforces mesh consistency", Sec. 4.2); "accumulate", the
+skinned adapted surface of the previous frame, so that every frame adds lambda of its
+refinement and the carried surface integrates them. Measured on salsa with the non-rigid
+wobble (``troupe synth --persons 1 --cameras 8 --frames 200 --motion salsa --seed 0 --wobble
+0.01``, 1000 x 1000; mean vertex / joint error over frames 1-199; commit e4b9569): skeleton
+only 7.56 / 4.30 mm, "template" 6.43 / 4.24 mm, "accumulate" 9.07 / 5.85 mm: the integrated
+surface absorbs pose errors, which the next frame's pose then fits. With the SIFT keypoints on
+the silhouette edge dropped (``local.sift_min_inside_sizes``, dc709ce): skeleton only 6.45 /
+4.19 mm, "template" 5.69 / 4.65 mm (-11.8 %). The refinement halves the error along the true
+normals (3.74 -> 1.92 mm) and leaves the error across them, which is the pose's (4.59 -> 4.96
+mm).
+
+``TrackingSettings.pipeline`` selects the pose stages for the ablation of Fig. 10: "local+global"
+(Algorithm 1), "local" (no global optimisation) or "global" (no local optimisation; the
+particle optimisation on the whole space every frame, from the previous pose and the prediction).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from worker.vision.body.template import BodyTemplate
+from worker.vision.cameras import Camera
+from worker.vision.tracking.observations import ViewObservation, observe
+from worker.vision.tracking.settings import TrackingSettings
+
+#: Poses kept for the autoregressive prediction (its order is 3).
+HISTORY_LENGTH = 3
+
+
+@dataclass
+class FrameEstimate:
+    """What Algorithm 1 found for one person at one frame.
+
+    theta: (D,) pose. vertices: (V, 3) this frame's surface, metres, world frame: the refined
+    mesh S^r of Sec. 4.2 (eq. (10)), or the skinned S^p without refinement.
+    carried_vertices: (V, 3) the surface that initiates the next frame, V = lambda V^r +
+    (1 - lambda) V^p (Sec. 4.2, last paragraph; = vertices without refinement).
+    joints: (J, 3) joint positions, metres. limb_energies_mm2: (J,) E_m of eq. (5) after the
+    local optimisation (NaN where a limb had no contour correspondence).
+    """
+
+    theta: np.ndarray
+    vertices: np.ndarray
+    joints: np.ndarray
+    limb_energies_mm2: np.ndarray
+    carried_vertices: np.ndarray | None = None
+    global_ran: bool = False
+    global_dofs: int = 0
+    refinement_residual_px: float | None = None
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def seconds(self) -> float:
+        return float(sum(self.stage_seconds.values()))
+
+
+class PersonTracker:
+    """Tracks one person through a sequence with Algorithm 1.
+
+    template: the person's body model, its reference pose = the pose at the first frame.
+    cameras: the calibrated cameras, in the order observations are given.
+    """
+
+    def __init__(
+        self,
+        template: BodyTemplate,
+        cameras: Sequence[Camera],
+        settings: TrackingSettings | None = None,
+        *,
+        theta0: np.ndarray | None = None,
+        person_id: int = 1,
+    ):
+        from worker.vision.tracking.surface_refinement import MeshTopology
+
+        self.template = template
+        self.cameras = list(cameras)
+        self.settings = settings or TrackingSettings()
+        self.person_id = person_id
+        theta0 = template.skeleton.zero_pose() if theta0 is None else np.asarray(theta0, float)
+        self.history: list[np.ndarray] = [theta0.copy()]
+        self.surface_ref = template.vertices.copy()  # carried surface, reference pose
+        self.vertices = template.pose(theta0, method=self._skinning)  # V^t, posed
+        self.features = None  # SIFT features of frame t per view
+        self.visible_parts = None  # parts visible at frame t per view (None: all)
+        self.others: list = []  # other persons' RenderMeshes at frame t (set by the caller)
+        self.rng = np.random.default_rng(self.settings.seed)
+        self.topology = MeshTopology.of(template.faces)
+        self._dominant = template.dominant_bone
+
+    @property
+    def _skinning(self) -> str:
+        return self.settings.skinning
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.history[-1]
+
+    # ----------------------------------------------------------------- frame t
+    def start(self, images: Sequence[np.ndarray | None], silhouettes: Sequence[np.ndarray]) -> None:
+        """Remember what frame t (the first frame) shows: SIFT features and visible parts."""
+        self._remember(images, silhouettes, self.vertices)
+
+    def _remember(self, images, silhouettes, vertices, features=None) -> None:
+        """SIFT features of frame t and the body parts visible at frame t (eq. (8)): with
+        other persons (``self.others``: their RenderMeshes at frame t), a part counts as
+        visible where it shows in the joint render of everyone; alone, every part counts.
+        features: the SIFT features of these images if already detected (step() detects
+        frame t+1's for the matching; they are frame t's of the next step), else None."""
+        from worker.vision.render import RenderMesh, SceneRenderer
+        from worker.vision.render.raster import raster_layers
+        from worker.vision.tracking.correspondences import detect_features
+        from worker.vision.tracking.silhouette_energy import visible_parts_from_layers
+
+        if features is None:
+            features = [
+                None
+                if img is None
+                else detect_features(img, sil, self.settings.local.sift_min_inside_sizes)
+                for img, sil in zip(images, silhouettes, strict=True)
+            ]
+        self.features = list(features)
+        mesh = RenderMesh(
+            vertices, self.template.faces, self.person_id, self.template.face_parts.astype(np.int16)
+        )
+        self._renderer_t = SceneRenderer([mesh])
+        if not self.others:
+            self.visible_parts = None
+            return
+        scale = self.settings.global_.render_scale
+        n_parts = len(self.template.part_names)
+        everyone = raster_layers(self.cameras, [mesh, *self.others], scale)
+        alone = raster_layers(self.cameras, [mesh], scale)
+        self.visible_parts = [
+            visible_parts_from_layers(joint, self.person_id, n_parts, alone=own)
+            for joint, own in zip(everyone, alone, strict=True)
+        ]
+
+    # ----------------------------------------------------------------- frame t+1
+    def step(
+        self,
+        images: Sequence[np.ndarray | None],
+        silhouettes: Sequence[np.ndarray],
+        occluded: Sequence[np.ndarray | None] | None = None,
+        *,
+        remember: bool = True,
+    ) -> FrameEstimate:
+        """Estimate frame t+1 from its images (H, W, 3) uint8 and this person's silhouettes
+        (H, W) bool, one per camera (occluded: pixels of other persons, or None)."""
+        from worker.vision.tracking.correspondences import detect_features, texture_correspondences
+        from worker.vision.tracking.global_optimisation import global_optimisation
+        from worker.vision.tracking.local_optimisation import local_optimisation
+        from worker.vision.tracking.misalignment import detect_misalignment
+        from worker.vision.tracking.prediction import predict_pose
+        from worker.vision.tracking.surface_refinement import refine_surface
+
+        s = self.settings
+        times: dict[str, float] = {}
+        tick = time.perf_counter()
+
+        def lap(name: str) -> None:
+            nonlocal tick
+            now = time.perf_counter()
+            times[name] = times.get(name, 0.0) + now - tick
+            tick = now
+
+        occluded = occluded or [None] * len(self.cameras)
+        obs: list[ViewObservation] = [
+            observe(cam, sil, img, occ, s.local.occlusion_margin_px)
+            for cam, sil, img, occ in zip(self.cameras, silhouettes, images, occluded, strict=True)
+        ]
+        prediction = predict_pose(
+            self.history[-HISTORY_LENGTH:], s.local.autoregression_coefficients
+        )
+        lap("observations")
+
+        run_local = s.pipeline != "global"
+        texture = None
+        if run_local and self.features is not None and all(f is not None for f in self.features):
+            features_t1 = [
+                detect_features(img, sil, s.local.sift_min_inside_sizes)
+                for img, sil in zip(images, silhouettes, strict=True)
+            ]
+            texture = texture_correspondences(
+                self.vertices,
+                self.template.faces,
+                self.cameras,
+                self.features,
+                features_t1,
+                ratio=s.local.sift_ratio,
+                renderer=self._renderer_t,
+            )
+        else:
+            features_t1 = None
+        lap("sift")
+
+        n_joints = self.template.skeleton.n_joints
+        energies = np.full(n_joints, np.nan)
+        if run_local:
+            local = local_optimisation(
+                self.template,
+                self.theta,
+                obs,
+                theta_prediction=prediction,
+                texture=texture,
+                settings=s,
+                surface=self.surface_ref,
+            )
+            theta = local.theta
+            lap("local")
+            detection = local.correspondences if local.detection is None else local.detection
+            mis = detect_misalignment(
+                self.template, local.vertices, detection, obs, s.global_, local.detection_outline
+            )
+            energies = mis.energies_mm2
+            dofs = mis.dof if (mis.any and s.pipeline == "local+global") else np.zeros(0, int)
+        else:
+            # Global only (ablation): the whole space every frame, from the previous pose and
+            # the prediction (the two hypotheses of Sec. 4.1.2's initial particles).
+            theta = self.theta
+            dofs = np.arange(self.template.skeleton.n_dof)
+        global_ran = False
+        h = 0
+        if len(dofs):
+            result = global_optimisation(
+                self.template,
+                theta,
+                prediction,
+                dofs,
+                obs,
+                self.visible_parts,
+                settings=s,
+                rng=self.rng,
+                surface=self.surface_ref,
+            )
+            theta = result.theta
+            global_ran = True
+            h = len(dofs)
+        lap("global")
+
+        vertices_p = self.template.pose(theta, method=self._skinning, vertices=self.surface_ref)
+        lap("skinning")
+        residual = None
+        vertices = vertices_p
+        refined = None
+        if s.refinement.enabled and s.refinement.iterations > 0:
+            ref = refine_surface(
+                vertices_p,
+                self.template.faces,
+                obs,
+                settings=s.refinement,
+                topology=self.topology,
+                laplacian_unit_m=s.refinement.laplacian_unit_m,
+            )
+            refined = ref.vertices_refined
+            residual = float(ref.residual_px[-1]) if len(ref.residual_px) else None
+            vertices = self._carry(theta, vertices_p, refined, ref.vertices)
+        lap("refinement")
+
+        self.history = (self.history + [theta])[-HISTORY_LENGTH:]
+        self.vertices = vertices
+        if remember:
+            self._remember(images, silhouettes, vertices, features=features_t1)
+        else:  # the caller remembers once every person has been stepped (remember_pending)
+            self._pending = (images, silhouettes, vertices, features_t1)
+        lap("remember")
+        # The frame's surface is the refined S^r; the paper initiates the next frame with the
+        # blend (measured, salsa 1000 x 1000, frames 1-9: vertex error 4.7 mm for S^r against
+        # 5.2 mm for the blend).
+        return FrameEstimate(
+            theta=theta,
+            vertices=vertices if refined is None else refined,
+            carried_vertices=vertices,
+            joints=self.template.skeleton.joint_positions(theta),
+            limb_energies_mm2=energies,
+            global_ran=global_ran,
+            global_dofs=h,
+            refinement_residual_px=residual,
+            stage_seconds=times,
+        )
+
+    def remember_pending(self) -> None:
+        """Finish a ``step(..., remember=False)``: features and visible parts of the frame just
+        tracked, with ``self.others`` set to the other persons at that same frame."""
+        images, silhouettes, vertices, features = self._pending
+        self._remember(images, silhouettes, vertices, features=features)
+        self._pending = None
+
+    # ----------------------------------------------------------------- checkpoints
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """Everything needed to continue from this frame, as arrays (checkpoint)."""
+        import json
+
+        rng_state = json.dumps(self.rng.bit_generator.state).encode()
+        return {
+            "history": np.array(self.history),
+            "surface_ref": self.surface_ref,
+            "vertices": self.vertices,
+            "rng": np.frombuffer(rng_state, dtype=np.uint8),
+        }
+
+    def load_state(
+        self,
+        arrays: dict[str, np.ndarray],
+        images: Sequence[np.ndarray | None],
+        silhouettes: Sequence[np.ndarray],
+    ) -> None:
+        """Continue from a checkpoint written by :meth:`state_arrays` at frame t, given that
+        frame's images and this person's silhouettes (to recompute features)."""
+        import json
+
+        self.history = [np.asarray(h, dtype=np.float64) for h in arrays["history"]]
+        self.surface_ref = np.asarray(arrays["surface_ref"], dtype=np.float64)
+        self.vertices = np.asarray(arrays["vertices"], dtype=np.float64)
+        self.rng.bit_generator.state = json.loads(bytes(arrays["rng"]).decode())
+        self._remember(images, silhouettes, self.vertices)
+
+    def _unposed(self, theta: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Posed offsets (V, 3) at pose theta rotated back to the reference pose by each
+        vertex's dominant bone."""
+        T = self.template.skeleton.forward_kinematics(theta)
+        R = T[self._dominant, :3, :3]  # (V, 3, 3)
+        return np.einsum("vji,vj->vi", R, offsets)
+
+    def _carry(
+        self, theta: np.ndarray, vertices_p: np.ndarray, refined: np.ndarray, blend: np.ndarray
+    ) -> np.ndarray:
+        """The adapted surface V = lambda V^r + (1 - lambda) V^p that initiates the next frame
+        (Sec. 4.2), (V, 3) metres at pose theta; sets ``surface_ref`` to it in the reference
+        pose. vertices_p: the skinned carried surface; refined: V^r; blend: their blend.
+        ``SurfaceRefinementSettings.carry`` says which S^p the blend takes (module doc)."""
+        if self.settings.refinement.carry == "accumulate":
+            self.surface_ref = self.surface_ref + self._unposed(theta, blend - vertices_p)
+            return blend
+        plain = self.template.pose(theta, method=self._skinning)  # S^p of the template
+        lam = self.settings.refinement.blend_lambda
+        adapted = lam * refined + (1.0 - lam) * plain
+        self.surface_ref = self.template.vertices + self._unposed(theta, adapted - plain)
+        return adapted
