@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from worker.capture.driver import track_bundle
 from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 from worker.vision.tracking.evaluate import LOST_FRAME_MM
-from worker.vision.tracking.run import track_bundle
 from worker.vision.tracking.settings import SurfaceRefinementSettings, TrackingSettings
 
 #: Variant name -> (pipeline, surface refinement on).

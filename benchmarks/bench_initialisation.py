@@ -34,10 +34,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from suite.runs import BundleSpec, ensure_bundle  # noqa: E402
 
+from worker.capture.driver import track_bundle  # noqa: E402
 from worker.vision.initialisation.auto import InitialisationError, initialise_bundle  # noqa: E402
 from worker.vision.initialisation.find_persons import FindPersonsError  # noqa: E402
 from worker.vision.tracking.evaluate import evaluate  # noqa: E402
-from worker.vision.tracking.run import track_bundle  # noqa: E402
 
 #: Issue 8's acceptance: mean joint error per person after the initialisation and after the
 #: tracked frames, mm.

@@ -2,7 +2,7 @@
 
 A synthetic bundle (``troupe synth``: by default 2 persons hugging, 12 cameras, 1296 x 972, the
 paper's footage size (its Table 1), 300 frames, seed 0; cached under --cache) is tracked end to
-end by ``worker.vision.tracking.run.track_bundle``, the code path of ``troupe track`` and of the
+end by ``worker.capture.driver.track_bundle``, the code path of ``troupe track`` and of the
 capture worker, with the default settings (one worker process per person, at most two per
 core). A sampler thread reads, every --interval seconds, the memory of this process and of
 every descendant (the person workers, the view pool and the forkserver; psutil): the
@@ -166,8 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--docs", default=str(ROOT / "docs"))
     args = parser.parse_args(argv)
 
+    from worker.capture.driver import TrackProgress, track_bundle
     from worker.vision.tracking.evaluate import evaluate
-    from worker.vision.tracking.run import TrackProgress, track_bundle
 
     bundle = bundle_for(args)
     out = Path(args.cache) / (bundle.name + "_tracks")

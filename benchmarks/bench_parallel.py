@@ -3,7 +3,7 @@
 On a synthetic 2-person hug bundle (``troupe synth``: 8 cameras, 1000 x 1000, seed 0; cached
 under --cache, the same bundle as bench_segmentation.py), every frame is segmented into the
 persons (paper Sec. 5: appearance fit, shape prior, views) and then each person is tracked by
-Algorithm 1 on his own silhouette (``worker.vision.tracking.run.SequenceTracker``). With
+Algorithm 1 on his own silhouette (``worker.vision.tracking.sequence.SequenceTracker``). With
 ``TrackingSettings.processes`` = 2 the persons run in two worker processes and the views, the
 appearance fits and the prior's pose samples in a pool of two (worker/vision/tracking/person_process.py,
 worker/vision/segmentation/segment.py ``view_pool``); with 1 everything runs in-process.
@@ -31,7 +31,7 @@ import numpy as np
 
 from worker.vision.bundle import load_bundle
 from worker.vision.synth.bundle_writer import SynthOptions, synthesize
-from worker.vision.tracking.run import SequenceTracker
+from worker.vision.tracking.sequence import SequenceTracker
 from worker.vision.tracking.settings import TrackingSettings
 
 DEFAULT_CACHE = Path("/tmp/troupe-bench-segmentation")

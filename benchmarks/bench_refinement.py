@@ -23,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+from worker.capture.driver import track_bundle
 from worker.vision.body.gltf_template import load_template
 from worker.vision.bundle import load_bundle
 from worker.vision.export.tracks_io import read_surfaces
 from worker.vision.tracking.evaluate import evaluate
-from worker.vision.tracking.run import track_bundle
 from worker.vision.tracking.settings import SurfaceRefinementSettings, TrackingSettings
 from worker.vision.tracking.surface_refinement import vertex_normals
 

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from worker.capture.driver import track_bundle
 from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 from worker.vision.tracking.evaluate import evaluate
-from worker.vision.tracking.run import track_bundle
 
 _PAGE_MB = os.sysconf("SC_PAGE_SIZE") / 2**20
 

@@ -61,8 +61,8 @@ from worker.vision.bundle import Bundle, load_bundle  # noqa: E402
 from worker.vision.calibration import read_calibration  # noqa: E402
 from worker.vision.cameras import Camera  # noqa: E402
 from worker.vision.foreground.background import background_plate  # noqa: E402
+from worker.vision.foreground.settings import SilhouetteSettings  # noqa: E402
 from worker.vision.foreground.subtraction import foreground_mask  # noqa: E402
-from worker.vision.tracking.settings import SilhouetteSettings  # noqa: E402
 
 DEFAULT_DATA = (
     REPO_ROOT.parent / "shared/testdata/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson"

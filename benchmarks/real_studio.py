@@ -58,8 +58,8 @@ from real_footage import iou, machine, mesh_mask, result_faces, write_overlay  #
 from worker.vision.bundle import Bundle, BundleError, load_bundle  # noqa: E402
 from worker.vision.calibration import Calibration, read_calibration, write_calibration_json  # noqa: E402
 from worker.vision.cameras import Camera  # noqa: E402
+from worker.vision.foreground.settings import SilhouetteSettings  # noqa: E402
 from worker.vision.foreground.subtraction import foreground_mask  # noqa: E402
-from worker.vision.tracking.settings import SilhouetteSettings  # noqa: E402
 
 DEFAULT_DATA = REPO_ROOT.parent / "shared/testdata/zhu-lebin__trackmesh_gui"
 DEFAULT_WORK = Path("/tmp/troupe-real-studio")
@@ -547,11 +547,11 @@ def verdict(views: list[ViewScores]) -> str:
 def finder_note(bundle: Bundle) -> str:
     """What ``find_persons`` alone makes of frame 0 with the count estimated (the merge of
     close candidates in ``auto.initialise_persons`` comes after it)."""
-    from worker.vision.foreground.background import foreground_masks
+    from worker.vision.foreground import FIND_SILHOUETTE_SETTINGS, Foreground
     from worker.vision.initialisation.auto import MIN_PERSON_SEPARATION_M, _closest_pair_m
     from worker.vision.initialisation.find_persons import find_persons
 
-    found = find_persons(bundle.calibration, foreground_masks(bundle, 0))
+    found = find_persons(bundle.calibration, Foreground(bundle, FIND_SILHOUETTE_SETTINGS, given_masks=False).by_camera(0))
     if len(found) < 2:
         return f"The finder's own count estimate: {len(found)} person."
     return (

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
-from worker.jobs.checkpoints import write_atomic
+from worker.vision.files import write_atomic
 
 KEY_PREFIX = "trp"
 KEY_ID_BYTES = 6

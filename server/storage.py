@@ -20,8 +20,8 @@ from typing import TypeVar
 
 from pydantic import BaseModel
 
-from worker.jobs.checkpoints import write_atomic
 from worker.jobs.layout import DataLayout
+from worker.vision.files import write_atomic
 
 META_FILE = "meta.json"
 

@@ -179,14 +179,14 @@ def test_export_results_colourises_the_pipelines_raw_labels(bundle, gt, tmp_path
 
 @pytest.mark.slow
 def test_exports_of_real_tracker_output(bundle, tmp_path):
-    """The tracker's own tracks.json (worker.vision.tracking.run, 2 frames) exports and reads back."""
+    """The tracker's own tracks.json (worker.capture.driver.track_bundle, 2 frames) exports and reads back."""
+    from worker.capture.driver import track_bundle
     from worker.vision.body.gltf_template import load_template
     from worker.vision.calibration import read_calibration
     from worker.vision.export.bvh_export import bvh_world_positions, depth_first_order
     from worker.vision.export.gltf_result import read_joint_tracks
     from worker.vision.export.results import export_results
     from worker.vision.synth.bvh import read_bvh
-    from worker.vision.tracking.run import track_bundle
 
     track_bundle(bundle, tmp_path / "tracked", frames=2)
     tracks = read_tracks(tmp_path / "tracked")

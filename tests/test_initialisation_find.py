@@ -22,10 +22,10 @@ from worker.vision.body.human_skeleton import DEFAULT_HEIGHT_M, human_skeleton
 from worker.vision.bundle import BundleError, load_bundle
 from worker.vision.calibration import write_calibration_json
 from worker.vision.calibration.ring import synthetic_ring
+from worker.vision.foreground import FIND_SILHOUETTE_SETTINGS, Foreground
 from worker.vision.foreground.background import (
     MIN_MODE_TOLERANCE,
     BackgroundError,
-    foreground_masks,
     mode_tolerance,
     temporal_background,
     temporal_mode,
@@ -212,7 +212,7 @@ def test_temporal_background_recovers_the_empty_scene(tmp_path: Path) -> None:
     empty = temporal_background(bundle, bundle.cameras[0], samples=25)
     assert empty.dtype == np.uint8 and empty.shape == (48, 64, 3)
     np.testing.assert_array_equal(empty, background)
-    masks = foreground_masks(bundle, 2)
+    masks = Foreground(bundle, FIND_SILHOUETTE_SETTINGS, given_masks=False).by_camera(2)
     x, y = boxes[2]
     truth = np.zeros((48, 64), bool)
     truth[y : y + 12, x : x + 12] = True

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from worker.capture.driver import INITIALISATION_DIR, CaptureError, _persons_request, run_capture
+from worker.capture.driver import INITIALISATION_DIR, CaptureError, PersonsRequest, run_capture
 from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
 #: Reduced search budget for the tiny bundle (the defaults are for real runs).
@@ -47,12 +47,20 @@ def _run(bundle: Path, job: Path, persons, start: int = 0, stop_after: int | Non
 
 
 def test_persons_request_forms():
-    assert _persons_request(None) == (None, [])
-    assert _persons_request("auto") == ("auto", [])
-    assert _persons_request(["auto"]) == (1, [])  # one person, given: not counted
-    assert _persons_request(3) == (3, [])
-    assert _persons_request(["a.glb", "auto"]) == (2, ["a.glb"])
-    assert _persons_request(["a.glb", "b.glb"]) == (None, ["a.glb", "b.glb"])
+    def req(persons):
+        r = PersonsRequest.from_job(persons)
+        return r.initialise, sorted(str(p) for p in r.templates.values())
+
+    assert req(None) == (None, [])
+    assert req("auto") == ("auto", [])
+    assert req(["auto"]) == (1, [])  # one person, given: not counted
+    assert req(3) == (3, [])
+    assert req(["a.glb", "auto"]) == (2, ["a.glb"])
+    assert req(["a.glb", "b.glb"]) == (None, ["a.glb", "b.glb"])
+    assert PersonsRequest.from_cli(["auto"]).initialise == "auto"
+    assert PersonsRequest.from_cli(["2"]).initialise == 2
+    assert PersonsRequest.from_cli(["p2", "p1"]).only == ["p2", "p1"]
+    assert PersonsRequest.from_cli(None) == PersonsRequest()
 
 
 def test_auto_job_initialises_then_tracks_and_resumes(bundle, tmp_path):

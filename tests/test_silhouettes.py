@@ -9,6 +9,7 @@ import pytest
 
 from worker.vision.body.human_template import human_template
 from worker.vision.calibration.ring import synthetic_ring
+from worker.vision.foreground.settings import SilhouetteSettings
 from worker.vision.foreground.subtraction import (
     SilhouetteError,
     colour_distance,
@@ -25,7 +26,6 @@ from worker.vision.synth.scene import (
     clothing_palettes,
     face_shading,
 )
-from worker.vision.tracking.settings import SilhouetteSettings
 
 # Tolerances and scene parameters, all in one place.
 MIN_IOU = 0.97  # brief: IoU against the ground-truth mask, every view

@@ -14,7 +14,7 @@ from worker.vision.child_processes import process_exists
 from worker.vision.segmentation.settings import SegmentationSettings
 from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 from worker.vision.tracking.person_process import PersonProcessError
-from worker.vision.tracking.run import SequenceTracker
+from worker.vision.tracking.sequence import SequenceTracker
 from worker.vision.tracking.settings import TrackingSettings
 
 #: Frames tracked (frame 0 is the templates' pose).
@@ -92,7 +92,7 @@ def _same(a: dict, b: dict) -> None:
 
 def _same_appearance(seq: SequenceTracker, arrays: dict) -> None:
     """The resumed segmenter holds the checkpoint's appearance model, mixture for mixture."""
-    from worker.vision.tracking.run import APPEARANCE_KEY
+    from worker.vision.tracking.sequence import APPEARANCE_KEY
 
     saved = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(APPEARANCE_KEY)}
     assert saved.keys() == {"counts", "weights", "means", "covariances", "part_fallback"}

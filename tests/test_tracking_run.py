@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from api.tracks import FrameTracks, PersonFrame, PersonInfo, TracksDocument
+from worker.capture.driver import track_bundle
 from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 from worker.vision.tracking.evaluate import evaluate
-from worker.vision.tracking.run import track_bundle
 
 #: Mean joint error on this tiny bundle (200 px views; 400 px give ~3 mm), millimetres.
 SMALL_BUNDLE_JOINT_ERROR_MM = 20.0

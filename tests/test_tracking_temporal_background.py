@@ -10,7 +10,7 @@ import numpy as np
 from service_fixtures import BOX_H, BOX_W, make_bundle
 
 from worker.vision.bundle import load_bundle
-from worker.vision.tracking.run import _silhouette
+from worker.vision.foreground import Foreground
 from worker.vision.tracking.settings import TrackingSettings
 
 #: Share of the box's pixels that may be missed or the image's pixels wrongly set (the
@@ -25,7 +25,7 @@ def test_silhouette_without_plate_uses_the_temporal_background(tmp_path: Path) -
     with load_bundle(root) as bundle:
         assert bundle.background("cam00") is None
         for i in (0, 3, 6):
-            mask = _silhouette(bundle, "cam00", i, TrackingSettings())
+            mask = Foreground(bundle, TrackingSettings().silhouettes).camera("cam00", i)
             box = np.zeros_like(mask)
             x0 = 2 + i * 5
             box[2 : 2 + BOX_H, x0 : x0 + BOX_W] = True

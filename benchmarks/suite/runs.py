@@ -2,7 +2,7 @@
 
 A bundle is synthesised once into the work folder under its name (the same options give the
 same bytes, so a cached bundle is the bundle). A tracking run is
-``worker.vision.tracking.run.track_bundle`` with a progress callback that records per frame: wall
+``worker.capture.driver.track_bundle`` with a progress callback that records per frame: wall
 seconds and each person's stage seconds (``FrameEstimate.stage_seconds``); with several
 persons the person maps it writes (``out/labels``, the label maps the persons were tracked on)
 are scored against the ground truth (paper Sec. 6.2.2). Frame 0 is the
@@ -18,13 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
+from worker.capture.driver import TrackProgress, track_bundle
 from worker.vision.bundle import load_bundle
-from worker.vision.export.label_maps import RAW_LABELS_DIR, read_label_images
+from worker.vision.export.label_maps import LABELS_DIR, read_label_images
 from worker.vision.segmentation.evaluate import accuracy_report
 from worker.vision.segmentation.settings import SegmentationSettings
 from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 from worker.vision.tracking.evaluate import evaluate
-from worker.vision.tracking.run import TrackProgress, track_bundle
 from worker.vision.tracking.settings import TrackingSettings
 
 #: Stage name of the per-frame time outside the persons' Algorithm 1 (with several persons
@@ -184,9 +184,9 @@ def _label_accuracy(bundle: Path, out: Path) -> float | None:
     """Labelling accuracy (paper Sec. 6.2.2) of the person maps ``track_bundle`` wrote under
     ``out/labels``, frames 1.. pooled over the cameras: the scored pixels are the mask's
     foreground that has a true person (None when no maps were written)."""
-    if not (out / RAW_LABELS_DIR).is_dir():
+    if not (out / LABELS_DIR).is_dir():
         return None
-    maps = read_label_images(out / RAW_LABELS_DIR)
+    maps = read_label_images(out / LABELS_DIR)
     b = load_bundle(bundle)
     preds: dict[str, list[np.ndarray]] = {}
     gts: dict[str, list[np.ndarray]] = {}

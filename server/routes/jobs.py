@@ -28,9 +28,8 @@ from server.errors import ApiProblem, error_responses
 from server.storage import new_id
 from server.validation import validate_bundle
 from worker.capture.pipelines import OPTION_PIPELINE, PIPELINES
-from worker.jobs.spec import JobSpec, template_copy
+from worker.jobs.spec import OPTION_MIN_FRAME_S, JobSpec, template_copy
 from worker.jobs.store import JobRecord, JobStore, utcnow
-from worker.queue.tasks import OPTION_MIN_FRAME_S
 from worker.vision.calibration import read_calibration
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])

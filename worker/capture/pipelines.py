@@ -1,5 +1,6 @@
-"""Which pipeline a job runs: the capture pipeline (``worker.capture.driver.run_capture``) or the
-stand-in foreground pass, chosen by the job option ``pipeline``.
+"""Which pipeline a job runs, chosen by the job option ``pipeline``: the capture driver
+(``worker.capture.driver.run_capture``, the default) or the foreground-only pass
+(``worker.capture.foreground_pass``).
 
 Both have the seam signature::
 
@@ -13,7 +14,6 @@ Both have the seam signature::
 from __future__ import annotations
 
 import importlib
-import importlib.util
 from collections.abc import Callable
 
 OPTION_PIPELINE = "pipeline"
@@ -22,36 +22,22 @@ OPTION_PIPELINE = "pipeline"
 CAPTURE = "capture"
 FOREGROUND = "foreground"
 PIPELINES = (CAPTURE, FOREGROUND)
+DEFAULT_PIPELINE = CAPTURE
 
-
-class PipelineUnavailable(RuntimeError):
-    """The named pipeline is not installed in this worker."""
-
-
-def capture_available() -> bool:
-    """Whether ``worker.capture.driver`` exists (it is being written alongside this package)."""
-    return importlib.util.find_spec("worker.capture.driver") is not None
-
-
-def default_pipeline() -> str:
-    """``capture`` once ``worker.capture.driver`` exists, the foreground pass until then."""
-    return CAPTURE if capture_available() else FOREGROUND
+#: pipeline -> (module, function); imported when a job runs, so that the server, which reads
+#: only the names above, does not load the tracker.
+_RUN = {
+    CAPTURE: ("worker.capture.driver", "run_capture"),
+    FOREGROUND: ("worker.capture.foreground_pass", "run_foreground_pass"),
+}
 
 
 def resolve_pipeline(name: str | None) -> Callable[..., dict]:
-    """The run function of pipeline ``name`` (None: :func:`default_pipeline`).
+    """The run function of pipeline ``name`` (None: DEFAULT_PIPELINE).
 
-    Raises ValueError for an unknown name and PipelineUnavailable when ``capture`` is asked
-    for but ``worker.capture.driver`` does not exist. An import error inside an existing
-    ``worker.capture.driver`` propagates (it must not silently fall back).
-    """
-    name = default_pipeline() if name is None else name
-    if name == CAPTURE:
-        if not capture_available():
-            raise PipelineUnavailable("the capture pipeline (worker.capture.driver) is not installed")
-        return importlib.import_module("worker.capture.driver").run_capture
-    if name == FOREGROUND:
-        from worker.capture.foreground_pass import run_foreground_pass
-
-        return run_foreground_pass
-    raise ValueError(f"unknown pipeline {name!r}; expected one of {PIPELINES}")
+    Raises ValueError for an unknown name."""
+    name = DEFAULT_PIPELINE if name is None else name
+    if name not in _RUN:
+        raise ValueError(f"unknown pipeline {name!r}; expected one of {PIPELINES}")
+    module, function = _RUN[name]
+    return getattr(importlib.import_module(module), function)

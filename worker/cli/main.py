@@ -1,7 +1,7 @@
 """The `troupe` command line.
 
-The client package must stay light (it depends on ``api/`` only), so commands that run the
-vision pipeline import ``worker`` inside the command function, never at module import.
+Commands that run the library in-process import it through ``worker.cli.library`` (the one
+seam), inside the command function: ``troupe --help`` and the service commands stay light.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import typer
 from worker.cli.service import SizeMismatchOpt
 
 if TYPE_CHECKING:
-    from worker.vision.bundle import BundleError
+    from worker.cli.library import BundleError
 
 app = typer.Typer(
     name="troupe",
@@ -43,7 +43,7 @@ def _fail(message: str) -> None:
 def _bundle_message(exc: BundleError) -> str:
     """A BundleError's problems, with the command line's way to crop (not the Python one)
     when cropping would have accepted the frames."""
-    from worker.vision.bundle import MAX_CROP_PX
+    from worker.cli.library import MAX_CROP_PX
 
     if not exc.croppable:
         return str(exc)
@@ -99,7 +99,7 @@ def synth(
     ] = 0.0,
 ) -> None:
     """Synthesise a multi-camera bundle with exact ground truth (DESIGN.md bundle layout)."""
-    from worker.vision.synth.bundle_writer import SynthOptions, synthesize
+    from worker.cli.library import SynthOptions, synthesize
 
     if not motion:
         motion = "hug" if persons >= 2 else "walk"
@@ -165,11 +165,15 @@ def track(
     """Track the persons of a bundle in-process (paper Algorithm 1 per person)."""
     import sys
 
-    from worker.vision.bundle import BundleError
-    from worker.vision.tracking.profiles import ProfileError
-    from worker.vision.tracking.profiles import profile as settings_profile
-    from worker.vision.tracking.run import TrackError, track_bundle
-    from worker.vision.tracking.settings import SurfaceRefinementSettings
+    from worker.cli.library import (
+        BundleError,
+        InitialisationError,
+        ProfileError,
+        SurfaceRefinementSettings,
+        TrackError,
+        track_bundle,
+    )
+    from worker.cli.library import profile as settings_profile
 
     try:
         chosen = settings_profile(profile)
@@ -192,29 +196,11 @@ def track(
         if bar is not None:
             bar.update(task, total=p.n_frames, completed=p.frame + 1)
 
-    templates = None
-    if persons and len(persons) == 1 and (persons[0] == "auto" or persons[0].isdigit()):
-        from worker.vision.initialisation.auto import InitialisationError, initialise_bundle
-
-        try:
-            count = "auto" if persons[0] == "auto" else int(persons[0])
-            templates = initialise_bundle(
-                bundle,
-                persons=count,
-                out_dir=out / "initialisation",
-                size_mismatch=size_mismatch,
-            )
-        except BundleError as exc:
-            _fail(_bundle_message(exc))
-        except (InitialisationError, ValueError) as exc:
-            _fail(str(exc))
-        persons = None
     try:
         doc = track_bundle(
             bundle,
             out,
             persons=persons,
-            templates=templates,
             settings=settings,
             frames=frames,
             on_frame=on_frame,
@@ -223,7 +209,7 @@ def track(
         )
     except BundleError as exc:
         _fail(_bundle_message(exc))
-    except TrackError as exc:
+    except (TrackError, InitialisationError, ValueError) as exc:
         _fail(str(exc))
     finally:
         if bar is not None:
@@ -250,8 +236,8 @@ def evaluate(
     report.json: joint and vertex errors (overall and per person), lost frames, and from the
     tracker's label maps (DIR/labels/) the labelling accuracy over foreground pixels (overall
     and per camera, paper Sec. 6.2.2) and the identity swaps (worker/vision/tracking/evaluate.py)."""
-    from worker.vision.tracking.evaluate import EvaluationError
-    from worker.vision.tracking.evaluate import evaluate as run_eval
+    from worker.cli.library import EvaluationError
+    from worker.cli.library import evaluate as run_eval
 
     try:
         report = run_eval(bundle, tracks_dir, match=match)
@@ -307,7 +293,7 @@ def calib_show(
     ],
 ) -> None:
     """Read a calibration, validate it and print its cameras."""
-    from worker.vision.calibration import CalibrationError, read_calibration
+    from worker.cli.library import CalibrationError, read_calibration
 
     try:
         cal = read_calibration(path)
@@ -333,7 +319,7 @@ def calib_convert(
     ],
 ) -> None:
     """Convert a calibration between formats (ours, EasyMocap, anipose/Pose2Sim TOML)."""
-    from worker.vision.calibration import (
+    from worker.cli.library import (
         CalibrationError,
         read_calibration,
         write_calibration_json,

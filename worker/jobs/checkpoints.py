@@ -11,44 +11,16 @@ leaves either the old set or the new file, never a torn one. A job resumes at
 from __future__ import annotations
 
 import json
-import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any
+
+from worker.vision.files import write_json_atomic
 
 FRAME_DIGITS = 6
 """Zero-padded width of the frame index in checkpoint file names."""
 
 _NAME = re.compile(r"^(\d+)\.[A-Za-z0-9]+$")
-
-
-def write_atomic(path: Path | str, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)  # the rename itself survives a power cut
-    finally:
-        os.close(dir_fd)
-    return path
-
-
-def write_json_atomic(path: Path | str, data: Any) -> Path:
-    """``write_atomic`` of ``data`` as UTF-8 JSON (sorted keys: same data, same bytes)."""
-    text = json.dumps(data, sort_keys=True, separators=(",", ":"))
-    return write_atomic(path, text.encode("utf-8"))
 
 
 def checkpoint_path(checkpoint_dir: Path | str, frame_index: int, ext: str = "json") -> Path:

@@ -12,7 +12,7 @@ import json
 from collections.abc import Iterable
 from pathlib import Path
 
-from worker.jobs.checkpoints import write_atomic
+from worker.vision.files import write_atomic
 
 JOB_WARNINGS_FILE = "warnings.json"
 

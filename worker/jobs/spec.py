@@ -11,7 +11,7 @@ from pydantic import BaseModel, Field
 
 from api.jobs import AUTO_PERSON, Persons
 from api.sequences import SizeMismatch
-from worker.jobs.checkpoints import write_atomic
+from worker.vision.files import write_atomic
 
 JOB_FILE = "job.json"
 TEMPLATES_DIR = "templates"
@@ -21,6 +21,11 @@ def template_copy(job_dir: Path, template_id: str) -> Path:
     """Where a job keeps its copy of template ``template_id`` (so deleting the template
     resource does not break a queued job)."""
     return Path(job_dir).resolve() / TEMPLATES_DIR / f"{template_id}.glb"
+
+
+OPTION_MIN_FRAME_S = "min_frame_s"
+"""Job option: least seconds per frame (the worker waits out the rest after each frame).
+For demos and fault tests that need a job slow enough to watch; default 0."""
 
 
 class JobSpec(BaseModel):

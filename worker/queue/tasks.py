@@ -31,20 +31,17 @@ from rq import Queue, get_current_job
 
 from api.jobs import JobState
 from worker.capture.pipelines import OPTION_PIPELINE, resolve_pipeline
-from worker.jobs.checkpoints import resume_frame, write_atomic
+from worker.jobs.checkpoints import resume_frame
 from worker.jobs.connection import job_queue
 from worker.jobs.job_warnings import merge_lines, read_job_warnings
 from worker.jobs.layout import DataLayout
 from worker.jobs.progress import LeaseHeartbeat, ProgressTracker, StopCheck
 from worker.jobs.settings import WorkerSettings
-from worker.jobs.spec import JobSpec
+from worker.jobs.spec import OPTION_MIN_FRAME_S, JobSpec
 from worker.jobs.store import JobRecord, JobStore, utcnow
+from worker.vision.files import write_atomic
 
 log = logging.getLogger(__name__)
-
-OPTION_MIN_FRAME_S = "min_frame_s"
-"""Job option: least seconds per frame (the worker waits out the rest after each frame).
-For demos and fault tests that need a job slow enough to watch; default 0."""
 
 ERROR_FILE = "error.txt"
 

@@ -1,8 +1,8 @@
 """Per-frame, per-camera label maps for the viewer: ``label_maps/<cam>/<frame>.png``.
 
 A label image is the person map of a view (H, W) uint8, 0 = background, k = person k (the
-segmentation of paper Sec. 5; the capture pipeline keeps these raw maps under
-``labels/<cam>/<frame>.png``). The viewer's copy is colourised (worker.vision.render.colorize person
+segmentation of paper Sec. 5; the capture driver keeps these raw maps under
+``labels/<cam>/<frame>.png``, ``write_raw_label_maps``). The viewer's copy is colourised (worker.vision.render.colorize person
 palette, the colours of the persons' materials in result.glb) as RGBA, background transparent,
 so the viewer can lay it over the camera frame.
 """
@@ -15,12 +15,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from worker.vision.files import write_atomic
 from worker.vision.render.colorize import colorize_persons
 
 #: Folder of the colourised label maps inside the results folder.
 LABEL_MAPS_DIR = "label_maps"
-#: Folder of the raw person maps the capture pipeline writes (worker.capture.driver.LABELS_DIR).
-RAW_LABELS_DIR = "labels"
+#: Folder of the raw person maps (0 background, k person k) inside the results folder.
+LABELS_DIR = "labels"
 #: Opacity of labelled pixels (0..255).
 LABEL_ALPHA = 255
 
@@ -75,11 +76,10 @@ def write_raw_label_maps(
         person = np.asarray(person)
         if person.ndim != 2 or person.dtype != np.uint8:
             raise LabelMapError(f"{cam}: expected an (H, W) uint8 person map, got {person.shape}")
-        path = Path(results_dir) / RAW_LABELS_DIR / cam / f"{frame}.png"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if not cv2.imwrite(str(path), person):
-            raise LabelMapError(f"could not write {path}")
-        written.append(path)
+        ok, png = cv2.imencode(".png", person)
+        if not ok:
+            raise LabelMapError(f"{cam}: cannot encode the person map of frame {frame}")
+        written.append(write_atomic(Path(results_dir) / LABELS_DIR / cam / f"{frame}.png", png))
     return written
 
 

@@ -25,7 +25,7 @@ from worker.vision.bundle import Bundle
 from worker.vision.calibration import Calibration, write_calibration_json
 from worker.vision.export.bvh_export import write_person_bvh
 from worker.vision.export.gltf_result import write_result_glb
-from worker.vision.export.label_maps import RAW_LABELS_DIR, read_label_images, write_label_maps
+from worker.vision.export.label_maps import LABELS_DIR, read_label_images, write_label_maps
 from worker.vision.export.tracks_io import person_arrays, write_tracks
 from worker.vision.render.colorize import person_palette
 
@@ -119,8 +119,8 @@ def export_results(
         encoding="utf-8",
     )
     names.append(QUALITY_FILE)
-    if label_maps is None and (out / RAW_LABELS_DIR).is_dir():
-        label_maps = read_label_images(out / RAW_LABELS_DIR)
+    if label_maps is None and (out / LABELS_DIR).is_dir():
+        label_maps = read_label_images(out / LABELS_DIR)
     if label_maps is not None:
         names += [p.relative_to(out).as_posix() for p in write_label_maps(out, label_maps)]
     if bundle is not None:

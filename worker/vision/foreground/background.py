@@ -1,4 +1,4 @@
-"""Foreground of every view for person finding: the bundle's plate, or a temporal mode.
+"""The background of a camera: the bundle's plate, or a temporal mode of its frames.
 
 When a bundle has ``backgrounds/<cam>.png`` that plate is the background; otherwise the
 background is estimated from ``samples`` frames spread evenly over the sequence: per pixel,
@@ -9,28 +9,12 @@ between successive samples (mostly static scene: the noise), at least ``MIN_MODE
 
 The empty scene looks the same in every frame that shows it, while a moving, textured person
 shows a different colour in nearly every frame, so the scene wins a pixel that is covered in
-most of the samples as long as no single colour of the person stays there longer. The
-per-pixel median, used before, needs the scene in more than half of the samples. Frame-0
-foreground IoU with the true persons over the 8 views of ``troupe synth --motion walk
---cameras 8 --width 500 --height 500 --frames 100 --seed 0`` (25 samples):
-
-* 2 walkers: median 0.899-0.999, mode at tolerance 12 grey levels 0.964-0.999;
-* 3 walkers: mode at tolerance 12 0.898-0.998 (their nearly uniform trousers and shirts stay
-  where they walk slowly, and one person was lost from the visual hull), at 6 0.947-0.998,
-  at 3 (what the noise rule gives noise-free renders) 0.981-0.998.
-
-Pose2Sim's videos have a median successive difference of 0-1 grey levels and get 3 too. With
-this background, ``benchmarks/bench_initialisation.py 2`` passes 9 of 10 seeds (the median
-over 60 frames: 0 of 3). A person standing still becomes background either way, the known
-limit of the method.
-
-The foreground itself is the background subtraction of ``worker/vision/foreground/subtraction.py``
-(paper Sec. 3: brightness / chromaticity distance, shadow test, majority filter, opening by
-reconstruction, small-blob removal), reused unchanged.
+most of the samples as long as no single colour of the person stays there longer (a median
+needs the scene in more than half of them). A person standing still becomes background: the
+known limit of the method. Measurements: docs/notes/foreground.md.
 
 Backgrounds are cached per (bundle folder, camera, samples, frame count) for the life of the
-process: a 100-frame 1088 x 1920 video costs about a second per camera to sample, and the mode
-of 25 such samples 3.4 s (random pixels, this 2-core machine with nothing else running).
+process: sampling a long video costs seconds per camera.
 """
 
 from __future__ import annotations
@@ -41,15 +25,7 @@ import cv2
 import numpy as np
 
 from worker.vision.bundle import Bundle
-from worker.vision.foreground.subtraction import foreground_mask
-from worker.vision.tracking.settings import SilhouetteSettings
 
-#: Background-subtraction settings for person finding: the tracker's defaults but a doubled
-#: chromaticity weight. With weight 2 the soft-shadow test took skin in front of a plate of
-#: similar hue but brighter for shadow (synthetic bundle hug, 2 persons, seed 3, cam06: both
-#: heads lost, mask IoU 0.857; weight 4: 0.968), and one lost head takes the whole head off
-#: the visual hull.
-FIND_SILHOUETTE_SETTINGS = SilhouetteSettings(chroma_weight=4.0)
 #: Default number of frames sampled for the temporal background (evenly over the sequence).
 DEFAULT_BACKGROUND_SAMPLES = 25
 #: Two samples of a pixel agree when no channel differs by more than the tolerance: this many
@@ -165,25 +141,3 @@ def background_plate(
     if plate is not None:
         return plate
     return temporal_background(bundle, cam, samples=samples)
-
-
-def foreground_masks(
-    bundle: Bundle,
-    frame_index: int,
-    *,
-    settings: SilhouetteSettings | None = None,
-    samples: int = DEFAULT_BACKGROUND_SAMPLES,
-) -> dict[str, np.ndarray]:
-    """Foreground of frame ``frame_index`` in every camera of ``bundle``.
-
-    settings: background-subtraction thresholds (FIND_SILHOUETTE_SETTINGS when None).
-    samples: frames of the temporal background for cameras without a plate.
-    Returns camera name -> (H, W) bool, True on the foreground, in bundle camera order.
-    """
-    settings = FIND_SILHOUETTE_SETTINGS if settings is None else settings
-    return {
-        cam: foreground_mask(
-            bundle.image(cam, frame_index), background_plate(bundle, cam, samples=samples), settings
-        )
-        for cam in bundle.cameras
-    }

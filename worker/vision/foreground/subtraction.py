@@ -32,7 +32,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from worker.vision.tracking.settings import SilhouetteSettings
+from worker.vision.foreground.settings import SilhouetteSettings
 
 #: The threshold is raised to this multiple of the image's median colour distance (mostly
 #: background pixels: the sensor-noise level) when that is higher (noisy cameras).

@@ -4,13 +4,12 @@ template for each, initialise their first-frame poses.
 World frame: z up, floor z = 0, metres (``worker/vision/cameras.py``, ``worker/vision/body/human_skeleton.py``).
 Interface between the modules (kept stable for ``first_pose.py`` / ``auto.py``):
 
-``background.py``
+``worker.vision.foreground`` (not part of this package; what it uses)
     ``temporal_background(bundle, cam, *, samples=25) -> (H, W, 3) uint8``: per pixel, the
     colour most of ``samples`` evenly spaced frames agree on (cached per bundle folder and
-    camera).
-    ``foreground_masks(bundle, frame_index, *, settings=None) -> {cam: (H, W) bool}``: the
-    background subtraction of ``worker/vision/foreground/subtraction.py`` against
-    ``backgrounds/<cam>.png`` when present, else the temporal background.
+    camera). ``Foreground(bundle, FIND_SILHOUETTE_SETTINGS).by_camera(i) -> {cam: (H, W)
+    bool}``: background subtraction against ``backgrounds/<cam>.png`` when present, else the
+    temporal background.
 ``visual_hull.py``
     ``carve(cameras, masks, *, voxel_m=0.02, bounds=None) -> VisualHull`` (``points`` (N, 3)
     m, ``voxel_m``, ``origin``, ``indices``, ``bounds``): coarse-to-fine voxel carving; a voxel

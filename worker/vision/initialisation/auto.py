@@ -39,6 +39,7 @@ import numpy as np
 from worker.vision.body.template import BodyTemplate
 from worker.vision.bundle import Bundle, load_bundle
 from worker.vision.calibration import Calibration
+from worker.vision.foreground import FIND_SILHOUETTE_SETTINGS, Foreground
 from worker.vision.initialisation.first_pose import (
     FirstPoseSettings,
     initial_pose_search,
@@ -74,12 +75,10 @@ class PersonInit:
 
 
 def _frame0_masks(bundle: Bundle) -> dict[str, np.ndarray]:
-    masks = {cam: bundle.mask(cam, 0) for cam in bundle.cameras}
-    if all(m is not None for m in masks.values()):
-        return masks
-    from worker.vision.foreground.background import foreground_masks
-
-    return foreground_masks(bundle, 0)
+    """Frame 0's foreground per camera: the bundle's masks when every camera has one, else
+    the person-finding subtraction against plates or the temporal background."""
+    all_masks = all(bundle.mask_path(cam, 0) is not None for cam in bundle.cameras)
+    return Foreground(bundle, FIND_SILHOUETTE_SETTINGS, given_masks=all_masks).by_camera(0)
 
 
 def _temporal_background_hint(bundle: Bundle) -> str | None:
@@ -279,9 +278,9 @@ def write_initialisation(
     out_dir: Path, found: list[PersonInit], warnings: list[str] | tuple[str, ...] = ()
 ) -> dict[str, Path]:
     """Step 5: posed templates, then the record. Returns pid -> template path."""
-    from worker.jobs.checkpoints import write_atomic
     from worker.vision.body.gltf_writer import template_glb_bytes
     from worker.vision.body.template import rereference
+    from worker.vision.files import write_atomic
 
     out_dir = Path(out_dir)
     paths = {}

@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from api.tracks import TracksDocument
-from worker.vision.export.label_maps import RAW_LABELS_DIR
+from worker.vision.export.label_maps import LABELS_DIR
 from worker.vision.segmentation.evaluate import (
     SWAP_MIN_PIXELS,
     AccuracyReport,
@@ -92,7 +92,7 @@ def label_evaluation(
     order (label k + 1 is tracked[k]). gt_persons: the ground truth's person ids in order.
     The pixels of ground-truth persons that were not tracked count as mislabelled.
     """
-    pred_root = Path(tracks_dir) / RAW_LABELS_DIR
+    pred_root = Path(tracks_dir) / LABELS_DIR
     gt_root = Path(bundle_path) / "ground_truth" / "labels"
     if not pred_root.is_dir():
         return None, None

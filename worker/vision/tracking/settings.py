@@ -10,6 +10,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from worker.vision.child_processes import available_cores
+from worker.vision.foreground.settings import SilhouetteSettings
 
 #: ``TrackingSettings.processes`` value that picks one process per person, at most
 #: ``PROCESSES_PER_CORE`` per core.
@@ -176,28 +177,6 @@ class SurfaceRefinementSettings(BaseModel):
         gt=0,
         description="length unit of the Laplacian term of eq. (10), metres (mm, as the paper)",
     )
-
-
-class SilhouetteSettings(BaseModel):
-    """Sec. 3: foreground by background subtraction when no masks are given."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    colour_threshold: float = Field(
-        30.0, gt=0, description="colour distance threshold, grey levels"
-    )
-    chroma_weight: float = Field(
-        2.0,
-        ge=0,
-        description="weight of the chromaticity distance (shadows change brightness, not hue)",
-    )
-    shadow_brightness_range: tuple[float, float] = Field(
-        (0.5, 0.97), description="brightness ratio of a soft shadow to the background"
-    )
-    min_blob_area_px: int = Field(
-        80, ge=0, description="connected components smaller are removed, px"
-    )
-    morphology_radius_px: int = Field(2, ge=0, description="opening/closing radius, pixels")
 
 
 class TrackingSettings(BaseModel):

@@ -1,27 +1,23 @@
-"""`troupe track`: run the tracker in-process on a bundle and write tracks.json + surfaces.npz.
+"""All persons of a bundle, frame by frame (paper Algorithm 2's per-person loop), resumable.
 
-The bundle's templates are posed at frame 0 (DESIGN.md), so every person starts at Theta = 0.
-Silhouettes come from the bundle's masks, else from background subtraction against its plates,
-else against the temporal background of the camera's frames (worker.vision.foreground.background, the
-same background person finding uses).
-With several persons, each person's silhouette is the multi-person segmentation's label map
-(worker.vision.segmentation, paper Sec. 5) where that stage is available; until then the foreground is
-split by the persons' predicted models (a pixel goes to the nearest projected model).
+``SequenceTracker.process(i)`` segments frame i's foreground into the persons (paper Sec. 5,
+``worker.vision.segmentation``) from their state at frame i - 1, then runs Algorithm 1 per
+person (``PersonTracker``). Frame 0 is the templates' pose (the bundle's templates are posed at
+frame 0: docs/ARCHITECTURE.md, "Bundle layout"). The foreground is ``worker.vision.foreground``:
+the bundle's masks, else background subtraction against its plates, else against the temporal
+background of the camera's frames. The tracker owns its state: ``checkpoint()`` gives it as
+arrays and ``resume(i, arrays)`` takes it back.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from api.tracks import FrameTracks, PersonFrame, PersonInfo, TracksDocument
-from worker.vision.bundle import Bundle, load_bundle
-from worker.vision.export.label_maps import write_raw_label_maps
-from worker.vision.npz_io import write_npz
+from worker.vision.bundle import Bundle
+from worker.vision.foreground import Foreground
 from worker.vision.segmentation.settings import SegmentationSettings
 from worker.vision.tracking.person_process import PersonProcesses
 from worker.vision.tracking.settings import TrackingSettings
@@ -35,33 +31,11 @@ class TrackError(ValueError):
     """The bundle cannot be tracked as asked (no template, unknown person, no silhouettes)."""
 
 
-@dataclass
-class TrackProgress:
-    """Reported after every frame: frame index, number of frames, seconds of that frame."""
-
-    frame: int
-    n_frames: int
-    seconds: float
-    persons: dict[str, FrameEstimate]
-
-
-def _silhouette(bundle: Bundle, cam: str, i: int, settings: TrackingSettings) -> np.ndarray:
-    from worker.vision.foreground.background import background_plate
-    from worker.vision.foreground.subtraction import foreground_mask
-
-    mask = bundle.mask(cam, i)
-    if mask is not None:
-        return mask
-    # The plate, or without one the (cached) temporal background: real footage rarely has plates.
-    background = background_plate(bundle, cam)
-    return foreground_mask(bundle.image(cam, i), background, settings.silhouettes)
-
-
 class SequenceTracker:
-    """All persons of a bundle, frame by frame (Algorithm 2's per-person loop), resumable.
+    """All persons of a bundle, frame by frame (module docstring).
 
-    ``process(i)`` tracks frame i (frame 0 is the templates' pose) and returns the FrameTracks;
-    ``checkpoint()`` / ``resume(i, arrays)`` save and restore the state after a frame.
+    bundle: the sequence, with its templates. persons: the template ids to track (None:
+    all, sorted). settings / segmentation: None gives the defaults.
     """
 
     def __init__(
@@ -85,6 +59,7 @@ class SequenceTracker:
             )
         self.cameras = list(bundle.calibration.cameras)
         self.names = [c.name for c in self.cameras]
+        self.foreground = Foreground(bundle, self.settings.silhouettes)
         # One BLAS thread, as in process() and in the person workers: the templates' and the
         # trackers' set-up then rounds the same wherever it runs (processes 1 or more).
         with threadpool_limits(limits=1, user_api="blas"):
@@ -174,7 +149,7 @@ class SequenceTracker:
         """Per person: its silhouette and its occluded pixels (other persons) in every view at
         frame i. With several persons the foreground is segmented into them first (paper
         Sec. 5, Algorithm 2) from the persons' state at frame i - 1."""
-        fg = [_silhouette(self.bundle, cam, i, self.settings) for cam in self.names]
+        fg = self._foreground(i)
         if len(self.ids) == 1:
             return {self.ids[0]: (fg, [None] * len(self.names))}
         images = self._images(i) if images is None else images
@@ -191,6 +166,10 @@ class SequenceTracker:
             )
             for k, pid in enumerate(self.ids)
         }
+
+    def _foreground(self, i: int) -> list[np.ndarray]:
+        """Frame i's foreground in every view, calibration camera order: C x (H, W) bool."""
+        return [self.foreground.camera(cam, i) for cam in self.names]
 
     def _images(self, i: int) -> list[np.ndarray]:
         return [self.bundle.image(cam, i) for cam in self.names]
@@ -264,13 +243,8 @@ class SequenceTracker:
     def label_maps(self) -> dict[str, np.ndarray]:
         """The last processed frame's person maps {camera: (H, W) uint8}, 0 background, k + 1
         person k (of ``self.ids``), composed from the persons' silhouettes (first wins)."""
-        out = {}
-        for c, cam in enumerate(self.names):
-            lab = np.zeros(self._silhouettes[self.ids[0]][c].shape, np.uint8)
-            for k, pid in enumerate(self.ids):
-                lab[self._silhouettes[pid][c] & (lab == 0)] = k + 1
-            out[cam] = lab
-        return out
+        labels = compose_labels([self._silhouettes[pid] for pid in self.ids])
+        return dict(zip(self.names, labels, strict=True))
 
     def checkpoint(self) -> dict[str, np.ndarray]:
         """State after the last processed frame: arrays keyed ``<pid>/<name>``."""
@@ -294,8 +268,7 @@ class SequenceTracker:
             tr.vertices = np.asarray(arrays[f"{pid}/vertices"], dtype=np.float64)
         states = {}
         for pid in self.trackers:
-            width = int(arrays[f"{pid}/silhouette_width"])
-            sils = np.unpackbits(arrays[f"{pid}/silhouettes"], axis=-1)[..., :width].astype(bool)
+            sils = _unpack_silhouettes(arrays, pid)
             states[pid] = {
                 k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(f"{pid}/")
             }
@@ -324,14 +297,9 @@ class SequenceTracker:
             )
             for k, t in enumerate(self.templates[pid] for pid in self.ids)
         ]
-        fg0 = [_silhouette(self.bundle, cam, 0, self.settings) for cam in self.names]
+        fg0 = self._foreground(0)
         self.segmenter.start(self._images(0), fg0, persons0)
-        labels = []
-        for c in range(len(self.names)):
-            lab = np.zeros(self._silhouettes[self.ids[0]][c].shape, np.uint8)
-            for k, pid in enumerate(self.ids):
-                lab[self._silhouettes[pid][c] & (lab == 0)] = k + 1
-            labels.append(lab)
+        labels = compose_labels([self._silhouettes[pid] for pid in self.ids])
         self._previous = (images, labels)
 
     def document(self, frames: list[FrameTracks]) -> TracksDocument:
@@ -355,51 +323,20 @@ class SequenceTracker:
         )
 
 
-def write_tracks(out: Path, doc: TracksDocument, surfaces: dict[str, np.ndarray]) -> None:
-    """tracks.json and surfaces.npz (pid -> (F, V, 3) float32) into ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "tracks.json").write_text(doc.model_dump_json())
-    write_npz(out / "surfaces.npz", surfaces)
+def compose_labels(silhouettes: Sequence[Sequence[np.ndarray]]) -> list[np.ndarray]:
+    """Person maps from per-person silhouettes: silhouettes[k][c] (H, W) bool of person k in
+    view c -> C x (H, W) uint8, 0 background, k + 1 person k (the first person wins a pixel
+    two silhouettes share)."""
+    labels = []
+    for c in range(len(silhouettes[0])):
+        lab = np.zeros(silhouettes[0][c].shape, np.uint8)
+        for k, person in enumerate(silhouettes):
+            lab[person[c] & (lab == 0)] = k + 1
+        labels.append(lab)
+    return labels
 
 
-def track_bundle(
-    bundle_path: str | Path,
-    out: str | Path,
-    *,
-    persons: Sequence[str] | None = None,
-    settings: TrackingSettings | None = None,
-    frames: int | None = None,
-    on_frame: Callable[[TrackProgress], None] | None = None,
-    segmentation: SegmentationSettings | None = None,
-    templates: dict[str, Path] | None = None,
-    size_mismatch: str = "error",
-) -> TracksDocument:
-    """Track the persons of a bundle; write ``out/tracks.json``, ``out/surfaces.npz`` and the
-    person maps ``out/labels/<cam>/<frame>.png`` (0 background, k person k).
-    ``segmentation``: settings of the multi-person segmentation (None: the defaults).
-    ``templates``: person -> template path used instead of the bundle's templates/ (e.g. the
-    ones ``persons: auto`` found, worker.vision.initialisation.auto).
-    ``size_mismatch``: ``load_bundle``'s ("crop": frames a few pixels larger than calibrated
-    are cropped)."""
-    bundle = load_bundle(bundle_path, size_mismatch=size_mismatch)
-    if templates:
-        bundle.templates = dict(templates)
-    with SequenceTracker(bundle, persons, settings, segmentation) as seq:
-        n_frames = seq.bundle.n_frames if frames is None else min(frames, seq.bundle.n_frames)
-        surfaces = {
-            pid: np.zeros((n_frames, t.n_vertices, 3), np.float32)
-            for pid, t in seq.templates.items()
-        }
-        doc_frames = []
-        for i in range(n_frames):
-            t0 = time.perf_counter()
-            frame, estimates = seq.process(i)
-            for pid, est in estimates.items():
-                surfaces[pid][i] = est.vertices
-            doc_frames.append(frame)
-            write_raw_label_maps(out, seq.bundle.frames[i], seq.label_maps())
-            if on_frame is not None:
-                on_frame(TrackProgress(i, n_frames, time.perf_counter() - t0, estimates))
-    doc = seq.document(doc_frames)
-    write_tracks(Path(out), doc, surfaces)
-    return doc
+def _unpack_silhouettes(arrays: dict[str, np.ndarray], pid: str) -> np.ndarray:
+    """Person ``pid``'s silhouettes from ``SequenceTracker.checkpoint()``: (C, H, W) bool."""
+    width = int(arrays[f"{pid}/silhouette_width"])
+    return np.unpackbits(arrays[f"{pid}/silhouettes"], axis=-1)[..., :width].astype(bool)
