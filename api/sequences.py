@@ -2,8 +2,9 @@
 its files as the parts of a multipart/form-data body, each part's field name its path:
 ``<cam>.mp4``, ``<cam>/<frame>.png``, ``calibration.json``, ...; see server/bare_files.py).
 
-Bundle layout (DESIGN.md): ``cameras/<cam>/<frame>.png`` (or ``cameras/<cam>.mp4``),
-optional ``calibration.json``, ``backgrounds/``, ``masks/``, ``templates/``.
+Bundle layout (docs/ARCHITECTURE.md, "Bundle layout"): ``cameras/<cam>/<frame>.png``
+(or ``cameras/<cam>.mp4``), optional ``calibration.json``, ``backgrounds/``, ``masks/``,
+``templates/``.
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ KIND = "sequences"
 BODY_DOC = {
     "requestBody": {
         "required": True,
-        "description": "Either a zip of a bundle folder (DESIGN.md layout): cameras/<cam>/"
+        "description": "Either a zip of a bundle folder (docs/ARCHITECTURE.md layout): cameras/<cam>/"
         "<frame>.png or cameras/<cam>.mp4, optional calibration.json, backgrounds/, masks/, "
         "templates/; or the bundle's files one by one as multipart/form-data, each part's "
         f"field name being the file's path ({NAMING_RULE}; the part's filename is ignored).",

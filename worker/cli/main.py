@@ -98,7 +98,7 @@ def synth(
         float, typer.Option(min=0.0, help="Non-rigid surface wobble amplitude, metres.")
     ] = 0.0,
 ) -> None:
-    """Synthesise a multi-camera bundle with exact ground truth (DESIGN.md bundle layout)."""
+    """Synthesise a multi-camera bundle with exact ground truth (layout: docs/ARCHITECTURE.md)."""
     from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
     if not motion:
@@ -144,7 +144,7 @@ def track(
         list[str] | None,
         typer.Option(
             help="Persons to track (default: every template); 'auto' finds, sizes and poses "
-            "the persons of frame 0 (issue 8), a number N does so for N persons."
+            "the persons of frame 0, a number N does so for N persons."
         ),
     ] = None,
     frames: Annotated[

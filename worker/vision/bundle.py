@@ -1,6 +1,6 @@
 """Sequence bundle loader: validate a bundle folder and read its frames, masks and plates.
 
-Bundle layout (``DESIGN.md``)::
+Bundle layout (docs/ARCHITECTURE.md, "Bundle layout")::
 
     calibration.json            optional (may be supplied separately)
     cameras/<cam>/<frame>.png   frames (.png / .jpg / .jpeg), <frame> zero-padded, the same set

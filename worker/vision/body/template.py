@@ -103,9 +103,9 @@ class BodyTemplate:
 def rereference(template: BodyTemplate, theta: np.ndarray, name: str | None = None) -> BodyTemplate:
     """The same body with the pose ``theta`` as its new reference pose (Theta' = 0 there).
 
-    Used to write templates "posed at frame 0" (DESIGN.md bundle layout). Joint positions,
-    orientations and tips are carried by T_m(theta); the DoF axes keep their joint-frame
-    coordinates. Each joint's angles at ``theta`` (added to any it already had) become its
+    Used to write templates "posed at frame 0" (docs/ARCHITECTURE.md, "Bundle layout").
+    Joint positions, orientations and tips are carried by T_m(theta); the DoF axes keep their
+    joint-frame coordinates. Each joint's angles at ``theta`` (added to any it already had) become its
     ``reference_angles``, so the new skeleton moves exactly like the old one,
     T'_m(theta') = T_m(theta^0 + theta') T_m(theta^0)^-1 for the joints (the root twist composes
     on the left), and the joint limits stay those of the old parametrisation, evaluated on the

@@ -1,4 +1,4 @@
-"""Troupe's own ``calibration.json`` (layout in DESIGN.md).
+"""Troupe's own ``calibration.json`` (layout in docs/ARCHITECTURE.md, "Calibration formats").
 
 ```json
 {"units": "m", "up": [0, 0, 1],

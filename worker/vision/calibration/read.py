@@ -19,7 +19,7 @@ def read_calibration(
 ) -> Calibration:
     """Read a calibration, dispatching on the name of ``path``.
 
-    - ``*.json``: ours (``calibration.json``, DESIGN.md);
+    - ``*.json``: ours (``calibration.json``, docs/ARCHITECTURE.md, "Calibration formats");
     - ``intri*.yml`` / ``extri*.yml`` (or ``.yaml``), or a folder holding intri.yml and
       extri.yml: EasyMocap; ``image_sizes`` {name: (width, height)} pixels is used there
       only (the format may carry no image size);

@@ -1,1 +1,1 @@
-"""Results a studio keeps (issue 6): tracks.json + surfaces.npz, result.glb, BVH, label maps."""
+"""Results a studio keeps: tracks.json + surfaces.npz, result.glb, BVH, label maps."""

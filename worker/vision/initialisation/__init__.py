@@ -1,4 +1,4 @@
-"""Initialisation without a scan or a hand-placed pose (issue 8): find the persons, size a
+"""Initialisation without a scan or a hand-placed pose: find the persons, size a
 template for each, initialise their first-frame poses.
 
 World frame: z up, floor z = 0, metres (``worker/vision/cameras.py``, ``worker/vision/body/human_skeleton.py``).

@@ -1,4 +1,4 @@
-"""Canonical poses that seed the first-frame search (issue 8, "first-frame pose").
+"""Canonical poses that seed the first-frame search (``first_pose.py``).
 
 A small set of everyday poses of the human skeleton (``worker.vision.body.human_skeleton``: x = the
 person's right, y = forward, z = up; reference pose = A-pose, arms 45 degrees below the

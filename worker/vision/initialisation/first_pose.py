@@ -1,4 +1,4 @@
-"""First-frame pose of one person from silhouettes only (issue 8, "first-frame pose").
+"""First-frame pose of one person from silhouettes only.
 
 The paper starts every sequence from a known first pose; here it is searched for. With the
 person's silhouettes F_c (and the pixels O_c other persons cover) in every view and the

@@ -1,4 +1,4 @@
-"""Foreground split between persons for the first-frame search (issue 8).
+"""Foreground split between persons for the first-frame search.
 
 At the first frame there is no segmentation yet (the Sec. 5 segmenter needs posed templates),
 so the foreground F of every view is split by the persons' current meshes: each person's

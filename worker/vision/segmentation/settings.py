@@ -39,12 +39,10 @@ class AppearanceSettings(BaseModel):
     )
 
 
-#: Prior render grid, pixels along the widest model box: 48 casts ~0.56x the rays of 64 and
-#: changed the labelling accuracy by +0.001 (clean) and -0.04 (degraded) percentage points on
-#: the 2-person hug bundles of benchmarks/bench_segmentation.py (issue 4).
+#: Prior render grid, pixels along the widest model box (measurements behind the value:
+#: docs/notes/segmentation.md).
 DEFAULT_GRID_PX = 48
-#: Triangles per person of the prior's render proxy. 2000 would save ~0.2 s of BVH builds per
-#: frame but cost another -0.04 pp (degraded hug), -0.07 pp together with the 48 px grid.
+#: Triangles per person of the prior's render proxy (docs/notes/segmentation.md).
 DEFAULT_PROXY_FACES = 3000
 
 

@@ -1,6 +1,6 @@
 """`troupe synth`: synthetic multi-camera bundles with exact ground truth.
 
-Writes the bundle layout of DESIGN.md:
+Writes the bundle layout of docs/ARCHITECTURE.md ("Bundle layout"):
 
     calibration.json                    (with calibration jitter, if asked)
     cameras/<cam>/<frame>.png           rendered frames, <frame> = 6-digit index

@@ -11,109 +11,33 @@ the two rows of eq. (11), P^c = K [R | t] = [N | T] (3 x 4):
 
     (N_l - x_{i,l} N_3) V_i = -T_l + x_{i,l} T_3,      l = 1, 2.                           (11)
 
-Per-pixel weighting ("the error is 1 for a single pixel difference at the original vertex
-position"). Write row l as r_l(V) = (N_l - x_l N_3) V + T_l - x_l T_3. With
-(u', v', w) = P [V; 1], w = N_3 V + T_3 is the depth z_cam (K's last row is (0, 0, 1)), and
-r_l = u'_l - x_l w = w (pi_l(V) - x_l), pi(V) the pinhole pixel of V. So r_l is the pixel error
-scaled by the depth: moving the image point x_l by one pixel changes r_l by w, and so does
-moving V by one pixel's worth sideways at constant depth (dr_l = dw_l' = w d pi_l). Dividing the
-row by w_0 = N_3 V^p_i + T_3, the depth of the skinned vertex, makes the weighted residual
-r_l / w_0 exactly the pixel error at V^p_i and one pixel of error cost 1 (in the quadratic: the
-row weight 1/w_0, W = diag(1/w_0^2)). It stays so to first order nearby (w / w_0 = 1 + dz / w_0,
-a few mm against metres).
+Each row is divided by w_0 = N_3 V^p_i + T_3, the depth of the skinned vertex, so that its
+residual is the pixel error at V^p_i ("the error is 1 for a single pixel difference at the
+original vertex position"); x_i is taken as the ideal pinhole pixel K undistort(x_i). L is
+dimensionless, so L V is a length, counted in LAPLACIAN_UNIT_M (1 mm, the paper's unit).
 
-Lens distortion: x_i is a distorted image point; eq. (11) holds for the ideal pinhole pixel
-K undistort(x_i), which is what the rows use (one ideal pixel differs from a distorted one by
-the lens Jacobian, within a few per cent for real lenses).
-
-Units. L is dimensionless (``cotangent_laplacian``: the stiffness matrix), so L V is a length.
-The paper states its errors in millimetres (eq. (5): 400 mm^2) and eq. (10) adds squared Laplacian
-differences to squared pixels; in metres the Laplacian term would be 10^6 times weaker and
-nothing would stop spikes. The Laplacian residual is therefore measured in units of
-LAPLACIAN_UNIT_M (1 mm): with 1000 px images at 4 m (about 4 mm per pixel), a one-vertex 1 mm
-spike costs about as much as 4 px of image error, a smooth 1 cm swelling almost nothing.
-
-The linear system. The unknown is the displacement D = V^r - V^p, (V, 3), interleaved as
-x[3 i + k] = D[i, k]. The normal equations of (10) are
+The unknown is the displacement D = V^r - V^p, (V, 3), interleaved as x[3 i + k] = D[i, k];
+the normal equations of (10) are
 
     (L^T L (x) I_3 + eps I + alpha C^T W C) D = alpha C^T W (b - C V^p),
 
-(kron (x); C the constraint rows, b their right-hand sides). The Laplacian part Q = L^T L + eps I
-is the same for x, y and z and for all 8 iterations of a frame; the constraint part is a 3 x 3
-block per constrained vertex (eq. (11) couples x, y and z of a vertex) that changes with the
-correspondences. eps = ANCHOR_WEIGHT is a tiny pull towards V^p that makes the matrix definite
-(L^T L is singular along translations; a view constrains only two directions of a vertex).
+(C the constraint rows, b their right-hand sides, W = diag(1/w_0^2), eps = ANCHOR_WEIGHT).
+Q = L^T L + eps I is the same for x, y, z and for all iterations of a frame.
+``SurfaceRefinementSettings.displacement``: "normal" (default) restricts D_i = h_i n_i along the
+normals of V^p (the V x V system of LaplacianSystem), because free vertices slide sideways
+along the surface; "free" (paper profile) solves the 3V x 3V system. Solvers: "pcg" (default;
+conjugate gradients preconditioned by the frame's factor of (Q + diag(beta)) (x) I_3) or
+"splu" (the whole matrix factorised again in every iteration, exact).
+``iterate_from``: "previous" (default) deforms the result of the previous deformation, so
+that 8 deformations at the low weight alpha = 0.5 add up; "skinned" solves from V^p each time.
 
-Two solvers of the free displacements (``displacement = "free"``, the paper profile: the 3V x 3V
-system above; measured on the 2-core VM: 6000-vertex human template, 8 views of 1000 x 1000,
-a 3 cm bump, ~4000 correspondences per iteration):
-- "pcg" (default): conjugate gradients on the 3V system, preconditioned by
-  M = (Q + diag(beta)) (x) I_3 (see LaplacianSystem), whose V x V matrix is factorised once per
-  frame (scipy.sparse.linalg.splu with a symmetric ordering and no pivoting, ~30 ms) and
-  solved for the three columns of D at once; each solve warm-starts from the previous one.
-  3-10 iterations per solve, ~0.19 s for the 8 solves of a frame.
-- "splu": the whole 3V x 3V matrix factorised again in every iteration (exact): ~1 s per
-  solve (the x, y, z coupling of the constrained vertices makes the factor ~27 times the work
-  of Q's).
-Preconditioning with Q alone (constant for the frame) needs 170-360 iterations (0.3-0.7 s per
-solve): the constraints dominate the smooth modes, where Q is weakest. An incomplete factor
-(``spilu``) of Q + diag(beta) either breaks conjugate gradients (it is not positive definite:
-drop_tol 1e-2 or 1e-3 with fill_factor 5) or, where it works (drop_tol 1e-4, fill_factor 10),
-costs as much as the exact factor. CHOLMOD is not available. The whole ``refine_surface``
-takes a median 0.50 s per frame there (correspondences 0.26 s, solves 0.19 s). The default
-``displacement = "normal"`` solves the V x V system of LaplacianSystem instead (Q's pattern;
-"pcg" preconditions it with the exact factor of the frame's first matrix): the whole
-``refine_surface`` then took a median 0.565 s of CPU per frame against 0.755 s for the free
-3V system (salsa frames 1-11, 8 cameras x 1000 x 1000, one BLAS thread, ``time.process_time``).
+Contour vertices: contour-generator candidates (edges between a front- and a back-facing
+triangle) whose ray SILHOUETTE_PROBE_PX pixels outside them misses the mesh
+(``worker.vision.render.SceneRenderer.intersect``). Image contour points: the midpoints of the
+pixel edges between a silhouette pixel and a 4-neighbour outside it (``subpixel_contour``);
+edges next to ``occluded`` pixels (another person in front) are dropped.
 
-Iterations ("several iterations of the deformation, using lower weights. As the silhouette
-points on the mesh may change after a deformation, we have to recalculate the correspondences
-following each deformation"). ``SurfaceRefinementSettings.iterate_from = "previous"`` (default,
-both profiles): deformation k + 1 deforms the result of deformation k, i.e. solves eq. (10)
-with V^p := V^r_k (differential coordinates and weights 1/w_0 taken there), so that 8
-deformations at the low weight alpha = 0.5 add up; that is how lower weights over several
-iterations replace one high-weight deformation. "skinned": every deformation solves eq. (10)
-anew from the skinned V^p with the new correspondences; the deformations then do not add up
-and alpha = 0.5 leaves most of a misfit in place.
-
-Displacements along the normals. ``SurfaceRefinementSettings.displacement = "normal"``
-(default; "free" in the paper profile) restricts the unknowns to D_i = h_i n_i, n_i the unit
-normal of V^p (LaplacianSystem). Eq. (10) pins a silhouette vertex only across its view ray:
-along the ray, which at a silhouette lies in the tangent plane, and at every unconstrained
-vertex the free V^r is held only by the Laplacian term, and the smooth field of the rim pulls
-moves vertices sideways along the surface. A sideways slide leaves the silhouettes and the
-surface where they are (so eq. (10) does not see it), but it moves each vertex away from its
-own point of the body.
-
-Measured at the TRUE pose (frames 1-11 of salsa, 1 person, 8 cameras x 1000 x 1000, wobble
-1 cm, seed 0: V^p = the true skinned surface, the truth = the wobbled one, whose whole error
-is along the normals: mean 3.27 mm), mean vertex error / along the true normals / across, mm:
-
-    iterate_from  displacement   all    along  across
-    skinned       free           3.17   1.58   2.46
-    skinned       normal         2.23   2.23   0.11
-    previous      free           2.84   1.03   2.42
-    previous      normal         1.00   1.00   0.05
-
-The free vertices' slide (2.4 mm) is as large as the misfit they remove. Tracked, the same
-motion over 200 frames (``troupe synth B --persons 1 --cameras 8 --frames 200 --motion salsa
---seed 0 --wobble 0.01``, then ``benchmarks/bench_refinement.py B --runs 2``): mean vertex
-error 7.03 mm skeleton only, 4.87 mm with the default refinement (-30.7 %; along the true
-normals 3.92 -> 1.38 mm, across 5.07 -> 4.39 mm), and the joint error 4.81 -> 4.10 mm, since
-the carried surface fits the next frame's silhouettes better.
-
-Contour vertices (the model side of the correspondences) are found without rendering whole
-images: the contour generator (edges between a front- and a back-facing triangle) gives the
-candidates, and a candidate is on the silhouette when a ray passing SILHOUETTE_PROBE_PX pixels
-outside it (along its image-plane normal) misses the mesh (Open3D ray casting through
-``worker.vision.render.SceneRenderer.intersect``); that also discards contour-generator vertices
-hidden behind other body parts and those whose silhouette is an inner one.
-
-Image contour points: the midpoints of the pixel edges between a silhouette pixel and a
-4-neighbour outside it (``subpixel_contour``). These lie on the boundary as the pixel centres
-sample it; the boundary pixel centres of ``ViewObservation.contour`` lie half a pixel inside it
-on average and would shrink the surface by that much. Pixel edges next to ``occluded`` pixels
-(another person in front) are not silhouette boundary and are dropped.
+Derivations, measurements and the solvers tried: docs/notes/surface_refinement.md.
 """
 
 from __future__ import annotations
@@ -161,7 +85,7 @@ __all__ = [
 
 LAPLACIAN_UNIT_M = 1e-3
 """Length unit of the Laplacian residual L V^r - L V^p in eq. (10), metres (1 mm: the paper's
-unit; see the module docstring)."""
+unit; docs/notes/surface_refinement.md, "units")."""
 
 ANCHOR_WEIGHT = 1e-6
 """eps of the system, dimensionless: eps ||V^r - V^p||^2 (in LAPLACIAN_UNIT_M^2) is added to the
@@ -174,15 +98,14 @@ SILHOUETTE_PROBE_PX = 1.5
 (along its image-plane normal) misses the mesh, pixels."""
 
 PCG_RTOL = 1e-3
-"""Relative residual at which the conjugate gradients of the "pcg" solver stop (dimensionless);
-measured on the human template with a 3 cm bump: the refined surface is then within 0.07 mm
-(mean 0.006 mm) of the exact solution (1e-4: 0.001 mm, about twice the iterations)."""
+"""Relative residual at which the conjugate gradients of the "pcg" solver stop (dimensionless;
+its accuracy against the exact solution: docs/notes/surface_refinement.md)."""
 
 PCG_MAX_ITERATIONS = 500
-"""Iteration bound of the "pcg" solver (it needs 3-10 per solve on the human template)."""
+"""Iteration bound of the "pcg" solver."""
 
 DEFAULT_SOLVER: Literal["pcg", "splu"] = "pcg"
-"""Linear solver of refine_surface (see the module docstring for the measurements)."""
+"""Linear solver of refine_surface (measurements: docs/notes/surface_refinement.md)."""
 
 CONTOUR_FIT_POINTS = 5
 """Image contour points through which the local contour line of a match is fitted (see
@@ -206,9 +129,8 @@ def _single_threaded_blas():
 
     The solves call many small BLAS routines (SuperLU's supernodal kernels, conjugate
     gradients' dot products on 3V-vectors). OpenBLAS spreads each over its threads, which on a
-    2-core machine that also runs Open3D's thread pool makes them several times slower: one
-    "pcg" solve took 0.70 s with the default threads and 0.06 s with one (measured). The
-    controller is built once per process (it scans the loaded libraries, ~20 ms).
+    machine that also runs Open3D's thread pool makes them several times slower. The
+    controller is built once per process (it scans the loaded libraries).
     """
     global _THREADPOOLS
     if _THREADPOOLS is None:
@@ -478,9 +400,7 @@ def match_contours(
         the nearest contour point itself. Contour points are one pixel apart, so the nearest
         one is off the foot of the perpendicular by up to half a pixel along the contour, and
         its pixel-quantised position scatters across it; the local line removes the first and
-        averages the second (measured on the human template, 8 views of about 5 mm per pixel,
-        silhouettes rendered from the mesh itself: mean contour distance 0.34 px with the
-        nearest point, 0.18 px with the line; vertices move 0.98 mm and 0.80 mm on average).
+        averages the second.
     """
     if vertex_ids.size == 0 or contour_points.shape[0] == 0:
         return ContourMatches(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0))
@@ -704,7 +624,7 @@ class LaplacianSystem:
 def _symmetric_lu(matrix: sp.csc_matrix) -> spla.SuperLU:
     """SuperLU factor of a symmetric positive definite matrix: a symmetric fill-reducing
     ordering (minimum degree on A^T + A) and no pivoting, which keep the factor as sparse as a
-    Cholesky factor (partial pivoting would undo the ordering: measured 10x the fill)."""
+    Cholesky factor (partial pivoting would undo the ordering)."""
     return spla.splu(
         matrix,
         permc_spec="MMD_AT_PLUS_A",
@@ -801,7 +721,7 @@ def refine_surface(
     laplacian: (V, V) sparse cotangent Laplacian; default ``cotangent_laplacian(V^p, faces)``,
         the differential coordinates of the surface being refined, as in the paper ("the
         previous mesh" S^p). A caller may pass the template's, computed once per person.
-    topology: MeshTopology.of(faces), computed here when not given (pass it to save ~10 ms).
+    topology: MeshTopology.of(faces), computed here when not given (pass it to save the time).
     solver: "pcg" (default) or "splu"; laplacian_unit_m: see LAPLACIAN_UNIT_M.
 
     Each of the ``settings.iterations`` deformations recomputes the correspondences on the
