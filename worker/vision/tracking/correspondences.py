@@ -17,27 +17,23 @@ judged from the optical centre, so perspective is exact) and its projection lies
 boundary of the rendered mask of the surface (within ``CONTOUR_BOUNDARY_TOLERANCE_PX`` render
 pixels of a background pixel) without a nearer surface rendered at its pixel (another limb in
 front): contour-generator edges inside the outline (folds, limbs in front of the trunk) and
-hidden ones are dropped. The mask is rendered by ray casting (worker.vision.render) over the projected
-box only, at a resolution of about ``CONTOUR_RENDER_SIDE_PX`` along the box's longer side
-(never above full resolution; setting ``local.contour_render_side_px``, None: full resolution,
-as the paper), with pinholes (rays threading between touching limbs) filled.
+hidden ones are dropped. The mask is ray-cast (worker.vision.render) over the projected box
+only, about ``local.contour_render_side_px`` pixels along its longer side (None: full
+resolution, as the paper), with pinholes (rays threading between touching limbs) filled.
 The edge test gives exact vertex positions, which a boundary-pixel lookup alone would not.
 
 Closest points with compatible orientation. The image contour point matched to a model contour
 vertex is the nearest one whose outward normal (from the gradient of the blurred silhouette)
 points within ``CONTOUR_NORMAL_MAX_ANGLE_DEG`` of the vertex's projected outward normal. Plain
-nearest points (the paper's wording) snap a limb's inner edge to the neighbouring limb's edge
-across the gap between them (the legs in a frontal view: the closer edge faces the other way),
-which pulls the limb the wrong way; the orientation test, usual in silhouette-based trackers,
-removes those matches. Where no compatible point is among the ``CONTOUR_NEIGHBOURS`` nearest
+nearest points (the paper's wording) would snap a limb's inner edge to the neighbouring limb's
+edge across the gap between them. Where no compatible point is among the ``CONTOUR_NEIGHBOURS`` nearest
 inside the search radius, the vertex gets no correspondence.
 
 Sub-pixel image points. The image contour (``ViewObservation.contour``) is the centres of the
 silhouette's boundary pixels, on average half a pixel inside the edge; the matched point is
 moved ``CONTOUR_EDGE_OFFSET_PX`` outward along the contour normal and then along the tangent to
 the foot of the perpendicular from the projected vertex (at most ``CONTOUR_TANGENT_CLIP_PX``):
-the closest point of the continuous contour rather than of its samples. At 200 x 200 pixels
-this lowered the contour energy of the true pose from 170 to 56 mm^2.
+the closest point of the continuous contour rather than of its samples.
 
 Everything is returned as one ``Correspondences`` table: vertex index, camera index (position
 in the list of views), pixel (x, y) in frame t+1, kind and (contour rows) the image normal.

@@ -24,12 +24,7 @@ iterations:
 
 After the last weighting the estimate is the best particle seen in any iteration (``"best"``,
 the default) or the weighted mean of the final particles (``"mean"``, one more evaluation).
-Measured on the twisted-limb scenes of tests/test_global_optimisation.py (6 seeds each, 8 views
-at 200 x 200): mean / largest limb-joint error with the initial diffusion of 0.05 rad, arm
-10.4 / 18.2 mm (best) vs 11.0 / 19.3 mm (mean), leg 8.8 / 13.0 mm vs 11.3 / 22.4 mm; with
-the default 0.2 rad (``GlobalOptimisationSettings.diffusion_rad``, chosen on 200 frames of
-wrestling), arm 13.4 / 16.2 mm vs 10.1 / 21.1 mm, leg 11.3 / 16.6 mm vs 8.2 / 11.0 mm
-(the test scenes with ``rng`` seeds 0 to 5). "best" is the default:
+"best" is the default (measurements: docs/notes/tracking.md):
 E is evaluated exactly for every particle, so the returned pose never has a higher eq. (6)
 energy than either hypothesis (the two undiffused end particles); and a weighted mean of
 particles left in two basins (a limb twisted either way) lies between them.

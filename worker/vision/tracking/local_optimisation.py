@@ -13,45 +13,29 @@ theta_hat_j apply to every entry of Theta; for the root twist the difference is 
 log(T_hat_0 T_0^-1) from the current to the predicted root motion.
 
 Gauss-Newton. Each iteration linearises at the current pose with exp(theta xi) ~ I + theta xi
-(ALGORITHMS.md, "linearised point-to-ray error"): a vertex X carried by bone m moves by
-dX/dtheta_k = omega'_k x (X - q'_k) for every joint DoF k on the chain of m (axes and points
-at the current pose, Skeleton.posed_dof_lines) and by dv + domega x X for the root; the
-residual e = X x D - M changes by (dX/dtheta) x D. The weighted normal equations
-(J^T W J + beta^2 I) delta = -J^T W e + beta^2 (theta_hat - theta) are only D x D (39 x 39 for
-the human), built directly, bone by bone (a bone's rows touch only the root and its chain).
-The root update is composed on the left, T_0 <- exp(delta_0) T_0 (that is what dv + domega x X
-linearises); joint angles are added and kept inside their limits by a small active-set solve
-(a joint at its limit, like the straight knee of the reference pose, is held there instead of
-steering the other DoF through a step that clamping would undo).
+(ALGORITHMS.md, "linearised point-to-ray error") and solves the D x D (39 x 39 for the human)
+normal equations (J^T W J + beta^2 I) delta = -J^T W e + beta^2 (theta_hat - theta), built bone
+by bone. The root update is composed on the left, T_0 <- exp(delta_0) T_0; joint angles are
+added and kept inside their limits by a small active-set solve.
 
-Contour points slide. The image point x_i of a contour correspondence is the closest point of
-the image contour (correspondences.py), so it moves along the contour when the vertex does: to
-first order only the component of e across the contour changes. The contour rows are therefore
+Contour points slide: x_i is the closest point of the image contour, so the contour rows are
 linearised as u_i . e_i with u_i = N_i x D_i (N_i the 3D direction, perpendicular to the ray, of
-the image contour normal at x_i): the derivative of eq. (3) with x_i the closest point of a
-locally straight contour. Its fixed point is that of eq. (4) (at convergence x_i is the foot of
-the perpendicular, so e_i lies along u_i), but a body sliding along its own outline (a vertical
-shift seen against vertical legs) is not held back by every leg correspondence, which with
-fixed x_i made convergence several times slower in the tests (1000 px views: 0.8 mm mean joint
-error after 5 iterations instead of 5.3 mm after 8). Texture rows keep all three components (a
-SIFT feature does not slide).
+the image contour normal at x_i), the derivative of eq. (3) for a locally straight contour; its
+fixed point is that of eq. (4). Texture rows keep all three components (a SIFT feature does not
+slide). The derivation: docs/notes/tracking.md.
 
 Per iteration (settings.local):
 
 * contour correspondences are recomputed at the current pose, all with w^C = 1;
 * texture correspondences (SIFT, fixed for the frame) share sum w^T = alpha sum w^C, alpha =
   ``alpha_first`` (2.0) in the first iteration and ``alpha_after`` (0.1) after;
-* texture outliers are those whose reprojection error at the current pose exceeds
-  ``texture_outlier_px``; the test applies from the second iteration on (before the first
-  solve the prediction may be off by more than that), in the first only matches further than
-  ``contour_search_px`` are dropped;
+* texture outliers: reprojection error above ``texture_outlier_px`` from the second iteration
+  on, above ``contour_search_px`` in the first (the prediction may be off by more);
 * the surface is re-posed by dual-quaternion skinning (template.pose) between iterations.
 
-Step control. A step is accepted when, with the contour correspondences recomputed at the new
-pose, neither the iteration's objective (the weighted sum above) nor the contour energy (the
-mean squared point-to-ray distance, mm^2, as in eq. (5)) rises; otherwise it is halved, up to
-``MAX_STEP_HALVINGS`` times, and when no step qualifies the optimisation stops (it has reached
-the resolution of the data). The recorded energies therefore never rise.
+Step control. A step is accepted when neither the iteration's objective nor the contour energy
+(mean squared point-to-ray distance, mm^2, eq. (5)) rises at the new pose; otherwise it is
+halved, up to ``MAX_STEP_HALVINGS`` times, and then the optimisation stops.
 """
 
 from __future__ import annotations

@@ -19,16 +19,11 @@ parent (a wrong shank may come from a thigh rotated about its own axis; Fig. 3 (
 root joint counts as having the six DoF of the global twist.
 
 Coverage test (an addition to the paper, off by default: ``settings.global_.
-coverage_threshold_mm2``, None). On 200 frames of wrestle (2 persons x 8 cameras x 1000 x
-1000) at 400 mm^2 it doubled the share of frames with a global optimisation (25 -> 52 %, with
-a diffusion of 0.2 rad 19 -> 57 %) and moved the joint errors from 17.8 / 19.7 to 21.9 / 19.4
-mm (15.2 / 18.6 to 14.0 / 20.6 mm), so it is not used unless asked for.
-
-Eq. (5) pairs every model outline vertex with its closest image contour point, so it only
-sees model parts that lie off the silhouette. A limb that swings across the person's own body or onto another person keeps outline vertices
-near *some* contour while the image's limb is left unexplained, and E_m stays small (wrestle,
-8 cameras: a forearm 60 degrees off for 30 frames at E_m of 5 to 30 mm^2). The reverse
-pairing catches it: every image contour pixel (those next to another person's pixels
+coverage_threshold_mm2``, None; it ran the global optimisation more often without lowering the
+errors, docs/notes/tracking.md). Eq. (5) pairs every model outline vertex with its closest
+image contour point, so it only sees model parts that lie off the silhouette; a limb that swings
+across the person's own body or onto another person keeps E_m small. The reverse pairing
+catches it: every image contour pixel (those next to another person's pixels
 excluded: there the visible contour is the occluder's edge, not this person's) is matched to
 its closest compatible projected outline vertex, and
 
@@ -37,10 +32,8 @@ its closest compatible projected outline vertex, and
 over the pixels matched to vertices of limb m, the same point-to-ray distance as eq. (5). A
 limb with C_m above the threshold is misaligned as well.
 
-With several persons, outline vertices that project within ``local.occlusion_margin_px``
-(2 px) of another person's pixels have no correspondence (``contour_correspondences``): their
-own contour may lie hidden under the occluder's edge, and the closest image contour point is
-then the occluder's edge or a contour further off, which flags limbs of the true pose.
+With several persons, outline vertices within ``local.occlusion_margin_px`` of another
+person's pixels have no correspondence (``contour_correspondences``; docs/notes/profiles.md).
 
 The projection P of eq. (6) keeps the DoF of the labelled joints (the global twist's six for
 the root) and fixes all others; when more than ``whole_space_fraction`` (50 %) of the joints

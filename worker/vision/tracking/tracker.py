@@ -13,15 +13,8 @@ Which mesh is S^p in the paper's V = lambda V^r + (1 - lambda) V^p is open to tw
 frame's pose, so that the adapted surface stays within lambda of one frame's refinement of
 the template ("lambda = 0.1 ... enforces mesh consistency", Sec. 4.2); "accumulate", the
 skinned adapted surface of the previous frame, so that every frame adds lambda of its
-refinement and the carried surface integrates them. Measured on salsa with the non-rigid
-wobble (``troupe synth --persons 1 --cameras 8 --frames 200 --motion salsa --seed 0 --wobble
-0.01``, 1000 x 1000; mean vertex / joint error over frames 1-199; commit e4b9569): skeleton
-only 7.56 / 4.30 mm, "template" 6.43 / 4.24 mm, "accumulate" 9.07 / 5.85 mm: the integrated
-surface absorbs pose errors, which the next frame's pose then fits. With the SIFT keypoints on
-the silhouette edge dropped (``local.sift_min_inside_sizes``, dc709ce): skeleton only 6.45 /
-4.19 mm, "template" 5.69 / 4.65 mm (-11.8 %). The refinement halves the error along the true
-normals (3.74 -> 1.92 mm) and leaves the error across them, which is the pose's (4.59 -> 4.96
-mm).
+refinement and the carried surface integrates them ("template" is the default: the integrated
+surface absorbs pose errors; measurements in docs/notes/tracking.md).
 
 ``TrackingSettings.pipeline`` selects the pose stages for the ablation of Fig. 10: "local+global"
 (Algorithm 1), "local" (no global optimisation) or "global" (no local optimisation; the
