@@ -14,13 +14,8 @@
    quantile of its core columns' distances to the centre) is at most ``MAX_TRUNK_RADIUS_M``.
    Core columns in floor groups (8-connected) smaller than ``MIN_TRUNK_AREA_M2`` are left out
    first: no trunk is that thin, and on real footage such specks are ghosts, where the cones of
-   unrelated background changes (moved cables, curtains, a plate shot at another time) happen
-   to meet in every view (real studio frame, 6 cameras on one side: 2 core columns 4 m from the
-   person made a second "person").
-   Measured (synthetic hug bundles of 2 and 3 persons, frames apart and touching, and the
-   exact silhouettes of the tests): with the right count every cluster's radius is
-   0.12-0.16 m, with one count less the largest is 0.23-0.27 m (two hugging persons taken
-   as one). The number of separate floor blobs is no lower bound: hanging hands are blobs.
+   unrelated background changes happen to meet in every view. The number of separate floor
+   blobs is no lower bound: hanging hands are blobs.
 4. A person's centre is his k-means centre (the weighted mean of his core columns: the
    trunk axis, close to the pelvis); every hull voxel within ``MAX_REACH_M`` of a centre on
    the floor goes to the nearest one, and of those a person keeps the 26-connected hull
@@ -32,22 +27,14 @@ Candidates are sorted by centre x, then y (world metres), so the order is stable
 and does not depend on the clustering's random start.
 
 Masks that do not agree (``consistent_hull``). The strict hull needs every view's foreground
-to cover the person, through a calibration that projects him to the same pixels. On real
-footage neither holds everywhere: skin and dark shorts in front of a similar background leave
-holes in a silhouette, and a few pixels of calibration or sync error shave every view's cone.
-Pose2Sim Demo_MultiPerson, frame 0, 4 views of 1088 x 1920 px: the walking man's strict hull
-was 0.032 m^3 without a core column, so k-means cut him in two halves 1.36 m "tall"; with the
-masks' holes filled it is 0.054 m^3 in four pieces (head, arm and trunk apart), with 3 core
-columns where a trunk has ~100. When the strict hull holds no trunk (no floor group of core
-columns of ``MIN_TRUNK_AREA_M2``), the masks' enclosed holes are filled (scipy
-``binary_fill_holes``: background not connected to the image border is a hole of the
-silhouette, and what a filled hole adds in one view the other views carve away) and, if that is not
-enough, the masks are widened by ``MASK_TOLERANCE_STEPS`` of the image diagonal, the first
-step whose hull holds a trunk winning. On that frame, widened by 4 px (0.2 %): still no
-group of core columns large enough; by 7 px (0.3 %): one person, 1.74 m,
-whose count estimate is 1 and whose hull (0.18 m^3) is fatter than his body by the widening.
-A hull that holds a trunk as given is used unchanged: so it was in every synthetic scene of the
-tests, in ``bench_initialisation.py 2 --seeds 0`` and on the real studio frame.
+to cover the person, through a calibration that projects him to the same pixels; on real
+footage holes in a silhouette and calibration or sync error shave the cones. When the strict
+hull holds no trunk (no floor group of core columns of ``MIN_TRUNK_AREA_M2``), the masks'
+enclosed holes are filled (scipy ``binary_fill_holes``; what a filled hole adds in one view the
+other views carve away) and, if that is not enough, the masks are widened by
+``MASK_TOLERANCE_STEPS`` of the image diagonal, the first step whose hull holds a trunk
+winning. A hull that holds a trunk as given is used unchanged. Measurements:
+docs/notes/initialisation.md.
 """
 
 from __future__ import annotations
@@ -84,7 +71,7 @@ MAX_REACH_M = 1.0
 KMEANS_INIT = 8
 KMEANS_SEED = 0
 #: Widenings of the masks tried in turn when the hull holds no trunk, as fractions of each
-#: image's diagonal (module docstring); 0 is the masks with their holes filled.
+#: image's diagonal (module docstring, ``consistent_hull``); 0 is the masks with their holes filled.
 MASK_TOLERANCE_STEPS = (0.0, 0.002, 0.003, 0.004, 0.006, 0.008)
 
 

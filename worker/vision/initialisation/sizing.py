@@ -17,10 +17,8 @@ Girth. From the volume of the person's strict hull: the template's volume is
 ``girth^2 (H / 1.75)^3`` (head, hands and feet do not scale with girth: a small error), and the
 visual hull is larger than the body by ``HULL_VOLUME_BIAS`` (the space between the limbs and
 the trunk that no view sees empty), so ``girth = sqrt(V_hull / (bias V_ref (H/1.75)^3))``,
-clipped to the template's range. Cross-sections were tried first: the trunk slices at chest,
-waist and hip height were 2-24 % too long and inconsistent between persons, because an arm
-next to the trunk widens the silhouette cones of the views where it overlaps the trunk; the
-volume's error enters the girth under a square root. A candidate found in widened masks
+clipped to the template's range (the volume rather than trunk cross-sections, which an arm
+next to the trunk widens: docs/notes/initialisation.md). A candidate found in widened masks
 (``find_persons.consistent_hull``) has a hull larger than his body by the widening all round,
 so its volume says nothing of his girth: he gets girth 1 (``BodyShape``'s average).
 """
@@ -42,9 +40,8 @@ from worker.vision.initialisation.visual_hull import HULL_TOP_M, carve
 #: Template volume at girth 1 and stature REFERENCE_HEIGHT_M (BodyShape docstring), m^3.
 REFERENCE_VOLUME_M3 = 0.064
 REFERENCE_HEIGHT_M = 1.75
-#: Strict visual hull volume / body volume: 1.04-1.16 (four persons of the synthetic hug
-#: bundles, 2 persons, seeds 0 and 3, frame 0, 8 cameras, 500 x 500 px, 2 cm voxels); depends
-#: on the number of cameras (fewer views carve less).
+#: Strict visual hull volume / body volume, dimensionless; depends on the number of cameras
+#: (fewer views carve less). Measured values: docs/notes/initialisation.md.
 HULL_VOLUME_BIAS = 1.12
 #: Dilation of the person's floor footprint for the height carve, voxels; horizontal margin
 #: of the local carving box around the footprint, metres.

@@ -19,31 +19,25 @@ Choices the paper leaves open, made here:
 
 * P(Theta): independent Gaussians, std ``sigma_joint_rad`` per joint angle, and a root motion
   applied on the left of the root transform: a rotation with std ``sigma_rotation_rad`` about
-  the posed root joint (not about the world origin, which would swing a person standing away
-  from it) and a translation with std ``sigma_translation_m``. Sample 0 is Theta^t itself
-  (``include_mean``).
-* Intersections (Sec. 5.2.2): each sample is rendered normally and with front-face culling (the
-  first back-facing surface); the label becomes the culled one only where the two labels
-  belong to different persons.
-* Rendering (``renderer``): by default a z-buffer rasteriser (``worker.vision.render.raster``, as the
-  paper's OpenGL renders), which draws each triangle once into the normal and, if it faces
-  away, the culled buffer; or Open3D ray casting (``SceneRenderer``), which builds a BVH per
-  sample and searches back faces by repeated casts (about 3x the CPU on a 2-person frame).
-  Both give the same labels except where a cell centre grazes a triangle edge.
+  the posed root joint and a translation with std ``sigma_translation_m``. Sample 0 is Theta^t
+  itself (``include_mean``).
+* Intersections (Sec. 5.2.2): each sample is also rendered with front-face culling; the label
+  becomes the culled one only where the two labels belong to different persons.
+* Rendering (``renderer``): by default a z-buffer rasteriser (``worker.vision.render.raster``,
+  as the paper's OpenGL renders), or Open3D ray casting (``SceneRenderer``, a BVH per sample,
+  back faces by repeated casts); both give the same labels except at grazed triangle edges.
 * Resolution: the samples are rendered on a reduced grid (``Camera.pixel_grid``) inside each
   view's region of interest: the previous models' projected box (``roi_margin_px``) joined with
   the foreground's box; one scale for all views, so that the widest of the models' boxes has
   ``grid_px`` pixels along its longer side. F_c enters eq. (20) as the foreground fraction of each grid cell
   (area average), and the energies are counted in full-resolution pixels (grid sums / scale^2).
 * The samples render a decimated proxy of every body (``proxy.py``, ``proxy_faces``). When
-  ray casting, per sample only the rays through a body part's box are cast, and only those
-  through two persons' part boxes get the back-face search (``ray_footprints.py``): the
-  labels are those of casting and searching every ray, at ~0.7x the cost.
-* beta of eq. (19): with beta = 1 per full-resolution pixel (``weighting="paper"``) the weights
-  of 300 samples over 8 views collapse onto the single best sample (energies differ by
-  thousands of pixels), which gives back a hard projection of one pose; the default
-  (``weighting="ess"``) sets beta so that the effective sample size 1 / sum w_n^2 is
-  ``target_ess_fraction`` * n, as annealed particle filters do (Deutscher & Reid 2005).
+  ray casting, only the rays through a body part's box are cast, and only those through two
+  persons' part boxes get the back-face search (``ray_footprints.py``), with the same labels.
+* beta of eq. (19): ``weighting="paper"`` is beta = 1 per full-resolution pixel, under which
+  the weights collapse onto the single best sample; the default (``weighting="ess"``) sets beta
+  so that the effective sample size 1 / sum w_n^2 is ``target_ess_fraction`` * n, as annealed
+  particle filters do (Deutscher & Reid 2005).
 """
 
 from __future__ import annotations
