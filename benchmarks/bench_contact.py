@@ -1,4 +1,4 @@
-"""Benchmark: issue 4's acceptance runs, several persons in contact tracked over a sequence.
+"""Benchmark: the contact acceptance runs, several persons in contact tracked over a sequence.
 
 Run: .venv/bin/python benchmarks/bench_contact.py MOTION PERSONS CAMERAS [--size PX]
      [--frames N] [--seed S] [--degraded] [--work DIR] [--synth-only] [--json FILE]
@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from suite.runs import BundleSpec, ensure_bundle, track_run  # noqa: E402
 
-#: The degraded data of issues 3 and 4: `troupe synth` options.
+#: The degraded data of the refinement and contact benchmarks: `troupe synth` options.
 DEGRADED = {
     "sensor_noise": 4.0,
     "silhouette_noise": 0.2,

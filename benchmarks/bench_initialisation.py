@@ -1,4 +1,4 @@
-"""Benchmark: issue 8's synthetic acceptance, persons found, sized and posed from frames only.
+"""Benchmark: the initialisation's synthetic acceptance, persons found, sized and posed from frames only.
 
 Run: .venv/bin/python benchmarks/bench_initialisation.py PERSONS [--motion M] [--cameras 8]
      [--size 500] [--seeds 0-9] [--frames 100] [--tracked 20] [--count auto|given] [--plates]
@@ -14,8 +14,8 @@ the count found too; ``given``: PERSONS), sizes a template for each and poses it
 The found persons are paired with the true ones by position at frame 0 (``troupe eval --match
 nearest``) and scored by the mean joint error, mm: at frame 0 (the initialisation) and at frame
 TRACKED. A seed passes when the persons found are the persons present, every person's error is
-at most 40 mm after the initialisation and at most 20 mm after the tracked frames (issue 8);
-the issue asks for at least 9 of 10 seeds. Prints one row per seed and the count; asserts
+at most 40 mm after the initialisation and at most 20 mm after the tracked frames; the
+acceptance asks for at least 9 of 10 seeds. Prints one row per seed and the count; asserts
 nothing.
 """
 
@@ -39,7 +39,7 @@ from worker.vision.initialisation.find_persons import FindPersonsError  # noqa: 
 from worker.vision.tracking.evaluate import evaluate  # noqa: E402
 from worker.vision.tracking.run import track_bundle  # noqa: E402
 
-#: Issue 8's acceptance: mean joint error per person after the initialisation and after the
+#: The initialisation's acceptance: mean joint error per person after the initialisation and after the
 #: tracked frames, mm.
 INITIAL_LIMIT_MM = 40.0
 TRACKED_LIMIT_MM = 20.0
@@ -155,7 +155,7 @@ def main() -> None:
             flush=True,
         )
     passed = sum(r["passed"] for r in rows)
-    print(f"\npassed {passed} of {len(rows)} seeds (issue 8 asks for at least 9 of 10)")
+    print(f"\npassed {passed} of {len(rows)} seeds (the acceptance asks for at least 9 of 10)")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
 

@@ -12,7 +12,7 @@ these two settings), and on with the other reading of the carried surface
 (``SurfaceRefinementSettings.carry = "accumulate"``), and prints for each: mean joint error,
 mean vertex error (vertex to its true position, frame 0 left out), that error split along / across the true vertex normals (every 5th frame) and by body
 region (the head: vertices whose dominant bone is the neck), and the change against skeleton
-only (issue 3 asks for -20 %). Asserts nothing.
+only (the surface refinement's target is -20 %). Asserts nothing.
 """
 
 from __future__ import annotations

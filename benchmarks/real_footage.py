@@ -1,4 +1,4 @@
-"""Benchmark: real footage end to end through the HTTP service (issue 8), with mask IoU.
+"""Benchmark: real footage end to end through the HTTP service, with mask IoU.
 
 Run: .venv/bin/python benchmarks/real_footage.py [--frames N] [--persons 2]
      [--data DIR] [--work DIR] [--docs DIR] [--overlay-frames 0,50,99]

@@ -1,4 +1,4 @@
-"""Benchmark: first-frame initialisation on a real studio frame (issue 8), with mask IoU.
+"""Benchmark: first-frame initialisation on a real studio frame, with mask IoU.
 
 Run: .venv/bin/python benchmarks/real_studio.py [--persons auto|N] [--in-process]
      [--data DIR] [--work DIR] [--docs DIR] [--reuse]
@@ -70,7 +70,7 @@ FRAME_ID = "00001"
 """Frame id of the one frame in the bundle (the source's frame number)."""
 
 TARGET_IOU = 0.8
-"""The acceptance target of issue 8 for the mean IoU over the views with plates."""
+"""The acceptance target of the initialisation for the mean IoU over the views with plates."""
 
 ROI_RADIUS_M = 0.6
 """Radius of the person's cylinder about his found centre, metres (arms hanging or a little

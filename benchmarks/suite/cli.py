@@ -22,7 +22,7 @@ DEFAULT_WORK = Path("/tmp/troupe-bench-suite")
 #: Name of the report under --docs and of the plots folder beside it.
 REPORT_NAME = "BENCHMARKS.md"
 PLOTS_DIR = "benchmarks"
-#: The whole suite should fit this on a quiet 2-core machine (issue 7), seconds.
+#: The whole suite should fit this on a quiet 2-core machine, seconds.
 BUDGET_S = 25 * 60
 
 

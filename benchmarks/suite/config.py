@@ -13,7 +13,7 @@ SUITE_SEED = 0
 #: Image size of the paper's two-person sequences (Hug among them: Table 1, 11 cameras), px.
 PAPER_WIDTH_PX, PAPER_HEIGHT_PX = 1296, 972
 #: Cameras and frames of the profile comparison at that size: the paper profile costs about
-#: 170 CPU s per frame there with 4 cameras (issue 7 measurement, mostly the segmentation's
+#: 170 CPU s per frame there with 4 cameras (measured, mostly the segmentation's
 #: per-view work), so 6 cameras and 3 frames (2 timed) keep the section near 9 minutes of the
 #: suite's 25.
 PROFILES_CAMERAS, PROFILES_FRAMES = 6, 3

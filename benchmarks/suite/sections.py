@@ -30,7 +30,7 @@ from .runs import (
 from .scripts import run_script
 from .service import worker_counts
 
-#: Acceptance of the default profile against the paper profile (issue 7).
+#: Acceptance of the default profile against the paper profile: least speed-up, times.
 TARGET_SPEEDUP = 20.0
 MAX_JOINT_ERROR_LOSS_MM = 1.0
 MAX_LABEL_ACCURACY_LOSS_PERCENT = 0.2
