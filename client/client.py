@@ -146,8 +146,8 @@ GIB = 1024**3
 
 UPLOAD_READ_S_PER_GIB = 30.0
 """Seconds added to the read timeout of an upload per GiB sent: the server answers only once
-the upload is validated (every frame decoded), which took 13-23 s for a 2 GB bundle on the
-development machine (README, benchmarks), so about 3x that margin."""
+the upload is validated (every frame decoded); about 3x the validation time measured
+(docs/notes/service.md)."""
 
 
 @dataclass(frozen=True)

@@ -385,7 +385,7 @@ def load_kernels() -> None:
     """Load the compiled kernels into this process now (numba's on-disk cache; compiling
     them where the cache is missing): rasterise one triangle into a 4 x 4 image with
     ``rasterize_front`` and ``rasterize_labels``. A worker process's first render otherwise
-    pays this inside a frame: 0.46-0.64 s in a fresh process here, from the cache."""
+    pays this inside a frame (docs/notes/render.md)."""
     camera = Camera(
         "warm-up", 4, 4, np.array([[4.0, 0, 2], [0, 4.0, 2], [0, 0, 1]]), np.zeros(5),
         np.eye(3), np.zeros(3),

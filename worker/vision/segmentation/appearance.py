@@ -379,8 +379,7 @@ def fit_appearance(
 
     start: a model of the same labels (e.g. the previous frame's): every mixture that had a
     fit of its own there with all its Gaussians starts EM from that fit instead of k-means++
-    (the colours change little from frame to frame, so EM converges in fewer steps: 27 %
-    fewer E-steps over 6 frames of three walkers, 4 cameras, 300 x 300); None, or
+    (the colours change little from frame to frame, so EM converges in fewer steps); None, or
     a model of other labels: k-means++ everywhere."""
     settings = AppearanceSettings() if settings is None else settings
     if start is not None and not start.labels.same_as(labels):

@@ -2,7 +2,7 @@
 
 A frame refits about 16 part mixtures and one body mixture per person, each on at most
 ``AppearanceSettings.max_samples`` colours. scikit-learn's ``GaussianMixture.fit`` spends
-most of its ~30 ms per such fit in per-call overhead over tiny arrays, so the same algorithm
+most of its time per such fit in per-call overhead over tiny arrays, so the same algorithm
 is written here for a batch of mixtures with the same number of components, padded to the
 largest sample count (padding rows carry zero responsibility):
 

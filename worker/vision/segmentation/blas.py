@@ -2,10 +2,8 @@
 
 EM on 3-D colours (scikit-learn solves 3 x 3 triangular systems thousands of times), 4 x 4
 transform stacks and small inverses all call OpenBLAS, which spreads even a 3 x 3 solve over
-its threads: on the 2-core VM, next to Open3D's ray-casting threads, one such solve took 6.5 ms
-with the default 2 threads and 0.01 ms with one (measured), which made fitting the appearance
-models of one frame take 8 s instead of a fraction of a second. The controller (threadpoolctl)
-is built once per process (it scans the loaded libraries).
+its threads, which next to Open3D's ray-casting threads makes them many times slower
+(docs/notes/segmentation.md). The controller (threadpoolctl) is built once per process (it scans the loaded libraries).
 """
 
 from __future__ import annotations

@@ -2,8 +2,7 @@
 
 The shape prior renders n = 300 pose samples of every person into every view per frame (paper
 Sec. 5.2.1) on a reduced grid. Building the ray-casting BVH dominates the cost of one sample for
-a full 12k-triangle body (about 10 ms for two persons on the 2-core VM, against 1 ms for the
-rays themselves), so the samples render a decimated copy of the surface: Open3D's quadric
+a full 12k-triangle body, so the samples render a decimated copy of the surface: Open3D's quadric
 decimation (Garland & Heckbert) of the template's reference mesh, each proxy vertex then snapped
 to its nearest template vertex so that it is *that* vertex (same index into any surface of the
 template, same skinning weights, same body part). Faces whose corners snap together are dropped.

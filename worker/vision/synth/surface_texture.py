@@ -10,13 +10,7 @@ keypoints on a person in a 1000 x 1000 view, 3-6 of them on the head.
 
 The head gets hair and a face (eyes, brows, mouth) because a plain skin-coloured ellipsoid
 turning about the neck changes neither the silhouette nor, with so few features, the SIFT
-matches of Sec. 4.1.1. Real heads have faces. On 200 frames of salsa (1 person, 8 cameras,
-1000 x 1000, wobble 1 cm, skeleton-only tracking) the rotation between the tracked and the
-true head vertices averaged 30 degrees (at most 92) with the plain head coloured per
-triangle, and 18 (at most 50) with the face coloured per pixel; the head's mean vertex error
-fell from 37.7 to 23.7 mm. The lag that was left when the body turned fast was the tracker's:
-SIFT's blob on the whole dark disc of hair follows the silhouette, not the face; with such
-keypoints dropped (``local.sift_min_inside_sizes``) the head's error is 10.8 mm.
+matches of Sec. 4.1.1. Real heads have faces (measurements: docs/notes/synth.md).
 """
 
 from __future__ import annotations
