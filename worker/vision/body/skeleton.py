@@ -6,7 +6,7 @@ The skeleton is described in its *reference pose*, the pose in which all joint a
 * ``position`` q_j, world coordinates in the reference pose (metres),
 * ``orientation`` O_j, the world rotation of the joint's frame in the reference pose,
 * ``axes``, 0 to 3 unit rotation axes given in the joint's frame, each one revolute twist
-  xi = (-omega x q_j, omega) with omega = O_j @ axis (ALGORITHMS.md, "Twists").
+  xi = (-omega x q_j, omega) with omega = O_j @ axis (the standard twist of a revolute joint; Murray, Li & Sastry 1994, ch. 2).
 
 The pose vector Theta (paper: ``(theta_0 xi_0, Theta_joints)``) is laid out as
 ``[v (3), omega (3)]`` for the global twist theta_0 xi_0 (world frame, rotation about the world

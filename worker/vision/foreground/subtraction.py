@@ -23,8 +23,7 @@ have no core thicker than the ``morphology_radius_px`` disc while thin parts of 
 (hands at low resolution) stay; finally components and holes smaller than
 ``min_blob_area_px`` are removed / filled. No closing: a closing with the same disc filled the
 thin real gaps between the legs or between arm and trunk; the majority filter and the hole
-filling already close noise pinholes. Plain opening and closing cost up to 3 % IoU in the
-tests (lost hands, filled leg gaps).
+filling already close noise pinholes (docs/notes/foreground.md).
 """
 
 from __future__ import annotations

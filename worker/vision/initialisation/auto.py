@@ -11,7 +11,7 @@
    reference pose), then, once everyone is posed, every person is refined once more against
    the split by the posed meshes (local + misaligned-limb global optimisation);
 5. writes ``out_dir/templates/<pid>.glb`` posed at frame 0 (the bundle convention of
-   DESIGN.md: tracking starts at Theta = 0 from them) and ``out_dir/initialisation.json``
+   docs/ARCHITECTURE.md, "Bundle layout": tracking starts at Theta = 0 from them) and ``out_dir/initialisation.json``
    (centres, heights, poses, energies, warnings), the latter last: it marks the
    initialisation done.
 

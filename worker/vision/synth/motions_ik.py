@@ -7,7 +7,7 @@ quadratic pull towards a prior pose (the previous frame, for smooth sequences):
     min  sum_i w_i^2 |X_i(Theta) - Y_i|^2 + sum_k lambda_k^2 (theta_k - prior_k)^2
 
 solved by scipy's trust-region reflective least squares with the analytic Jacobian of the
-kinematic chain (ALGORITHMS.md, "linearised point-to-ray error"): a point X driven by the
+kinematic chain (the Plücker point-to-ray error of paper eq. (3), linearised): a point X driven by the
 rotational DoF k moves by dX/dtheta_k = omega'_k x (X - q'_k). The root is optimised as
 (pelvis position p, rotation vector r) rather than as the twist (v, omega), because then
 dX/dp = I and dX/dr = -[X - p]x J_l(r) are exact; the result is converted back with

@@ -13,7 +13,7 @@ theta_hat_j apply to every entry of Theta; for the root twist the difference is 
 log(T_hat_0 T_0^-1) from the current to the predicted root motion.
 
 Gauss-Newton. Each iteration linearises at the current pose with exp(theta xi) ~ I + theta xi
-(ALGORITHMS.md, "linearised point-to-ray error") and solves the D x D (39 x 39 for the human)
+(the Plücker point-to-ray error of paper eq. (3), linearised) and solves the D x D (39 x 39 for the human)
 normal equations (J^T W J + beta^2 I) delta = -J^T W e + beta^2 (theta_hat - theta), built bone
 by bone. The root update is composed on the left, T_0 <- exp(delta_0) T_0; joint angles are
 added and kept inside their limits by a small active-set solve.

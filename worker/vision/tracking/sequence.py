@@ -178,7 +178,7 @@ class SequenceTracker:
         """Track frame i (after frame i - 1, or after a resume at i - 1)."""
         from threadpoolctl import threadpool_limits
 
-        # Many small products: BLAS threads fight Open3D's for the cores (measured 10-100x).
+        # Many small products: BLAS threads fight Open3D's for the cores (docs/notes/tracking.md).
         with threadpool_limits(limits=1, user_api="blas"):
             return self._process(i)
 

@@ -15,11 +15,9 @@ from worker.vision.foreground.settings import SilhouetteSettings
 #: ``TrackingSettings.processes`` value that picks one process per person, at most
 #: ``PROCESSES_PER_CORE`` per core.
 AUTO_PROCESSES = 0
-#: Worker processes per core that AUTO_PROCESSES allows. With one per core, a third person on
-#: two cores doubled the frame's person time (two persons in one process, one after the
-#: other, while the other process idled); three processes share the two cores instead.
-#: walk, 3 persons, 4 cameras, 300 x 300, 7 frames, seed 0, two alternating rounds: median
-#: 3.74 / 2.98 s per frame with 2 processes, 3.05 / 2.41 s with 3 (about 10 % more CPU).
+#: Worker processes per core that AUTO_PROCESSES allows: with one per core a third person on
+#: two cores would wait for another's process; three processes share the cores instead
+#: (docs/notes/tracking.md, "PROCESSES_PER_CORE").
 PROCESSES_PER_CORE = 2
 
 
@@ -52,8 +50,7 @@ class LocalOptimisationSettings(BaseModel):
         description="SIFT keypoints are kept only this many keypoint sizes (blob diameters) "
         "inside the person's silhouette: a blob reaching the silhouette describes the "
         "occluding contour, not the surface (a head's whole disc turns with the body, not "
-        "with the face; salsa, 8 cameras x 1000 x 1000, 60 frames: head vertex error 26.4 mm "
-        "at 0, 25.3 at 0.6, 7.6 at 1, 6.1 at 1.5); 0 keeps all (the paper)",
+        "with the face); 0 keeps all (the paper)",
     )
     occlusion_margin_px: int = Field(
         2,
@@ -114,9 +111,7 @@ class GlobalOptimisationSettings(BaseModel):
         0.2,
         gt=0,
         description="std of the initial Gaussian diffusion of the angles, rad (the paper's "
-        "'Gaussian kernel', its width not given; wrestle, 2 persons x 8 cameras x 1000x1000, "
-        "200 frames: joint error 17.8 / 19.7 mm at 0.05, 15.2 / 18.6 at 0.2, 16.9 / 18.9 at "
-        "0.3)",
+        "'Gaussian kernel', its width not given)",
     )
     render_scale: float = Field(
         0.25,
