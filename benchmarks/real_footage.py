@@ -5,7 +5,7 @@ Run: .venv/bin/python benchmarks/real_footage.py [--frames N] [--persons 2]
 Writes ``docs/REAL_FOOTAGE.md`` and overlays ``docs/real_footage/<cam>_f<frame>.png``; prints
 the tables; asserts nothing.
 
-The footage is Pose2Sim's Demo_MultiPerson (``../shared/testdata``, read in place): four
+The footage is Pose2Sim's Demo_MultiPerson (``tests/data``, BSD 3-Clause, read in place): four
 1088 x 1920 portrait videos of 100 frames, a Qualisys calibration, no background plate, no
 ground truth. The script
 
@@ -64,9 +64,8 @@ from worker.queue.layout import DataLayout  # noqa: E402
 from worker.tracking.settings import SilhouetteSettings  # noqa: E402
 from worker.tracking.silhouettes import foreground_mask  # noqa: E402
 
-DEFAULT_DATA = (
-    REPO_ROOT.parent / "shared/testdata/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson"
-)
+DEFAULT_DATA = REPO_ROOT / "tests/data/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson"
+"""Committed with the repository (its licence: tests/data/SOURCES.md)."""
 CALIBRATION_NAME = "calibration/Calib.qca.txt"
 VIDEOS_DIR = "videos"
 
@@ -628,7 +627,7 @@ def write_report(
 Written by `{command}` (`.venv/bin/python` from the repository root).
 
 - Machine: {machine()}; shared with other work, so the seconds vary.
-- Footage: `../shared/testdata/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson`, 4 cameras,
+- Footage: `tests/data/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson`, 4 cameras,
   1088 x 1920, {n} frames, Qualisys calibration, no plate, no ground truth.
 - Job: `persons: {run.persons}` (found, sized, posed from frame 0), default settings; job
   `{run.job_id}` {run.state}. Persons tracked: {", ".join(pids)}.

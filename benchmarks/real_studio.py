@@ -62,6 +62,7 @@ from worker.tracking.settings import SilhouetteSettings  # noqa: E402
 from worker.tracking.silhouettes import foreground_mask  # noqa: E402
 
 DEFAULT_DATA = REPO_ROOT.parent / "shared/testdata/zhu-lebin__trackmesh_gui"
+"""Not in the repository: its source states no licence (tests/testdata_files.py SHARED_ONLY)."""
 DEFAULT_WORK = Path("/tmp/troupe-real-studio")
 VIEW_SUFFIX = "_0001_00001.jpg"
 """Name ending of the views in ``train/``: ``<cam>_0001_00001.jpg``, <cam> zero-padded or not."""

@@ -1,22 +1,22 @@
-"""Shared fixtures: paths to the third-party test data and the artifacts folder."""
+"""Shared fixtures: the third-party test data (``testdata_files.py``) and the artifacts folder."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
+from testdata_files import TestData, testdata_path
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-SHARED_TESTDATA = REPO_ROOT.parent / "shared" / "testdata"
 ARTIFACTS = REPO_ROOT / "tests" / "artifacts"
 
 
 @pytest.fixture(scope="session")
-def testdata() -> Path:
-    """Root of `../shared/testdata` (real third-party files, read-only)."""
-    if not SHARED_TESTDATA.is_dir():
-        pytest.fail(f"shared test data not found at {SHARED_TESTDATA}")
-    return SHARED_TESTDATA
+def testdata() -> TestData:
+    """``testdata("ORIGIN/path")``: that third-party file or folder, from ``tests/data`` or
+    (no licence) ``../shared/testdata``; skips the test when an unlicensed one is absent
+    (``testdata_files.testdata_path``)."""
+    return testdata_path
 
 
 @pytest.fixture(scope="session")

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from testdata_files import TestData
 
 from worker.synth.bvh import BvhError, BvhMotion, read_bvh, write_bvh
 from worker.synth.retarget import source_leg_length
@@ -32,13 +33,13 @@ LEG_FRACTION = 0.491
 
 
 @pytest.fixture(scope="module")
-def lead(testdata: Path) -> BvhMotion:
-    return read_bvh(testdata / LEAD)
+def lead(testdata: TestData) -> BvhMotion:
+    return read_bvh(testdata(LEAD))
 
 
 @pytest.fixture(scope="module")
-def follow(testdata: Path) -> BvhMotion:
-    return read_bvh(testdata / FOLLOW)
+def follow(testdata: TestData) -> BvhMotion:
+    return read_bvh(testdata(FOLLOW))
 
 
 def test_parse_counts(lead: BvhMotion, follow: BvhMotion) -> None:

@@ -85,7 +85,7 @@ def random_calibration(seed: int, n: int = 5) -> Calibration:
 
 
 def test_easymocap_real_studio(testdata):
-    cal = read_calibration(testdata / EASYMOCAP)
+    cal = read_calibration(testdata(EASYMOCAP))
     assert len(cal) == 11
     assert len(cal.skipped) == 21
     assert set(cal.names) == {"11", "12", "13", "15", "17", "19", "25", "27", "31", "7", "9"}
@@ -95,14 +95,14 @@ def test_easymocap_real_studio(testdata):
     assert all(cam.size == (1920, 1080) for cam in cal)
     assert any("estimated 1920x1080" in w for w in cal.warnings)
     # the stored rotation is the file's Rot_ matrix, to its 6 printed decimals
-    fs = cv2.FileStorage(str(testdata / EASYMOCAP / "extri.yml"), cv2.FILE_STORAGE_READ)
+    fs = cv2.FileStorage(str(testdata(EASYMOCAP) / "extri.yml"), cv2.FILE_STORAGE_READ)
     np.testing.assert_allclose(cal.camera("11").R, fs.getNode("Rot_11").mat(), atol=2e-6)
     np.testing.assert_allclose(cal.camera("11").t, fs.getNode("T_11").mat().ravel(), atol=1e-12)
     fs.release()
 
 
 def test_easymocap_paths_and_image_sizes(testdata):
-    folder = testdata / EASYMOCAP
+    folder = testdata(EASYMOCAP)
     by_folder = read_calibration(folder)
     for path in (folder / "intri.yml", folder / "extri.yml"):
         assert read_calibration(path).isclose(by_folder, atol=0.0)
@@ -115,7 +115,7 @@ def test_easymocap_paths_and_image_sizes(testdata):
 def test_real_distortion_corners_are_not_invertible(testdata):
     """Camera '9' of the studio has k2 = -1.6: its radial profile turns over inside the
     image, so corner pixels have no ray. pixel_rays marks them NaN; the rest round-trip."""
-    cam = read_calibration(testdata / EASYMOCAP).camera("9")
+    cam = read_calibration(testdata(EASYMOCAP)).camera("9")
     rays = cam.pixel_rays(scale=0.1)
     finite = np.isfinite(rays).all(axis=-1)
     assert finite[rays.shape[0] // 2, rays.shape[1] // 2]
@@ -128,8 +128,8 @@ def test_real_distortion_corners_are_not_invertible(testdata):
 
 
 def test_qualisys_and_toml_describe_the_same_rig(testdata):
-    qca = read_calibration(testdata / QCA)
-    toml = read_calibration(testdata / TOML)
+    qca = read_calibration(testdata(QCA))
+    toml = read_calibration(testdata(TOML))
     assert qca.names == ["cam01", "cam02", "cam03", "cam04"]
     assert len(toml) == 4
     assert_valid_rotations(qca)
@@ -148,7 +148,7 @@ def test_qualisys_and_toml_describe_the_same_rig(testdata):
 def test_rig_cameras_look_at_the_capture_volume(testdata, path):
     """The optical axes of a rig nearly meet at one point in front of every camera, and that
     point appears inside every image (a sign conversion error would break all three)."""
-    cal = read_calibration(testdata / path)
+    cal = read_calibration(testdata(path))
     normal_matrix, rhs = np.zeros((3, 3)), np.zeros(3)
     for cam in cal:  # least-squares point nearest to all optical axes
         proj = np.eye(3) - np.outer(cam.R[2], cam.R[2])
@@ -165,7 +165,7 @@ def test_rig_cameras_look_at_the_capture_volume(testdata, path):
 
 def test_qualisys_is_z_up_with_image_y_down(testdata):
     """Qualisys worlds are z up: each camera's image "down" axis points down in the world."""
-    cal = read_calibration(testdata / QCA)
+    cal = read_calibration(testdata(QCA))
     for cam in cal:
         assert cam.R[1] @ cal.up < -0.5, cam.name
         assert cam.center[2] > 1.0, cam.name  # cameras on tripods, ~1.7-2.1 m
@@ -209,19 +209,19 @@ def test_easymocap_round_trip(tmp_path):
 
 
 def test_easymocap_real_file_round_trip(testdata, tmp_path):
-    cal = read_calibration(testdata / EASYMOCAP)
+    cal = read_calibration(testdata(EASYMOCAP))
     write_easymocap(cal, tmp_path)
     assert read_calibration(tmp_path / "intri.yml").isclose(cal, atol=ROUND_TRIP_TOL)
 
 
 def test_toml_round_trip(tmp_path, testdata):
-    for cal in (random_calibration(4), read_calibration(testdata / TOML)):
+    for cal in (random_calibration(4), read_calibration(testdata(TOML))):
         path = write_toml(cal, tmp_path / "calibration.toml")
         assert read_calibration(path).isclose(cal, atol=ROUND_TRIP_TOL)
 
 
 def test_qualisys_to_json_round_trip(tmp_path, testdata):
-    cal = read_calibration(testdata / QCA)
+    cal = read_calibration(testdata(QCA))
     back = read_calibration(write_calibration_json(cal, tmp_path / "c.json"))
     assert back.isclose(cal, atol=ROUND_TRIP_TOL)
 
@@ -424,7 +424,7 @@ def test_toml_duplicate_names(tmp_path):
 
 
 def test_qualisys_refusals(testdata, tmp_path):
-    text = (testdata / QCA).read_text()
+    text = testdata(QCA).read_text()
     bad = tmp_path / "bad.qca.txt"
     bad.write_text(text.replace('focalLengthU="107599.671875"', 'focalLengthU="-5"', 1))
     with pytest.raises(CalibrationError, match=r"camera 'cam01', field 'K': focal lengths"):

@@ -180,7 +180,7 @@ def loaded(testdata):
 
     def get(name: str):
         if name not in cache:
-            path = testdata / MODELS[name]
+            path = testdata(MODELS[name])
             rig = load_rig(path)
             cache[name] = (Reference(path), rig, template_from_rig(rig, name))
         return cache[name]
@@ -329,7 +329,7 @@ def test_unnamed_joints_get_stable_unique_names(loaded, testdata, name):
     assert all(ref.gltf.nodes[n].name is None for n in rig.joint_nodes)
     assert rig.joint_names == [f"joint{k}" for k in range(len(rig.joint_nodes))]
     assert len(set(template.skeleton.names)) == template.skeleton.n_joints
-    again = load_template(testdata / MODELS[name])
+    again = load_template(testdata(MODELS[name]))
     assert again.skeleton.names == template.skeleton.names
 
 

@@ -68,12 +68,12 @@ def pair_motions(skeletons):
 
 @pytest.fixture(scope="module")
 def lead(testdata):
-    return read_bvh(testdata / BVH_DIR / "60/60_10_scaled.bvh")
+    return read_bvh(testdata(BVH_DIR / "60/60_10_scaled.bvh"))
 
 
 @pytest.fixture(scope="module")
 def follow(testdata):
-    return read_bvh(testdata / BVH_DIR / "61/61_10_scaled.bvh")
+    return read_bvh(testdata(BVH_DIR / "61/61_10_scaled.bvh"))
 
 
 def _speed(sk, theta, fps):
@@ -204,7 +204,13 @@ def test_retarget_pair_keeps_shared_frame(lead, follow, skeletons):
         assert r.mean_fit_error_m < RETARGET_FIT_TOL_M
 
 
-def test_salsa_motion(skeletons, artifacts):
+def test_salsa_motion(skeletons, artifacts, testdata, monkeypatch):
+    # make_motion reads the CMU take from one folder, named by TROUPE_TESTDATA (the motions
+    # module's TESTDATA_ENV): the folder that holds the test data's copy of it.
+    rels = [BVH_DIR / "60/60_10_scaled.bvh", BVH_DIR / "61/61_10_scaled.bvh"]
+    roots = {testdata(rel).parents[len(rel.parts) - 1] for rel in rels}
+    assert len(roots) == 1, roots
+    monkeypatch.setenv("TROUPE_TESTDATA", str(roots.pop()))
     sks = skeletons[:2]
     thetas = make_motion("salsa", sks, 20, 10.0, SEED)
     assert [t.shape for t in thetas] == [(20, sks[0].n_dof), (20, sks[1].n_dof)]

@@ -90,7 +90,7 @@ def seeded(live_api, testdata, tmp_path_factory) -> Iterator[dict[str, str]]:
             )
         )
         template = _created(
-            http.post("/v1/templates", content=(testdata / TEMPLATE_GLB).read_bytes())
+            http.post("/v1/templates", content=testdata(TEMPLATE_GLB).read_bytes())
         )
         job = {"sequence_id": seq["id"], "options": {"pipeline": "foreground"}}
         finished = _created(http.post("/v1/jobs", json=job))["id"]

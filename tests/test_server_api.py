@@ -14,6 +14,7 @@ from service_fixtures import (
     BUNDLE_WIDTH,
     bundle_zip,
 )
+from testdata_files import TestData
 
 from api import errors
 from api.jobs import JobState
@@ -75,9 +76,9 @@ def test_upload_submit_run_download(http: httpx.Client, live_api, tmp_path: Path
     assert http.get("/v1/jobs", params={"state": "queued"}).json()["count"] == 0
 
 
-def test_calibration_upload_normalises(http: httpx.Client, tmp_path: Path, testdata: Path) -> None:
+def test_calibration_upload_normalises(http: httpx.Client, tmp_path: Path, testdata: TestData) -> None:
     toml = (
-        testdata / "perfanalytics__pose2sim/Pose2Sim/Demo_SinglePerson/calibration/Calib_scene.toml"
+        testdata("perfanalytics__pose2sim/Pose2Sim/Demo_SinglePerson/calibration/Calib_scene.toml")
     )
     response = http.post(
         "/v1/calibrations", params={"filename": toml.name}, content=toml.read_bytes()
@@ -91,8 +92,8 @@ def test_calibration_upload_normalises(http: httpx.Client, tmp_path: Path, testd
     assert http.get(f"/v1/calibrations/{cal['id']}").status_code == 404
 
 
-def test_template_upload(http: httpx.Client, testdata: Path) -> None:
-    glb = (testdata / TEMPLATE_GLB).read_bytes()
+def test_template_upload(http: httpx.Client, testdata: TestData) -> None:
+    glb = testdata(TEMPLATE_GLB).read_bytes()
     response = http.post("/v1/templates", params={"name": "simple"}, content=glb)
     assert response.status_code == 201, response.text
     template = response.json()
@@ -102,7 +103,7 @@ def test_template_upload(http: httpx.Client, testdata: Path) -> None:
 
 
 def test_job_with_template_and_separate_calibration(
-    http: httpx.Client, live_api, tmp_path: Path, testdata: Path
+    http: httpx.Client, live_api, tmp_path: Path, testdata: TestData
 ) -> None:
     folder_zip = bundle_zip(tmp_path, frames=2, with_calibration=False)
     seq = http.post("/v1/sequences", content=folder_zip).json()
@@ -112,7 +113,7 @@ def test_job_with_template_and_separate_calibration(
 
     write_calibration_json(synthetic_ring(4, BUNDLE_WIDTH, BUNDLE_HEIGHT), cal_path)
     cal = http.post("/v1/calibrations", content=cal_path.read_bytes()).json()
-    tpl = http.post("/v1/templates", content=(testdata / TEMPLATE_GLB).read_bytes()).json()
+    tpl = http.post("/v1/templates", content=testdata(TEMPLATE_GLB).read_bytes()).json()
     body = {
         "sequence_id": seq["id"],
         "calibration_id": cal["id"],
