@@ -101,6 +101,8 @@ def test_ci_run_is_make_test() -> None:
         if line.strip() and not line.lstrip().startswith("#")
     ]
     assert commands[-1] == "make test"
+    # The one thing CI adds: the tests needing ../shared/testdata fail instead of skipping.
+    assert "export TROUPE_REQUIRE_TESTDATA=1" in commands
     assert os.access(path, os.X_OK)
 
 
