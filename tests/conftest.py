@@ -5,18 +5,18 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from testdata_files import TestData, testdata_path
+from testdata_files import FindTestdata, find_testdata
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO_ROOT / "tests" / "artifacts"
 
 
 @pytest.fixture(scope="session")
-def testdata() -> TestData:
+def testdata() -> FindTestdata:
     """``testdata("ORIGIN/path")``: that third-party file or folder, from ``tests/data`` or
     (no licence) ``../shared/testdata``; skips the test when an unlicensed one is absent
-    (``testdata_files.testdata_path``)."""
-    return testdata_path
+    (``testdata_files.find_testdata``)."""
+    return find_testdata
 
 
 @pytest.fixture(scope="session")

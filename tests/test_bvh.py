@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from testdata_files import TestData
+from testdata_files import FindTestdata
 
 from worker.synth.bvh import BvhError, BvhMotion, read_bvh, write_bvh
 from worker.synth.retarget import source_leg_length
@@ -33,12 +33,12 @@ LEG_FRACTION = 0.491
 
 
 @pytest.fixture(scope="module")
-def lead(testdata: TestData) -> BvhMotion:
+def lead(testdata: FindTestdata) -> BvhMotion:
     return read_bvh(testdata(LEAD))
 
 
 @pytest.fixture(scope="module")
-def follow(testdata: TestData) -> BvhMotion:
+def follow(testdata: FindTestdata) -> BvhMotion:
     return read_bvh(testdata(FOLLOW))
 
 

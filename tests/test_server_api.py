@@ -14,7 +14,7 @@ from service_fixtures import (
     BUNDLE_WIDTH,
     bundle_zip,
 )
-from testdata_files import TestData
+from testdata_files import FindTestdata
 
 from api import errors
 from api.jobs import JobState
@@ -76,7 +76,7 @@ def test_upload_submit_run_download(http: httpx.Client, live_api, tmp_path: Path
     assert http.get("/v1/jobs", params={"state": "queued"}).json()["count"] == 0
 
 
-def test_calibration_upload_normalises(http: httpx.Client, tmp_path: Path, testdata: TestData) -> None:
+def test_calibration_upload_normalises(http: httpx.Client, tmp_path: Path, testdata: FindTestdata) -> None:
     toml = (
         testdata("perfanalytics__pose2sim/Pose2Sim/Demo_SinglePerson/calibration/Calib_scene.toml")
     )
@@ -92,7 +92,7 @@ def test_calibration_upload_normalises(http: httpx.Client, tmp_path: Path, testd
     assert http.get(f"/v1/calibrations/{cal['id']}").status_code == 404
 
 
-def test_template_upload(http: httpx.Client, testdata: TestData) -> None:
+def test_template_upload(http: httpx.Client, testdata: FindTestdata) -> None:
     glb = testdata(TEMPLATE_GLB).read_bytes()
     response = http.post("/v1/templates", params={"name": "simple"}, content=glb)
     assert response.status_code == 201, response.text
@@ -103,7 +103,7 @@ def test_template_upload(http: httpx.Client, testdata: TestData) -> None:
 
 
 def test_job_with_template_and_separate_calibration(
-    http: httpx.Client, live_api, tmp_path: Path, testdata: TestData
+    http: httpx.Client, live_api, tmp_path: Path, testdata: FindTestdata
 ) -> None:
     folder_zip = bundle_zip(tmp_path, frames=2, with_calibration=False)
     seq = http.post("/v1/sequences", content=folder_zip).json()

@@ -8,7 +8,7 @@ Every file keeps the path it has under ``ORIGIN/`` in its source repository (``O
 - files without a licence (``SHARED_ONLY``) are never committed; they are read from
   ``../shared/testdata`` beside the repository, when that folder is there.
 
-``testdata_path`` is the one lookup. A test that needs a ``SHARED_ONLY`` file skips, naming
+``find_testdata`` is the one lookup. A test that needs a ``SHARED_ONLY`` file skips, naming
 the file and why it is not in the repository, when ``../shared/testdata`` lacks it; with
 ``TROUPE_REQUIRE_TESTDATA=1`` (``.ci/run`` sets it) it fails instead. A missing file of
 ``tests/data/`` always fails: it belongs to the repository.
@@ -40,8 +40,8 @@ SHARED_ONLY: dict[str, str] = {
 {path: why it has no redistribution licence}."""
 
 
-TestData = Callable[[str | Path], Path]
-"""Type of the ``testdata`` fixture (``testdata_path``)."""
+FindTestdata = Callable[[str | Path], Path]
+"""Type of the ``testdata`` fixture (``find_testdata``)."""
 
 
 def _shared_only_reason(rel: Path) -> str | None:
@@ -51,7 +51,7 @@ def _shared_only_reason(rel: Path) -> str | None:
     return None
 
 
-def testdata_home(rel: str | Path) -> Path:
+def locate_testdata(rel: str | Path) -> Path:
     """Where the file or folder ``rel`` (``ORIGIN/path``) lives, whether it is there or not:
     ``../shared/testdata/rel`` for a ``SHARED_ONLY`` path, else ``tests/data/rel``."""
     rel = Path(rel)
@@ -59,13 +59,13 @@ def testdata_home(rel: str | Path) -> Path:
     return root / rel
 
 
-def testdata_path(rel: str | Path) -> Path:
+def find_testdata(rel: str | Path) -> Path:
     """The file or folder ``rel`` (``ORIGIN/path``) of the third-party test data.
 
     Skips the calling test when a ``SHARED_ONLY`` path is absent (fails instead under
     ``TROUPE_REQUIRE_TESTDATA=1``); fails when a ``tests/data`` path is absent."""
     rel = Path(rel)
-    path = testdata_home(rel)
+    path = locate_testdata(rel)
     if path.exists():
         return path
     why = _shared_only_reason(rel)
