@@ -1,22 +1,22 @@
-"""Shared fixtures: paths to the third-party test data and the artifacts folder."""
+"""Shared fixtures: the third-party test data (``testdata_files.py``) and the artifacts folder."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
+from testdata_files import FindTestdata, find_testdata
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-SHARED_TESTDATA = REPO_ROOT.parent / "shared" / "testdata"
 ARTIFACTS = REPO_ROOT / "tests" / "artifacts"
 
 
 @pytest.fixture(scope="session")
-def testdata() -> Path:
-    """Root of `../shared/testdata` (real third-party files, read-only)."""
-    if not SHARED_TESTDATA.is_dir():
-        pytest.fail(f"shared test data not found at {SHARED_TESTDATA}")
-    return SHARED_TESTDATA
+def testdata() -> FindTestdata:
+    """``testdata("ORIGIN/path")``: that third-party file or folder, from ``tests/data`` or
+    (no licence) ``../shared/testdata``; skips the test when an unlicensed one is absent
+    (``testdata_files.find_testdata``)."""
+    return find_testdata
 
 
 @pytest.fixture(scope="session")
