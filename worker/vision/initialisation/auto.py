@@ -3,7 +3,7 @@
 ``initialise_bundle`` runs, on frame 0 of a bundle:
 
 1. foreground masks: the bundle's ``masks/`` when it has them, else background subtraction
-   against its plates or a temporal background (``background.foreground_masks``);
+   against its plates or a temporal background (``worker.vision.foreground.Foreground``);
 2. person finding (``find_persons``: visual hull, clustering on the floor), K given or found;
 3. template sizing per person (``sizing.size_template``);
 4. first poses (``first_pose``), one person after the other: the foreground is split between
@@ -11,9 +11,9 @@
    reference pose), then, once everyone is posed, every person is refined once more against
    the split by the posed meshes (local + misaligned-limb global optimisation);
 5. writes ``out_dir/templates/<pid>.glb`` posed at frame 0 (the bundle convention of
-   docs/ARCHITECTURE.md, "Bundle layout": tracking starts at Theta = 0 from them) and ``out_dir/initialisation.json``
-   (centres, heights, poses, energies, warnings), the latter last: it marks the
-   initialisation done.
+   docs/ARCHITECTURE.md, "Bundle layout": tracking starts at Theta = 0 from them) and
+   ``out_dir/initialisation.json`` (centres, heights, poses, energies, warnings), the latter
+   last: it marks the initialisation done.
 
 Warnings (the record's ``warnings``, one line each; the job shows them): the masks had to be
 repaired for the hull (``find_persons.consistent_hull``), or fewer persons were found than
@@ -196,28 +196,8 @@ def initialise_persons(
     mask_map = _frame0_masks(bundle)
     masks = [np.asarray(mask_map[c.name], dtype=bool) for c in cameras]
     count = None if persons == "auto" else int(persons)
-    from worker.vision.initialisation.find_persons import FindPersonsError
-
-    try:
-        candidates, warnings = _found_candidates(cameras, mask_map, count, len(fixed))
-    except FindPersonsError as exc:
-        hint = _temporal_background_hint(bundle)
-        if hint is None:
-            raise
-        raise FindPersonsError(f"{exc}; {hint}") from exc
-    taken = set(_match_fixed(candidates, fixed).values())
-    names = (f"p{k}" for k in range(1, 100) if f"p{k}" not in fixed)
-    todo = [
-        PersonInit(
-            pid=(pid := next(names)),
-            centre_xy=np.asarray(c.centre_xy, dtype=np.float64),
-            height_m=float(c.height_m),
-            template=_size(c, cameras, mask_map, pid),
-            theta=np.zeros(0),
-        )
-        for i, c in enumerate(candidates)
-        if i not in taken
-    ]
+    candidates, warnings = _candidates(bundle, cameras, mask_map, count, len(fixed))
+    todo = _new_persons(candidates, fixed, cameras, mask_map)
     if not todo and not fixed:
         raise InitialisationError("no person found in frame 0")
     images = [bundle.image(c.name, 0) for c in cameras]
@@ -228,42 +208,83 @@ def initialise_persons(
 
     from threadpoolctl import threadpool_limits
 
+    with threadpool_limits(limits=1, user_api="blas"):
+        _search_first_poses(todo, fixed_meshes, cameras, images, masks, settings, seed)
+        if len(todo) + len(fixed) > 1:
+            _refine_together(todo, fixed_meshes, cameras, images, masks, settings, seed)
+    return todo, warnings
+
+
+def _candidates(bundle, cameras, mask_map, count, n_fixed) -> tuple[list, list[str]]:
+    """Step 2: the persons' candidates in frame 0's masks, and the warnings; a failure against
+    a temporal background says what to do about it."""
+    from worker.vision.initialisation.find_persons import FindPersonsError
+
+    try:
+        return _found_candidates(cameras, mask_map, count, n_fixed)
+    except FindPersonsError as exc:
+        hint = _temporal_background_hint(bundle)
+        if hint is None:
+            raise
+        raise FindPersonsError(f"{exc}; {hint}") from exc
+
+
+def _new_persons(candidates, fixed, cameras, mask_map) -> list[PersonInit]:
+    """Step 3: a sized template for every candidate no fixed person took, named p1, p2, ...
+    skipping the fixed names; poses still empty."""
+    taken = set(_match_fixed(candidates, fixed).values())
+    names = (f"p{k}" for k in range(1, 100) if f"p{k}" not in fixed)
+    return [
+        PersonInit(
+            pid=(pid := next(names)),
+            centre_xy=np.asarray(c.centre_xy, dtype=np.float64),
+            height_m=float(c.height_m),
+            template=_size(c, cameras, mask_map, pid),
+            theta=np.zeros(0),
+        )
+        for i, c in enumerate(candidates)
+        if i not in taken
+    ]
+
+
+def _search_first_poses(todo, fixed_meshes, cameras, images, masks, settings, seed) -> None:
+    """Step 4, first part: every new person's first-frame pose by search, one after the other; the others
+    are their posed meshes, or proxies until posed."""
     from worker.vision.initialisation.split import person_views
 
-    with threadpool_limits(limits=1, user_api="blas"):
-        for k, person in enumerate(todo):  # sequential search, others posed or proxies
-            others = fixed_meshes + [
-                _mesh(o, 1 + j, o.theta if o.theta.size else None)
-                for j, o in enumerate(todo)
-                if j != k
-            ]
-            sils, occ = person_views(person.template, cameras, masks, person.centre_xy, others)
-            result = initial_pose_search(
-                person.template,
-                cameras,
-                images,
-                sils,
-                person.centre_xy,
-                occluded=occ,
-                settings=settings,
-                seed=seed + k,
-            )
-            person.theta, person.energy = result.theta, result.energy
-        if len(todo) + len(fixed) > 1:  # once more, everyone posed
-            rng = np.random.default_rng([seed, 1])
-            for k, person in enumerate(todo):
-                others = fixed_meshes + [
-                    _mesh(o, 1 + j, o.theta) for j, o in enumerate(todo) if j != k
-                ]
-                sils, occ = person_views(
-                    person.template, cameras, masks, person.centre_xy, others, theta=person.theta
-                )
-                obs = [
-                    observe(c, s, img, o)
-                    for c, s, img, o in zip(cameras, sils, images, occ, strict=True)
-                ]
-                person.theta = refine_pose(person.template, person.theta, obs, settings, rng)
-    return todo, warnings
+    for k, person in enumerate(todo):
+        others = fixed_meshes + [
+            _mesh(o, 1 + j, o.theta if o.theta.size else None) for j, o in enumerate(todo) if j != k
+        ]
+        sils, occ = person_views(person.template, cameras, masks, person.centre_xy, others)
+        result = initial_pose_search(
+            person.template,
+            cameras,
+            images,
+            sils,
+            person.centre_xy,
+            occluded=occ,
+            settings=settings,
+            seed=seed + k,
+        )
+        person.theta, person.energy = result.theta, result.energy
+
+
+def _refine_together(todo, fixed_meshes, cameras, images, masks, settings, seed) -> None:
+    """Step 4, second part: once more, with everyone posed: each person's pose refined against his views
+    split by the others' posed meshes."""
+    from worker.vision.initialisation.split import person_views
+
+    rng = np.random.default_rng([seed, 1])
+    for k, person in enumerate(todo):
+        others = fixed_meshes + [_mesh(o, 1 + j, o.theta) for j, o in enumerate(todo) if j != k]
+        sils, occ = person_views(
+            person.template, cameras, masks, person.centre_xy, others, theta=person.theta
+        )
+        obs = [
+            observe(c, s, img, o) for c, s, img, o in zip(cameras, sils, images, occ, strict=True)
+        ]
+        person.theta = refine_pose(person.template, person.theta, obs, settings, rng)
 
 
 def _mesh_fixed(template: BodyTemplate, person_id: int):
