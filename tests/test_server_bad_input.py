@@ -273,3 +273,55 @@ def test_another_keys_resources(http, live_api, stored_sequence, tmp_path: Path)
         assert other.get("/v1/jobs").json() == {"data": [], "count": 0}
     assert http.get(f"/v1/jobs/{job['id']}").json()["state"] == "queued"
     http.post(f"/v1/jobs/{job['id']}/cancel")
+
+
+JOB_KEY_SUFFIXES = (":progress", ":cancel", ":lease")
+"""Suffixes of the Redis keys kept beside a job record (worker.queue.store)."""
+
+
+def test_job_ids_are_parsed_before_any_lookup(http, live_api, stored_sequence) -> None:
+    """A job id with a store key's suffix answers 404, the same for the job's owner, another
+    key and an unknown id: no other Redis key is ever read as a job record."""
+    import redis
+
+    from api.progress import Progress
+    from worker.queue.store import JobStore
+
+    job = http.post("/v1/jobs", json={"sequence_id": stored_sequence["id"]}).json()
+    with redis.Redis.from_url(live_api.redis_url) as r:
+        store = JobStore(r)
+        store.write_progress(job["id"], Progress(stage="tracking", frame=1, n_frames=2))
+        store.request_cancel(job["id"])
+        store.acquire_lease(job["id"], 60.0)
+    routes = [
+        ("GET", "{}"),
+        ("POST", "{}/cancel"),
+        ("DELETE", "{}"),
+        ("GET", "{}/results"),
+        ("GET", "{}/results/tracks.json"),
+    ]
+    with live_api.client(live_api.new_key("intruder")) as other:
+        for suffix in JOB_KEY_SUFFIXES:
+            for method, pattern in routes:
+                for client, job_id in (
+                    (other, job["id"]),
+                    (http, job["id"]),
+                    (other, UNKNOWN_JOB),
+                ):
+                    path = "/v1/jobs/" + pattern.format(job_id + suffix)
+                    assert_error(client.request(method, path), 404, errors.JOB_NOT_FOUND)
+        for malformed in ("job_x", "JOB_0123456789ABCDEF", "seq_0123456789abcdef", "job_%00"):
+            assert_error(other.get(f"/v1/jobs/{malformed}"), 404, errors.JOB_NOT_FOUND)
+    with redis.Redis.from_url(live_api.redis_url) as r:
+        JobStore(r).redis.delete(JobStore.lease_key(job["id"]))
+    http.post(f"/v1/jobs/{job['id']}/cancel")
+
+
+def test_nul_byte_in_names(http, live_api, stored_sequence) -> None:
+    job = http.post("/v1/jobs", json={"sequence_id": stored_sequence["id"]}).json()
+    for name in ("a%00b", "%00", "labels/%00.png"):
+        response = http.get(f"/v1/jobs/{job['id']}/results/{name}")
+        assert_error(response, 404, errors.RESULT_NOT_FOUND)
+    assert http.get("/viewer/app/src/app%00.js").status_code == 404
+    assert http.get("/viewer/three/build/%00").status_code == 404
+    http.post(f"/v1/jobs/{job['id']}/cancel")

@@ -25,7 +25,7 @@ from api.sequences import SequencePublic
 from api.templates import TemplatePublic
 from server.deps import JobsDep, OwnerDep, Services, ServicesDep, queue_unavailable
 from server.errors import ApiProblem, error_responses
-from server.storage import new_id
+from server.storage import new_id, valid_id
 from server.validation import validate_bundle
 from worker.calibration import read_calibration
 from worker.queue.pipelines import OPTION_PIPELINE, PIPELINES
@@ -135,7 +135,9 @@ async def create_job(body: JobCreate, owner: OwnerDep, services: ServicesDep) ->
 
 
 def _owned(jobs: JobStore, job_id: str, owner: str) -> JobRecord:
-    record = jobs.get_owned(job_id, owner)
+    """The caller's job; 404 for an unknown, foreign or malformed id (checked against the id
+    pattern before any store lookup, so no other Redis key is ever read as a job)."""
+    record = jobs.get_owned(job_id, owner) if valid_id("jobs", job_id) else None
     if record is None:
         raise ApiProblem(404, JOB_NOT_FOUND)
     return record

@@ -12,6 +12,7 @@ from api.errors import JOB_NOT_FOUND, RESULT_NOT_FOUND
 from api.results import ResultFile, ResultsPublic
 from server.deps import OwnerDep, Services, ServicesDep
 from server.errors import ApiProblem, error_responses
+from server.storage import valid_id
 
 router = APIRouter(prefix="/jobs/{job_id}/results", tags=["results"])
 
@@ -31,7 +32,8 @@ def media_type(path: Path) -> str:
 
 
 def _results_dir(services: Services, job_id: str, owner: str) -> Path:
-    if services.jobs.get_owned(job_id, owner) is None:
+    """The caller's job's results folder; 404 for unknown, foreign or malformed ids."""
+    if not valid_id("jobs", job_id) or services.jobs.get_owned(job_id, owner) is None:
         raise ApiProblem(404, JOB_NOT_FOUND)
     return services.layout.results_dir(job_id)
 
@@ -65,6 +67,8 @@ def list_results(job_id: str, owner: OwnerDep, services: ServicesDep) -> Results
 def get_result(job_id: str, name: str, owner: OwnerDep, services: ServicesDep) -> FileResponse:
     """One result file by its relative name, e.g. ``tracks.json``, ``labels/cam00/000000.png``."""
     folder = _results_dir(services, job_id, owner).resolve()
+    if "\x00" in name:  # no file has such a name (and the OS refuses to look one up)
+        raise ApiProblem(404, RESULT_NOT_FOUND)
     path = (folder / name).resolve()
     if not path.is_relative_to(folder) or not path.is_file() or path.name.startswith("."):
         raise ApiProblem(404, RESULT_NOT_FOUND)

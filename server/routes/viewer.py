@@ -31,6 +31,8 @@ MEDIA_TYPES = {".js": "text/javascript", ".css": "text/css", ".html": "text/html
 
 def _serve(root: Path, folders: tuple[str, ...], name: str) -> FileResponse:
     """``root/name`` if it lies inside one of ``folders`` of ``root`` and is a file, else 404."""
+    if "\x00" in name:
+        raise HTTPException(404, detail=FILE_NOT_FOUND)
     path = (root / name).resolve()
     allowed = any(path.is_relative_to((root / f).resolve()) for f in folders)
     if not allowed or not path.is_file():
