@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import cv2
@@ -136,22 +137,93 @@ def check_calibration_name(filename: str) -> None:
         )
 
 
+def shown_name(path: Path, root: Path) -> str:
+    """How a message names ``path`` of an upload received at ``root`` (a file: its upload
+    name; a folder: the path inside it), never the server's staging path."""
+    if path == root or not root.is_dir():
+        return root.name
+    try:
+        return path.relative_to(root).as_posix()
+    except ValueError:
+        return path.name
+
+
+def without_server_paths(text: str, path: Path, shown: str) -> str:
+    """``text`` with the server path ``path`` (as given and resolved) written as ``shown``,
+    and the folder holding it left out, so messages name only the uploaded file."""
+    for variant in {str(path.resolve()), str(path)}:
+        text = text.replace(variant, shown)
+    for folder in {str(path.resolve().parent), str(path.parent)}:
+        text = text.replace(folder + "/", "").replace(folder, "")
+    return text
+
+
+_OPENCV_WHERE = re.compile(r"'(?P<file>[^']*)\((?P<line>\d+)\): (?P<msg>[^']*)'")
+"""Where OpenCV's FileStorage parser says it failed: ``'<file>(<line>): <message>'``."""
+
+
+def _opencv_problem(exc: BaseException, root: Path) -> str:
+    """One problem line for an OpenCV FileStorage failure under the upload ``root``: the
+    file (as uploaded), the line and the parser's message. cv2 raises ``SystemError`` with
+    the ``cv2.error`` as its cause."""
+    error = exc if isinstance(exc, cv2.error) else (exc.__cause__ or exc.__context__ or exc)
+    text = " ".join(str(error).split())
+    match = _OPENCV_WHERE.search(text)
+    if match is None:
+        return f"{root.name}: not readable as OpenCV FileStorage YAML"
+    name = shown_name(Path(match["file"]), root)
+    return (
+        f"{name}: not readable as OpenCV FileStorage YAML: line {match['line']}: "
+        f"{match['msg'].strip()}"
+    )
+
+
 def read_uploaded_calibration(path: Path) -> Calibration:
-    """read_calibration on an uploaded file or unpacked folder; ApiProblem 422 otherwise."""
+    """read_calibration on an uploaded file or unpacked folder; ApiProblem 422 otherwise
+    (also for files OpenCV's FileStorage cannot parse), naming the uploaded file."""
     try:
         return read_calibration(path)
     except CalibrationError as exc:
         raise ApiProblem(422, INVALID_CALIBRATION, [_calibration_message(exc)]) from None
+    except (SystemError, cv2.error) as exc:
+        raise ApiProblem(422, INVALID_CALIBRATION, [_opencv_problem(exc, path)]) from None
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ApiProblem(422, INVALID_CALIBRATION, [f"{path.name}: {exc}"]) from None
+        text = without_server_paths(str(exc), path, path.name)
+        raise ApiProblem(422, INVALID_CALIBRATION, [f"{path.name}: {text}"]) from None
 
 
-def read_uploaded_template(path: Path, name: str) -> tuple[int, int]:
-    """(joints, vertices) of a rigged glb; ApiProblem 422 when it does not load."""
+def template_problem(path: Path, shown: str) -> str | None:
+    """Why the template at ``path`` does not load as a body template (one line naming it
+    ``shown``), or None when it loads."""
+    from worker.body.gltf_template import load_template
+
+    try:
+        load_template(path)
+    except Exception as exc:  # noqa: BLE001 - any failure of a parser on user bytes is a 422
+        return f"{shown}: {type(exc).__name__}: {without_server_paths(str(exc), path, shown)}"
+    return None
+
+
+def read_uploaded_template(path: Path, name: str, shown: str) -> tuple[int, int]:
+    """(joints, vertices) of a rigged glb; ApiProblem 422 naming ``shown`` (the uploaded
+    file) when it does not load."""
     from worker.body.gltf_template import load_template
 
     try:
         template = load_template(path, name)
     except Exception as exc:  # noqa: BLE001 - any failure of a parser on user bytes is a 422
-        raise ApiProblem(422, INVALID_TEMPLATE, [f"{type(exc).__name__}: {exc}"]) from None
+        text = without_server_paths(str(exc), path, shown)
+        raise ApiProblem(422, INVALID_TEMPLATE, [f"{shown}: {type(exc).__name__}: {text}"]) from None
     return int(template.skeleton.n_joints), int(np.asarray(template.vertices).shape[0])
+
+
+def check_bundle_templates(root: Path, templates: dict[str, Path]) -> None:
+    """Every ``templates/<person>.glb`` of the bundle at ``root`` loads as a body template;
+    ApiProblem 422 (INVALID_BUNDLE) naming each one that does not."""
+    problems = [
+        problem
+        for person in sorted(templates)
+        if (problem := template_problem(templates[person], shown_name(templates[person], root)))
+    ]
+    if problems:
+        raise ApiProblem(422, INVALID_BUNDLE, problems)

@@ -195,9 +195,57 @@ def test_not_a_zip_and_empty(http, unchanged) -> None:
     assert_error(http.post("/v1/sequences", content=b""), 400, errors.EMPTY_UPLOAD)
 
 
-def test_invalid_template(http, unchanged) -> None:
+def _assert_no_server_path(problems: list[str], live_api) -> None:
+    """No problem line names a folder of the server (data dir, staging folder)."""
+    for problem in problems:
+        assert str(live_api.layout.root) not in problem, problem
+        assert str(live_api.layout.tmp_dir) not in problem, problem
+        assert "/tmp/" not in problem, problem
+
+
+def test_invalid_template(http, unchanged, live_api) -> None:
     response = http.post("/v1/templates", content=b"glTF not really")
-    assert assert_error(response, 422, errors.INVALID_TEMPLATE)
+    problems = assert_error(response, 422, errors.INVALID_TEMPLATE)
+    assert len(problems) == 1 and problems[0].startswith("template.glb: GltfTemplateError: ")
+    assert "not a readable glTF file" in problems[0]
+    _assert_no_server_path(problems, live_api)
+    named = http.post("/v1/templates", params={"filename": "actor.glb"}, content=b"glTF no")
+    problems = assert_error(named, 422, errors.INVALID_TEMPLATE)
+    assert problems[0].startswith("actor.glb: GltfTemplateError: "), problems
+    _assert_no_server_path(problems, live_api)
+
+
+def test_bundle_with_broken_template(http, unchanged, live_api, tmp_path: Path) -> None:
+    folder = make_bundle(tmp_path / "b", frames=2)
+    (folder / "templates").mkdir()
+    (folder / "templates" / "p1.glb").write_bytes(b"glTF\x02\x00\x00\x00 garbage")
+    response = http.post(
+        "/v1/sequences", content=zip_folder(folder, tmp_path / "b.zip").read_bytes()
+    )
+    problems = assert_error(response, 422, errors.INVALID_BUNDLE)
+    assert len(problems) == 1 and problems[0].startswith("templates/p1.glb: "), problems
+    _assert_no_server_path(problems, live_api)
+
+
+MALFORMED_YAML = b"%YAML:1.0\n---\nfoo: [\n"
+"""An OpenCV FileStorage YAML file whose parse fails (cv2 raises SystemError)."""
+
+
+def test_malformed_easymocap_yaml(http, unchanged, live_api) -> None:
+    response = http.post(
+        "/v1/calibrations", params={"filename": "intri.yml"}, content=MALFORMED_YAML
+    )
+    problems = assert_error(response, 422, errors.INVALID_CALIBRATION)
+    assert problems == [
+        "intri.yml: not readable as OpenCV FileStorage YAML: line 3: Missing , between the "
+        "elements"
+    ]
+    pair = _zip_bytes({"intri.yml": MALFORMED_YAML, "extri.yml": MALFORMED_YAML})
+    response = http.post("/v1/calibrations", params={"filename": "calib.zip"}, content=pair)
+    problems = assert_error(response, 422, errors.INVALID_CALIBRATION)
+    assert len(problems) == 1, problems
+    assert problems[0].startswith("intri.yml: not readable as OpenCV FileStorage YAML: line 3")
+    _assert_no_server_path(problems, live_api)
 
 
 @pytest.mark.parametrize(

@@ -16,7 +16,7 @@ from server.deps import JobsDep, OwnerDep, ResourcesDep, ServicesDep, SettingsDe
 from server.errors import ApiProblem, error_responses
 from server.storage import new_id, utcnow
 from server.uploads import check_declared_length, receive_body
-from server.validation import validate_bundle
+from server.validation import check_bundle_templates, validate_bundle
 from server.zip_safety import ArchiveError, ZipLimits, bundle_root, safe_extract
 from worker.bundle import MAX_CROP_PX
 from worker.calibration import read_calibration
@@ -108,6 +108,7 @@ async def create_sequence(
             size_mismatch=size_mismatch,
         )
         with bundle:
+            await run_in_threadpool(check_bundle_templates, root, bundle.templates)
             root.rename(staging / "bundle")
             seq_id = new_id(KIND)
             folder = staging / "bundle"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 
@@ -16,6 +18,8 @@ from server.validation import read_uploaded_template
 router = APIRouter(prefix="/templates", tags=["templates"])
 
 KIND = "templates"
+DEFAULT_FILENAME = "template.glb"
+_SAFE_NAME = re.compile(r"[^A-Za-z0-9._-]")
 
 BODY_DOC = {
     "requestBody": {
@@ -39,12 +43,19 @@ async def create_template(
     resources: ResourcesDep,
     settings: SettingsDep,
     name: str = Query("person", min_length=1, max_length=100),
+    filename: str = Query(
+        DEFAULT_FILENAME,
+        min_length=1,
+        max_length=200,
+        description="Name of the uploaded file (error messages name it).",
+    ),
 ) -> TemplatePublic:
     """Upload a template; it must load as a body template (skin, joints, weights)."""
+    shown = _SAFE_NAME.sub("_", filename.rsplit("/", 1)[-1]) or DEFAULT_FILENAME
     with resources.staging() as staging:
         path = staging / "template.glb"
         size = await receive_body(request, path, settings.max_template_bytes)
-        n_joints, n_vertices = await run_in_threadpool(read_uploaded_template, path, name)
+        n_joints, n_vertices = await run_in_threadpool(read_uploaded_template, path, name, shown)
         template_id = new_id(KIND)
         public = TemplatePublic(
             id=template_id,
