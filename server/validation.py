@@ -200,7 +200,8 @@ def template_problem(path: Path, shown: str) -> str | None:
     try:
         load_template(path)
     except Exception as exc:  # noqa: BLE001 - any failure of a parser on user bytes is a 422
-        return f"{shown}: {type(exc).__name__}: {without_server_paths(str(exc), path, shown)}"
+        text = without_server_paths(str(exc), path, shown).removeprefix(f"{shown}: ")
+        return f"{shown}: {type(exc).__name__}: {text}"
     return None
 
 
@@ -212,7 +213,7 @@ def read_uploaded_template(path: Path, name: str, shown: str) -> tuple[int, int]
     try:
         template = load_template(path, name)
     except Exception as exc:  # noqa: BLE001 - any failure of a parser on user bytes is a 422
-        text = without_server_paths(str(exc), path, shown)
+        text = without_server_paths(str(exc), path, shown).removeprefix(f"{shown}: ")
         raise ApiProblem(422, INVALID_TEMPLATE, [f"{shown}: {type(exc).__name__}: {text}"]) from None
     return int(template.skeleton.n_joints), int(np.asarray(template.vertices).shape[0])
 
