@@ -40,6 +40,7 @@ EMPTY_UPLOAD = "Empty upload"
 BAD_MULTIPART = "Not a valid multipart/form-data body"
 BAD_FILE_NAMES = "Uploaded file names that are not bundle paths"
 INCOMPLETE_UPLOAD = "Upload ended before Content-Length bytes arrived"
+REQUEST_TOO_LARGE = "Request body too large"
 
 # Content that arrived whole but cannot be used (422).
 INVALID_BUNDLE = "Invalid sequence bundle"

@@ -19,6 +19,7 @@ from pydantic import BaseModel
 
 from api import API_PREFIX
 from server.auth import KeyRing
+from server.body_limit import BodyLimit
 from server.deps import Services, ServicesDep
 from server.errors import install_error_handlers
 from server.routes import calibrations, jobs, results, sequences, templates, viewer
@@ -91,6 +92,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     install_error_handlers(app)
+    app.add_middleware(
+        BodyLimit,
+        max_bytes=settings.max_json_bytes,
+        upload_paths=[f"{API_PREFIX}/{m.KIND}" for m in (calibrations, sequences, templates)],
+    )
     for module in (calibrations, sequences, templates, jobs, results):
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(viewer.router)

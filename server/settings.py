@@ -32,6 +32,10 @@ MAX_CALIBRATION_BYTES = 16 * 1024**2
 MAX_TEMPLATE_BYTES = 512 * 1024**2
 """Largest template (.glb) upload, bytes."""
 
+MAX_JSON_BYTES = 1024**2
+"""Largest request body of every route but the uploads (the JSON of POST /v1/jobs), bytes;
+larger answers 413."""
+
 DEFAULT_JOB_TIMEOUT_S = 24 * 3600.0
 """Hard limit of one run of a job, seconds."""
 
@@ -71,6 +75,7 @@ class Settings(BaseSettings):
     max_compression_ratio: float = Field(default=MAX_COMPRESSION_RATIO, gt=1.0)
     max_calibration_bytes: int = Field(default=MAX_CALIBRATION_BYTES, gt=0)
     max_template_bytes: int = Field(default=MAX_TEMPLATE_BYTES, gt=0)
+    max_json_bytes: int = Field(default=MAX_JSON_BYTES, gt=0)
     upload_check_images: Literal["first", "all"] = "all"
     job_timeout_s: float = Field(default=DEFAULT_JOB_TIMEOUT_S, gt=0.0)
 

@@ -4,6 +4,7 @@ problems, and nothing already stored changes (no partial files either)."""
 from __future__ import annotations
 
 import io
+import json
 import stat
 import zipfile
 from collections.abc import Iterator
@@ -83,8 +84,6 @@ def test_truncated_video(http, unchanged, tmp_path: Path) -> None:
 def test_wrong_calibration_shapes(http, unchanged) -> None:
     bad = {"cameras": [{"name": "cam0", "width": 10, "height": 10, "K": [[1, 0], [0, 1]],
                         "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "t": [0, 0, 1]}]}  # fmt: skip
-    import json
-
     response = http.post("/v1/calibrations", content=json.dumps(bad).encode())
     problems = assert_error(response, 422, errors.INVALID_CALIBRATION)
     assert problems == [
@@ -281,7 +280,7 @@ def test_unknown_ids_in_job_body(http, stored_sequence, unchanged) -> None:
     assert_error(missing_tpl, 404, errors.TEMPLATE_NOT_FOUND)
     bad_option = http.post("/v1/jobs", json={**base, "options": {"pipeline": "magic"}})
     assert assert_error(bad_option, 422, errors.REQUEST_VALIDATION) == [
-        "options.pipeline: expected one of capture, foreground"
+        "body.options.pipeline: Input should be 'capture' or 'foreground'"
     ]
     bad_body = http.post("/v1/jobs", json={"persons": "auto"})
     problems = assert_error(bad_body, 422, errors.REQUEST_VALIDATION)
@@ -373,3 +372,69 @@ def test_nul_byte_in_names(http, live_api, stored_sequence) -> None:
     assert http.get("/viewer/app/src/app%00.js").status_code == 404
     assert http.get("/viewer/three/build/%00").status_code == 404
     http.post(f"/v1/jobs/{job['id']}/cancel")
+
+
+def test_job_options_checked_at_submit(http, stored_sequence, unchanged) -> None:
+    """Options are checked against the worker's settings models at submit: 422 naming each
+    bad field, nothing stored."""
+    base = {"sequence_id": stored_sequence["id"]}
+    cases = {
+        "tracking": {"no_such_field": 1, "processes": "many"},
+        "initialisation": {"particles": 1},
+        "min_frame_s": True,
+        "pad": "x",
+    }
+    problems = assert_error(
+        http.post("/v1/jobs", json={**base, "options": cases}), 422, errors.REQUEST_VALIDATION
+    )
+    fields = sorted(p.split(":")[0] for p in problems)
+    assert fields == [
+        "body.options.initialisation.particles",
+        "body.options.min_frame_s",
+        "body.options.pad",
+        "body.options.tracking.no_such_field",
+        "body.options.tracking.processes",
+    ], problems
+    nested = {"tracking": {"global": {"iterations": 0}}}
+    problems = assert_error(
+        http.post("/v1/jobs", json={**base, "options": nested}), 422, errors.REQUEST_VALIDATION
+    )
+    assert problems == [
+        "body.options.tracking.global.iterations: Input should be greater than or equal to 1"
+    ]
+    assert http.get("/v1/jobs").json()["count"] == 0
+
+
+def test_job_keeps_the_options_given(http, stored_sequence) -> None:
+    options = {"pipeline": "foreground", "tracking": {"global": {"iterations": 4}}}
+    created = http.post("/v1/jobs", json={"sequence_id": stored_sequence["id"], "options": options})
+    assert created.status_code == 201, created.text
+    job = created.json()
+    assert job["options"] == options
+    assert http.get(f"/v1/jobs/{job['id']}").json()["options"] == options
+    http.post(f"/v1/jobs/{job['id']}/cancel")
+
+
+OVERSIZE_JSON_BYTES = 2 * 1024 * 1024
+"""Size of the padded job bodies, bytes: over the default max_json_bytes (1 MiB)."""
+
+
+def test_oversize_json_body(http, live_api, stored_sequence, unchanged) -> None:
+    from server.settings import MAX_JSON_BYTES
+
+    assert live_api.settings.max_json_bytes == MAX_JSON_BYTES < OVERSIZE_JSON_BYTES
+    body = {"sequence_id": stored_sequence["id"], "options": {"pad": "x" * OVERSIZE_JSON_BYTES}}
+    declared = http.post("/v1/jobs", json=body)
+    problems = assert_error(declared, 413, errors.REQUEST_TOO_LARGE)
+    length = int(declared.request.headers["content-length"])
+    assert problems == [f"Content-Length {length} exceeds the limit of {MAX_JSON_BYTES} bytes"]
+    raw = json.dumps(body).encode()
+
+    def chunks() -> Iterator[bytes]:  # no Content-Length: chunked transfer
+        for start in range(0, len(raw), 65536):
+            yield raw[start : start + 65536]
+
+    response = http.post("/v1/jobs", content=chunks(), headers={"content-type": "application/json"})
+    problems = assert_error(response, 413, errors.REQUEST_TOO_LARGE)
+    assert problems == [f"body exceeds the limit of {MAX_JSON_BYTES} bytes"]
+    assert http.get("/v1/jobs").json() == {"data": [], "count": 0}

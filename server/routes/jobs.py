@@ -16,22 +16,20 @@ from api.errors import (
     JOB_NOT_FINISHED,
     JOB_NOT_FOUND,
     NO_CALIBRATION,
-    REQUEST_VALIDATION,
     SEQUENCE_NOT_FOUND,
     TEMPLATE_NOT_FOUND,
 )
-from api.jobs import JobCreate, JobPublic, JobsPublic, JobState, template_ids
+from api.jobs import JobPublic, JobsPublic, JobState, template_ids
 from api.sequences import SequencePublic
 from api.templates import TemplatePublic
 from server.deps import JobsDep, OwnerDep, Services, ServicesDep, queue_unavailable
 from server.errors import ApiProblem, error_responses
+from server.job_options import JobSubmission
 from server.storage import new_id, valid_id
 from server.validation import validate_bundle
 from worker.calibration import read_calibration
-from worker.queue.pipelines import OPTION_PIPELINE, PIPELINES
 from worker.queue.spec import JobSpec, template_copy
 from worker.queue.store import JobRecord, JobStore, utcnow
-from worker.queue.tasks import OPTION_MIN_FRAME_S
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
@@ -39,19 +37,9 @@ CHECK_IMAGES_ON_SUBMIT = "first"
 """Frames decoded to check a sequence against the job's calibration (sizes, cameras)."""
 
 
-def _check_options(options: dict) -> None:
-    problems = []
-    if OPTION_PIPELINE in options and options[OPTION_PIPELINE] not in PIPELINES:
-        problems.append(f"options.{OPTION_PIPELINE}: expected one of {', '.join(PIPELINES)}")
-    if OPTION_MIN_FRAME_S in options:
-        value = options[OPTION_MIN_FRAME_S]
-        if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 60:
-            problems.append(f"options.{OPTION_MIN_FRAME_S}: expected seconds in [0, 60]")
-    if problems:
-        raise ApiProblem(422, REQUEST_VALIDATION, problems)
-
-
-def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: str) -> list[str]:
+def _prepare_job_dir(
+    services: Services, owner: str, body: JobSubmission, job_id: str
+) -> list[str]:
     """Check the ids and the sequence against the calibration (with the sequence's
     ``size_mismatch``); write ``jobs/<id>/``. Returns what the check tolerated (warnings)."""
     layout, resources = services.layout, services.resources
@@ -93,7 +81,7 @@ def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: st
             sequence_id=body.sequence_id,
             calibration_id=body.calibration_id,
             persons=body.persons,
-            options=body.options,
+            options=body.recorded_options(),
             size_mismatch=sequence.size_mismatch,
         ).write(job_dir)
     except BaseException:
@@ -106,12 +94,12 @@ def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: st
     "",
     response_model=JobPublic,
     status_code=201,
-    responses=error_responses(400, 401, 404, 422, 503),  # 400: a body that is not UTF-8 JSON
+    responses=error_responses(400, 401, 404, 413, 422, 503),  # 400: a body that is not JSON
 )
-async def create_job(body: JobCreate, owner: OwnerDep, services: ServicesDep) -> JobPublic:
+async def create_job(body: JobSubmission, owner: OwnerDep, services: ServicesDep) -> JobPublic:
     """Create a job and put it in the queue. 404 for unknown (or another key's) sequence,
-    calibration or template ids; 422 when the sequence does not fit the calibration."""
-    _check_options(body.options)
+    calibration or template ids; 422 when an option is unknown or out of range (naming it)
+    or the sequence does not fit the calibration; 413 for a body over ``max_json_bytes``."""
     job_id = new_id("jobs")
     warnings = await run_in_threadpool(_prepare_job_dir, services, owner, body, job_id)
     record = JobRecord(
@@ -121,7 +109,7 @@ async def create_job(body: JobCreate, owner: OwnerDep, services: ServicesDep) ->
         sequence_id=body.sequence_id,
         calibration_id=body.calibration_id,
         persons=body.persons,
-        options=body.options,
+        options=body.recorded_options(),
         owner=owner,
         job_timeout_s=services.settings.job_timeout_s,
         warnings=warnings,
