@@ -22,6 +22,7 @@ from server.auth import KeyRing
 from server.body_limit import BodyLimit
 from server.deps import Services, ServicesDep
 from server.errors import install_error_handlers
+from server.headers import SecurityHeaders, install_access_log_redaction
 from server.routes import calibrations, jobs, results, sequences, templates, viewer
 from server.settings import Settings
 from server.storage import ResourceStore
@@ -55,6 +56,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        install_access_log_redaction()  # after uvicorn configured its loggers
         layout = DataLayout(settings.data_dir)
         layout.ensure()
         shared = None
@@ -97,6 +99,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         max_bytes=settings.max_json_bytes,
         upload_paths=[f"{API_PREFIX}/{m.KIND}" for m in (calibrations, sequences, templates)],
     )
+    app.add_middleware(SecurityHeaders)  # outermost: also on the 413s of BodyLimit
     for module in (calibrations, sequences, templates, jobs, results):
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(viewer.router)

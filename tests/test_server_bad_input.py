@@ -438,3 +438,51 @@ def test_oversize_json_body(http, live_api, stored_sequence, unchanged) -> None:
     problems = assert_error(response, 413, errors.REQUEST_TOO_LARGE)
     assert problems == [f"body exceeds the limit of {MAX_JSON_BYTES} bytes"]
     assert http.get("/v1/jobs").json() == {"data": [], "count": 0}
+
+
+SECURITY_HEADERS = {"referrer-policy": "no-referrer", "x-content-type-options": "nosniff"}
+
+
+def test_security_headers(http, live_api) -> None:
+    """API answers (errors too), the viewer page and its assets carry the security headers;
+    the viewer's policy allows its own scripts only, the API's nothing."""
+    from server.headers import API_POLICY, VIEWER_POLICY
+
+    responses = {
+        "/v1/jobs": (http.get("/v1/jobs"), API_POLICY),
+        "/v1/jobs/<unknown>": (http.get(f"/v1/jobs/{UNKNOWN_JOB}"), API_POLICY),
+        "/healthz": (http.get("/healthz"), API_POLICY),
+        "/viewer/<job>": (http.get(f"/viewer/{UNKNOWN_JOB}"), VIEWER_POLICY),
+        "/viewer/app.js": (http.get("/viewer/app/src/app.js"), VIEWER_POLICY),
+        "/v1/jobs (413)": (
+            http.post("/v1/jobs", content=b"x" * (2 * 1024 * 1024)),
+            API_POLICY,
+        ),
+    }
+    for what, (response, policy) in responses.items():
+        for name, value in SECURITY_HEADERS.items():
+            assert response.headers.get(name) == value, (what, response.headers)
+        assert response.headers.get("content-security-policy") == policy, what
+    assert "script-src 'self' 'sha256-" in VIEWER_POLICY and "unsafe" not in VIEWER_POLICY
+    assert API_POLICY.startswith("default-src 'none'")
+
+
+def test_api_key_never_in_the_access_log(redis_url: str, tmp_path: Path) -> None:
+    """A key in a query string (the viewer takes it from the fragment only) is masked in the
+    access log of a real server process."""
+    from service_fixtures import start_server, stop_process
+
+    secret = "trp_0123456789ab_NotARealSecretButLongEnough"
+    server = start_server(tmp_path / "data", redis_url, tmp_path / "server.log")
+    try:
+        with httpx.Client(base_url=server.url, timeout=10.0) as client:
+            assert client.get(f"/viewer/{UNKNOWN_JOB}?key={secret}").status_code == 200
+            assert client.get(f"/v1/jobs?api_key={secret}&state=queued").status_code == 401
+            assert client.get(f"/v1/jobs?x=1&KEY={secret}").status_code == 401
+    finally:
+        stop_process(server.process)
+    log = server.log()
+    assert f"GET /viewer/{UNKNOWN_JOB}?key=*** HTTP/1.1" in log, log
+    assert "GET /v1/jobs?api_key=***&state=queued HTTP/1.1" in log, log
+    assert "GET /v1/jobs?x=1&KEY=*** HTTP/1.1" in log, log
+    assert secret not in log and secret[:20] not in log

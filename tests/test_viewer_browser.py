@@ -258,10 +258,12 @@ def test_viewer_shows_failed_and_missing_results(live_api, api_key, browser_page
     _open(page, live_api, failed, api_key, state="failed")
     assert "tracking lost" in page.locator("#error").text_content()
     page.screenshot(path=str(artifacts / "viewer_failed.png"))
-    page.goto("about:blank")
-    page.goto(f"{live_api.url}/viewer/{failed}?key={api_key}")  # the key as a query works too
-    page.wait_for_selector("body[data-state='failed']", timeout=READY_TIMEOUT_MS)
     assert "key=" not in page.url  # removed from the address bar
+    other = _put_job(live_api, api_key, "failed", None, error="RuntimeError: tracking lost")
+    page.goto("about:blank")
+    page.goto(f"{live_api.url}/viewer/{other}?key={api_key}")  # the fragment only, never a query
+    page.wait_for_selector("body[data-state='error']", timeout=READY_TIMEOUT_MS)
+    assert "No API key" in page.locator("#error").text_content()
     missing = _put_job(live_api, api_key, "succeeded", None)
     _open(page, live_api, missing, api_key, state="error")
     assert "Result missing" in page.locator("#error").text_content()

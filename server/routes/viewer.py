@@ -1,8 +1,7 @@
 """``/viewer/{job_id}``: the web viewer page and its static files (no API key here).
 
-The page itself holds no data: it reads the API key from the URL fragment (``#key=...``,
-preferred: fragments never reach the server or its logs) or the query (``?key=...``), and
-sends it as the ``X-API-Key`` header on its calls to ``/v1/jobs/{id}`` and
+The page itself holds no data: it reads the API key from the URL fragment (``#key=...``;
+fragments never reach the server or its logs), and sends it as the ``X-API-Key`` header on its calls to ``/v1/jobs/{id}`` and
 ``/v1/jobs/{id}/results/{name}``. Files served:
 
     /viewer/{job_id}             client/viewer/index.html

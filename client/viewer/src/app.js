@@ -2,9 +2,9 @@
 // results from the API (header X-API-Key), wires the controls to the Viewer, and shows
 // progress and errors in the page.
 //
-// Address: /viewer/<job id>#key=<API key> (preferred: a fragment never reaches the server) or
-// /viewer/<job id>?key=<API key>. The key is kept in sessionStorage for reloads and removed
-// from the address bar.
+// Address: /viewer/<job id>#key=<API key>. The key travels in the fragment only, which never
+// reaches the server or its logs; it is kept in sessionStorage for reloads and removed from
+// the address bar.
 
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { Viewer } from './viewer.js';
@@ -28,14 +28,11 @@ class ApiError extends Error {
 
 function readKey(jobId) {
   const hash = new URLSearchParams(location.hash.slice(1));
-  const query = new URLSearchParams(location.search);
-  const key = hash.get('key') || query.get('key');
+  const key = hash.get('key');
   const storeKey = `troupe-key-${jobId}`;
   if (key) {
     sessionStorage.setItem(storeKey, key);
-    query.delete('key');
-    const rest = query.toString();
-    history.replaceState(null, '', location.pathname + (rest ? `?${rest}` : ''));
+    history.replaceState(null, '', location.pathname + location.search);
     return key;
   }
   return sessionStorage.getItem(storeKey);
