@@ -13,15 +13,15 @@ from contextlib import asynccontextmanager
 from importlib.metadata import PackageNotFoundError, version
 
 import redis
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 
 from api import API_PREFIX
 from server.auth import KeyRing
 from server.body_limit import BodyLimit
-from server.deps import Services, ServicesDep
-from server.errors import install_error_handlers
+from server.deps import RETRY_AFTER_S, Services, ServicesDep, require_redis
+from server.errors import RETRY_AFTER_HEADER, UNAVAILABLE_RESPONSE, install_error_handlers
 from server.headers import SecurityHeaders, install_access_log_redaction
 from server.routes import calibrations, jobs, results, sequences, templates, viewer
 from server.settings import Settings
@@ -29,12 +29,21 @@ from server.storage import ResourceStore
 from worker.queue.connection import connect, job_queue
 from worker.queue.embedded_redis import ensure_redis
 from worker.queue.layout import DataLayout
+from worker.queue.redis_watch import RedisWatch
 from worker.queue.store import JobStore
 
 log = logging.getLogger(__name__)
 
 HEALTH_TIMEOUT_S = 1.0
 """Seconds /healthz waits for Redis before answering 503."""
+
+REDIS_RETRIES = 2
+REDIS_BACKOFF_CAP_S = 0.1
+REDIS_CONNECT_TIMEOUT_S = 0.5
+REDIS_SOCKET_TIMEOUT_S = 5.0
+"""The API's Redis connection: retries after a failed command, longest wait between two,
+connect and read timeouts, seconds. Short, so that a request answers 503 well within a
+second when Redis is gone (clients retry after ``Retry-After``)."""
 
 
 def _version() -> str:
@@ -65,7 +74,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             shared = ensure_redis(layout.redis_dir)
             url = shared.url
             log.info("embedded redis at %s (data in %s)", url, layout.redis_dir)
-        connection = connect(url)
+        connection = connect(
+            url,
+            REDIS_SOCKET_TIMEOUT_S,
+            retries=REDIS_RETRIES,
+            backoff_cap_s=REDIS_BACKOFF_CAP_S,
+            connect_timeout_s=REDIS_CONNECT_TIMEOUT_S,
+        )
+        watch = RedisWatch(url, owner=shared.owner if shared is not None else None)
+        watch.check()
+        watch.start()
         bootstrap = settings.api_key.get_secret_value() if settings.api_key else None
         app.state.services = Services(
             settings=settings,
@@ -78,10 +96,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             ),
             jobs=JobStore(connection),
             queue=job_queue(connection, settings.queue_name),
+            watch=watch,
         )
         try:
             yield
         finally:
+            watch.stop()  # before the embedded Redis stops: no restart on the way out
             connection.close()
             app.state.services.health_redis.close()
             if shared is not None:
@@ -101,10 +121,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.add_middleware(SecurityHeaders)  # outermost: also on the 413s of BodyLimit
     for module in (calibrations, sequences, templates, jobs, results):
-        app.include_router(module.router, prefix=API_PREFIX)
+        app.include_router(
+            module.router,
+            prefix=API_PREFIX,
+            dependencies=[Depends(require_redis)],
+            responses=UNAVAILABLE_RESPONSE,
+        )
     app.include_router(viewer.router)
 
-    @app.get("/healthz", response_model=Health, tags=["health"], responses={503: {"model": Health}})
+    @app.get(
+        "/healthz",
+        response_model=Health,
+        tags=["health"],
+        responses={503: {"model": Health, "headers": RETRY_AFTER_HEADER}},
+    )
     def healthz(services: ServicesDep) -> JSONResponse:
         """Liveness and Redis reachability (no API key needed); 503 when Redis is down."""
         try:
@@ -113,7 +143,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         except redis.RedisError as exc:
             state, code = f"down ({type(exc).__name__})", 503
         body = Health(status="ok" if code == 200 else "degraded", redis=state, version=_version())
-        return JSONResponse(body.model_dump(), status_code=code)
+        headers = {"Retry-After": str(RETRY_AFTER_S)} if code == 503 else None
+        return JSONResponse(body.model_dump(), status_code=code, headers=headers)
 
     return app
 

@@ -16,6 +16,7 @@ from server.errors import ApiProblem
 from server.settings import Settings
 from server.storage import ResourceStore
 from worker.queue.layout import DataLayout
+from worker.queue.redis_watch import RedisWatch
 from worker.queue.store import JobStore
 
 API_KEY_HEADER = "X-API-Key"
@@ -36,6 +37,7 @@ class Services:
     health_redis: redis.Redis  # no retries: /healthz answers at once when Redis is down
     jobs: JobStore
     queue: Queue
+    watch: RedisWatch  # is Redis answering (and the embedded one's supervisor)
 
 
 def get_services(request: Request) -> Services:
@@ -89,6 +91,20 @@ def get_owner(
 OwnerDep = Annotated[str, Depends(get_owner)]
 
 
-def queue_unavailable(exc: Exception) -> ApiProblem:
-    """503 for a Redis that does not answer."""
-    return ApiProblem(503, QUEUE_UNAVAILABLE, [f"{type(exc).__name__}: {exc}"])
+RETRY_AFTER_S = 2
+"""``Retry-After`` of a 503 while Redis does not answer, seconds (a supervised embedded
+Redis is back within about a second)."""
+
+
+def queue_unavailable(exc: Exception | str) -> ApiProblem:
+    """503 (with ``Retry-After``) for a Redis that does not answer."""
+    problem = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
+    return ApiProblem(
+        503, QUEUE_UNAVAILABLE, [problem], headers={"Retry-After": str(RETRY_AFTER_S)}
+    )
+
+
+def require_redis(services: ServicesDep) -> None:
+    """503 at once while the watch finds Redis down (every /v1 route depends on this)."""
+    if not services.watch.available:
+        raise queue_unavailable(services.watch.last_error or "Redis does not answer")

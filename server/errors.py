@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import redis
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -25,9 +26,32 @@ class ApiProblem(HTTPException):
         self.problems = list(problems or [])
 
 
+RETRY_AFTER_HEADER = {
+    "Retry-After": {
+        "description": "Seconds after which the request may succeed.",
+        "schema": {"type": "integer", "minimum": 0},
+    }
+}
+"""OpenAPI ``headers`` of a 503 answer."""
+
+
 def error_responses(*codes: int) -> dict[int | str, dict]:
-    """``responses=`` for a route: each code documented with the ErrorDetail body."""
-    return {code: {"model": ErrorDetail} for code in codes}
+    """``responses=`` for a route: each code documented with the ErrorDetail body (a 503
+    with its ``Retry-After`` header)."""
+    return {
+        code: {"model": ErrorDetail, **({"headers": RETRY_AFTER_HEADER} if code == 503 else {})}
+        for code in codes
+    }
+
+
+UNAVAILABLE_RESPONSE = {
+    503: {
+        "model": ErrorDetail,
+        "description": "Redis (the job queue and job state) does not answer; retry later.",
+        "headers": RETRY_AFTER_HEADER,
+    }
+}
+"""``responses=`` of every /v1 router: any of its routes answers 503 while Redis is down."""
 
 
 def _loc(loc: tuple) -> str:
@@ -92,6 +116,17 @@ def _document_validation_errors(app: FastAPI) -> None:
 
 def install_error_handlers(app: FastAPI) -> None:
     _document_validation_errors(app)
+
+    async def _redis_down(request: Request, exc: Exception) -> JSONResponse:
+        from server.deps import queue_unavailable
+
+        problem = queue_unavailable(exc)
+        body = ErrorDetail(detail=str(problem.detail), problems=problem.problems)
+        return JSONResponse(body.model_dump(), status_code=503, headers=problem.headers)
+
+    # A request that reaches Redis just after it went away (before the watch noticed).
+    for error in (redis.ConnectionError, redis.TimeoutError):
+        app.add_exception_handler(error, _redis_down)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:

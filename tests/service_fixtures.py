@@ -105,12 +105,18 @@ def bundle_zip(tmp: Path, name: str = "bundle", **kwargs: object) -> bytes:
 
 
 # ---------------------------------------------------------------------- processes
-def service_env(data_dir: Path, redis_url: str, **extra: str) -> dict[str, str]:
-    """Environment for a server / worker subprocess on ``data_dir`` and ``redis_url``."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("TROUPE_")}
+def service_env(data_dir: Path, redis_url: str | None, **extra: str) -> dict[str, str]:
+    """Environment for a server / worker subprocess on ``data_dir`` and ``redis_url`` (None:
+    the data dir's embedded Redis)."""
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if not k.startswith("TROUPE_") and k != "REDIS_URL"
+    }
+    if redis_url is not None:
+        env["TROUPE_REDIS_URL"] = redis_url
     env.update(
         TROUPE_DATA_DIR=str(data_dir),
-        TROUPE_REDIS_URL=redis_url,
         TROUPE_LEASE_TTL_S=str(FAST_LEASE_TTL_S),
         TROUPE_REAP_INTERVAL_S=str(FAST_REAP_INTERVAL_S),
         TROUPE_LOG_LEVEL="WARNING",
@@ -120,7 +126,9 @@ def service_env(data_dir: Path, redis_url: str, **extra: str) -> dict[str, str]:
     return env
 
 
-def start_worker(data_dir: Path, redis_url: str, log_path: Path, **extra: str) -> subprocess.Popen:
+def start_worker(
+    data_dir: Path, redis_url: str | None, log_path: Path, **extra: str
+) -> subprocess.Popen:
     """``python -m worker.queue`` in its own session (process group), output to log_path."""
     with open(log_path, "ab") as log:  # the child keeps its own descriptor
         return subprocess.Popen(
@@ -153,7 +161,7 @@ class LiveServer:
 
     url: str
     data_dir: Path
-    redis_url: str
+    redis_url: str | None
     process: subprocess.Popen
     log_path: Path
 
@@ -161,9 +169,12 @@ class LiveServer:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
 
 
-def start_server(data_dir: Path, redis_url: str, log_path: Path, **extra: str) -> LiveServer:
-    """``python -m server --port P`` on a free port; waits for /healthz."""
-    port = free_port()
+def start_server(
+    data_dir: Path, redis_url: str | None, log_path: Path, port: int | None = None, **extra: str
+) -> LiveServer:
+    """``python -m server --port P`` on ``port`` (None: a free one); waits for /healthz.
+    redis_url None: the server starts (or joins) the data dir's embedded Redis."""
+    port = port or free_port()
     with open(log_path, "ab") as log:  # the child keeps its own descriptor
         process = subprocess.Popen(
             [sys.executable, "-m", "server", "--host", "127.0.0.1", "--port", str(port)],

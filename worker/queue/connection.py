@@ -26,18 +26,28 @@ DEFAULT_QUEUE = "troupe"
 """Name of the RQ queue capture jobs go to."""
 
 
-def connect(url: str, socket_timeout_s: float = SOCKET_TIMEOUT_S) -> redis.Redis:
+def connect(
+    url: str,
+    socket_timeout_s: float = SOCKET_TIMEOUT_S,
+    *,
+    retries: int = RETRIES,
+    backoff_cap_s: float = BACKOFF_CAP_S,
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
+) -> redis.Redis:
     """A Redis client for ``url`` that retries on connection errors and timeouts.
 
     socket_timeout_s: read / write timeout of one command, seconds; a worker passes more
     than RQ's blocking dequeue wait.
+    retries, backoff_cap_s: attempts after the first and the longest wait between two,
+    seconds (the API server answers 503 within a second rather than riding out a restart).
+    connect_timeout_s: TCP connect timeout, seconds.
     """
     return redis.Redis.from_url(
         url,
-        retry=Retry(ExponentialBackoff(cap=BACKOFF_CAP_S, base=BACKOFF_BASE_S), RETRIES),
+        retry=Retry(ExponentialBackoff(cap=backoff_cap_s, base=BACKOFF_BASE_S), retries),
         retry_on_error=[redis.ConnectionError, redis.TimeoutError, redis.BusyLoadingError],
         socket_timeout=socket_timeout_s,
-        socket_connect_timeout=CONNECT_TIMEOUT_S,
+        socket_connect_timeout=connect_timeout_s,
         health_check_interval=30,
     )
 

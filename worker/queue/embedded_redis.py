@@ -9,6 +9,11 @@ restart (at most about one second of writes is lost on a crash).
 Several processes (``troupe serve`` and ``troupe worker``) may share one data dir: the first
 takes an exclusive lock on ``<dir>/owner.lock`` and starts the server, writing its URL to
 ``<dir>/redis.url``; the others find the lock held and use that URL (:func:`ensure_redis`).
+
+One data dir keeps one address: the port picked the first time is recorded in
+``<dir>/redis.port`` and used by every later start (a restarted service, a Redis restarted
+by its supervisor), so the clients of a data dir reconnect to the same address; only when
+that port has been taken by another program is a new one picked and recorded.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ POLL_INTERVAL_S = 0.05
 """Seconds between PING attempts while waiting for a server."""
 
 URL_FILE = "redis.url"
+PORT_FILE = "redis.port"
 LOCK_FILE = "owner.lock"
 LOG_FILE = "redis.log"
 
@@ -73,6 +79,40 @@ def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind((host, 0))
         return int(sock.getsockname()[1])
+
+
+def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
+    """Whether a server could listen on ``host:port`` now (bound with SO_REUSEADDR, as
+    redis-server does, so a port in TIME_WAIT counts as free)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def recorded_port(redis_dir: Path | str) -> int | None:
+    """The port recorded in ``redis_dir/redis.port``, or None."""
+    try:
+        port = int((Path(redis_dir) / PORT_FILE).read_text().strip())
+    except (FileNotFoundError, ValueError):
+        return None
+    return port if 0 < port < 65536 else None
+
+
+def data_dir_port(redis_dir: Path | str, host: str = "127.0.0.1") -> int:
+    """The port of the data dir's server: the recorded one while it is free, else a new free
+    port, recorded for the next start."""
+    redis_dir = Path(redis_dir)
+    port = recorded_port(redis_dir)
+    if port is None or not port_is_free(port, host):
+        port = free_port(host)
+        tmp = redis_dir / f".{PORT_FILE}.tmp"
+        tmp.write_text(f"{port}\n")
+        os.replace(tmp, redis_dir / PORT_FILE)
+    return port
 
 
 def wait_for_redis(url: str, timeout_s: float = START_TIMEOUT_S) -> None:
@@ -232,7 +272,7 @@ def ensure_redis(redis_dir: Path | str) -> SharedEmbeddedRedis:
         os.close(fd)
         return SharedEmbeddedRedis(_wait_for_url_file(redis_dir), None, None)
     try:
-        server = EmbeddedRedis(redis_dir)
+        server = EmbeddedRedis(redis_dir, port=data_dir_port(redis_dir))
         url = server.start()
         tmp = redis_dir / f".{URL_FILE}.tmp"
         tmp.write_text(url + "\n")
@@ -241,6 +281,14 @@ def ensure_redis(redis_dir: Path | str) -> SharedEmbeddedRedis:
         os.close(fd)
         raise
     return SharedEmbeddedRedis(url, server, fd)
+
+
+def published_url(redis_dir: Path | str) -> str | None:
+    """The URL the data dir's running server published (``redis.url``), or None."""
+    try:
+        return (Path(redis_dir) / URL_FILE).read_text().strip() or None
+    except FileNotFoundError:
+        return None
 
 
 def _wait_for_url_file(redis_dir: Path) -> str:

@@ -27,6 +27,7 @@ import traceback
 from dataclasses import dataclass, field
 from typing import Any
 
+import redis
 from rq import Queue, get_current_job
 
 from api.jobs import JobState
@@ -201,6 +202,11 @@ def _run_leased(
             should_stop=stop,
             size_mismatch=spec.size_mismatch,
         )
+    except (redis.ConnectionError, redis.TimeoutError):
+        # Redis went away mid-job: nothing can be recorded now. The job stays running
+        # until its lease expires; then the reaper resumes it from its checkpoint.
+        log.warning("job %s: Redis lost; it resumes from its checkpoint", job_id)
+        raise
     except Exception as exc:
         if heartbeat.lost.is_set():
             return {"outcome": "lease lost"}
