@@ -222,3 +222,29 @@ def test_api_conforms_to_its_openapi_schema(case, live_api, seeded) -> None:
 @SETTINGS
 def test_deletes_conform_to_the_openapi_schema(case, live_api, seeded) -> None:
     _call_and_validate(case, live_api, seeded)
+
+
+def test_unavailable_and_too_large_are_documented() -> None:
+    """Every /v1 operation documents the 503 (with Retry-After) it answers while Redis is
+    down; the operations that take a body document their 413."""
+    document = _openapi_document()
+    bodies = {("post", "/v1/jobs"), *((m.lower(), p) for m, p in UPLOAD_OPERATIONS)}
+    for path, operations in document["paths"].items():
+        for method, operation in operations.items():
+            responses = operation["responses"]
+            if path.startswith("/v1"):
+                assert "503" in responses, (method, path)
+                assert "Retry-After" in responses["503"]["headers"], (method, path)
+            if (method, path) in bodies:
+                assert "413" in responses, (method, path)
+    assert "Retry-After" in document["paths"]["/healthz"]["get"]["responses"]["503"]["headers"]
+
+
+def test_job_options_are_listed() -> None:
+    """POST /v1/jobs documents the options it accepts (the worker's settings models)."""
+    schemas = _openapi_document()["components"]["schemas"]
+    options = schemas["JobOptions"]
+    assert options["additionalProperties"] is False
+    assert set(options["properties"]) == {"pipeline", "min_frame_s", "tracking", "initialisation"}
+    assert "global" in schemas["TrackingSettings"]["properties"]
+    assert schemas["FirstPoseSettings"]["additionalProperties"] is False
