@@ -129,11 +129,19 @@ def synth(
 @app.command()
 def demo(
     out: Annotated[Path, typer.Option(help="Folder for the demo's outputs.")] = Path("out/demo"),
+    exit_: Annotated[
+        bool,
+        typer.Option("--exit", help="Stop the service after the job (for scripts and tests)."),
+    ] = False,
+    frames: Annotated[int, typer.Option(min=2, help="Frames of the synthetic bundle.")] = 8,
+    cameras: Annotated[int, typer.Option(min=2, help="Cameras of the synthetic bundle.")] = 8,
 ) -> None:
-    """Synthesise a small two-person bundle and run what exists of the pipeline in-process."""
+    """The whole service on this machine: synthesise a small two-person bundle, start the
+    API with an embedded Redis and one worker, upload the bundle over HTTP, run the job,
+    download the results, then serve the viewer until Ctrl-C."""
     from worker.demo import run_demo
 
-    run_demo(out)
+    run_demo(out, keep_serving=not exit_, frames=frames, cameras=cameras)
 
 
 @app.command()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 from pathlib import Path
 
 import cv2
@@ -310,3 +311,129 @@ def test_viewer_static_files_are_confined(live_api):
         assert client.get("/viewer/app/../../../pyproject.toml").status_code == 404
         assert client.get("/viewer/three/package.json").status_code == 404
         assert client.get("/viewer/app/index.html").status_code == 404
+
+
+#: Size of the demo's bundle in the demo test (the demo's default is 8 x 8).
+DEMO_FRAMES, DEMO_CAMERAS = 3, 4
+#: Seconds the demo may take to synthesise, track and print its viewer URL (2 loaded cores).
+DEMO_READY_TIMEOUT_S = 600.0
+#: Seconds the demo may take to stop after SIGINT (the worker, then Redis).
+DEMO_STOP_TIMEOUT_S = 120.0
+#: Seconds processes of the demo may take to disappear from /proc after it exited.
+ORPHAN_GRACE_S = 5.0
+
+
+def _demo_processes(data_dir: Path, redis_port: int | None) -> list[str]:
+    """'pid cmdline' of every process still working for the demo: any whose environment
+    names ``data_dir`` (service, worker) and the redis-server on ``redis_port``."""
+    found = []
+    marker = f"TROUPE_DATA_DIR={data_dir}".encode()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            title = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            environ = (entry / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        redis_here = redis_port is not None and f"127.0.0.1:{redis_port}" in title.split()
+        if marker in environ or ("redis-server" in title and redis_here):
+            found.append(f"{entry.name} {title.strip()}")
+    return found
+
+
+def _troupe_command(repo: Path) -> list[str]:
+    """The `troupe` command of the tree under test: its console-script target, as
+    pyproject.toml declares it, run by this interpreter (an installed script may belong to
+    another checkout)."""
+    import sys
+    import tomllib
+
+    target = tomllib.loads((repo / "pyproject.toml").read_text())["project"]["scripts"]["troupe"]
+    module, attr = target.split(":")
+    code = f"import sys; sys.argv[0] = 'troupe'; from {module} import {attr} as app; app()"
+    return [sys.executable, "-c", code]
+
+
+@pytest.mark.slow
+def test_demo_serves_a_working_viewer(tmp_path: Path, artifacts: Path) -> None:
+    """`troupe demo` keeps the service up after its job and prints the viewer's URL; the page
+    loads in Chromium with the persons drawn; SIGINT stops everything, no process left."""
+    import queue
+    import re
+    import subprocess
+    import threading
+    import time
+
+    sync_playwright = _playwright()
+    from worker.queue.embedded_redis import recorded_port
+
+    repo = Path(__file__).resolve().parents[1]
+    out = tmp_path / "demo"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TROUPE_")}
+    env["PYTHONPATH"] = str(repo)
+    demo = subprocess.Popen(
+        [*_troupe_command(repo), "demo", "--out", str(out),
+         "--frames", str(DEMO_FRAMES), "--cameras", str(DEMO_CAMERAS)],
+        cwd=repo, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True,
+    )  # fmt: skip
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def read() -> None:
+        for line in demo.stdout:  # type: ignore[union-attr]
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=read, daemon=True).start()
+    output: list[str] = []
+    url = None
+    deadline = time.monotonic() + DEMO_READY_TIMEOUT_S
+    try:
+        while url is None and time.monotonic() < deadline:
+            try:
+                line = lines.get(timeout=1.0)
+            except queue.Empty:
+                continue
+            if line is None:
+                break
+            output.append(line)
+            match = re.search(r"serving the viewer at (\S+); Ctrl-C to stop", line)
+            url = match.group(1) if match else None
+        assert url is not None, "".join(output)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport=VIEWPORT)
+            problems: list[str] = []
+            page.on("pageerror", lambda e: problems.append(str(e)))
+            page.goto(url)
+            page.wait_for_selector("body[data-state='ready']", timeout=READY_TIMEOUT_MS)
+            assert page.locator("#frame-count").text_content() == str(DEMO_FRAMES)
+            persons = page.locator("input[data-person]")
+            assert persons.count() == 2
+            first = _stage_shot(page)
+            for i in range(persons.count()):
+                persons.nth(i).set_checked(False)
+            empty = _stage_shot(page)
+            page.screenshot(path=str(artifacts / "demo_viewer_empty.png"))
+            for i in range(persons.count()):
+                persons.nth(i).set_checked(True)
+            page.screenshot(path=str(artifacts / "demo_viewer.png"))
+            browser.close()
+        drawn = (np.abs(first.astype(int) - empty.astype(int)).max(axis=2) > PIXEL_DIFF).mean()
+        assert drawn > MIN_PERSON_PIXELS_FRACTION, drawn
+        assert problems == [], problems
+        port = recorded_port(out / "data" / "redis")
+        assert port is not None and _demo_processes(out / "data", port)  # all still up
+        demo.send_signal(signal.SIGINT)
+        code = demo.wait(timeout=DEMO_STOP_TIMEOUT_S)
+    finally:
+        if demo.poll() is None:
+            os.killpg(demo.pid, signal.SIGKILL)
+            demo.wait()
+    rest = []
+    grace = time.monotonic() + ORPHAN_GRACE_S
+    while time.monotonic() < grace and (rest := _demo_processes(out / "data", port)):
+        time.sleep(0.1)
+    assert code == 0, "".join(output)
+    assert rest == [], rest

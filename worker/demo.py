@@ -1,12 +1,16 @@
 """`troupe demo` / `make run`: the whole service on this machine.
 
 1. synthesise a small two-person close-contact bundle (`troupe synth`);
-2. start the HTTP service with an embedded Redis and one queue worker (`troupe serve
-   --workers 1`, in a subprocess) and create an API key;
+2. start the HTTP service with an embedded Redis and one queue worker (``python -m server
+   --workers 1``, what `troupe serve --workers 1` runs, in a subprocess) and create an API
+   key;
 3. upload the bundle over HTTP with the Python client, submit a job, watch it with a progress
    bar (stage, frame i of N, ETA), download the results;
-4. print where everything is, and the viewer URL; keep serving until Ctrl-C when run from a
-   terminal, else stop cleanly.
+4. print where everything is and ``serving the viewer at <url>; Ctrl-C to stop``, and keep
+   the service up until SIGINT (Ctrl-C) or SIGTERM; with ``keep_serving=False`` (``troupe
+   demo --exit``, for scripts and tests) print the viewer URL and stop at once.
+
+Either way the service stops cleanly: its worker first, then its embedded Redis.
 """
 
 from __future__ import annotations
@@ -30,6 +34,9 @@ DEMO_OPTIONS = dict(persons=2, cameras=8, frames=8, width=320, height=320, seed=
 SERVER_START_TIMEOUT_S = 60.0
 #: Longest wait for the demo job, seconds.
 JOB_TIMEOUT_S = 1800.0
+#: Longest wait for the service to stop after SIGINT (its worker finishes its frame first),
+#: seconds; then its process group is killed.
+SERVICE_STOP_TIMEOUT_S = 90.0
 
 
 def overview_image(bundle, frame_index: int, cameras: list[str]) -> np.ndarray:
@@ -51,10 +58,10 @@ def _start_service(data: Path, port: int, log: Path) -> subprocess.Popen:
     env = dict(os.environ, TROUPE_DATA_DIR=str(data))
     env.pop("REDIS_URL", None)  # the demo always runs its own embedded Redis
     env.pop("TROUPE_REDIS_URL", None)
-    exe = Path(sys.executable).with_name("troupe")
+    command = [sys.executable, "-m", "server", "--host", "127.0.0.1", "--port", str(port)]
     with open(log, "ab") as handle:
         return subprocess.Popen(
-            [str(exe), "serve", "--host", "127.0.0.1", "--port", str(port), "--workers", "1"],
+            [*command, "--workers", "1"],  # what `troupe serve --workers 1` runs
             env=env,
             stdout=handle,
             stderr=subprocess.STDOUT,
@@ -81,16 +88,44 @@ def _wait_healthy(url: str, process: subprocess.Popen, log: Path) -> None:
 
 
 def _stop(process: subprocess.Popen) -> None:
+    """SIGINT the service (it stops its worker, then its Redis) and wait for it; past
+    SERVICE_STOP_TIMEOUT_S kill its process group (the service and its worker)."""
     if process.poll() is None:
         process.send_signal(signal.SIGINT)
         try:
-            process.wait(timeout=30)
+            process.wait(timeout=SERVICE_STOP_TIMEOUT_S)
         except subprocess.TimeoutExpired:
-            process.kill()
+            os.killpg(process.pid, signal.SIGKILL)
             process.wait()
 
 
-def run_demo(out: Path) -> Path:
+def _interrupt(signum, frame) -> None:  # noqa: ANN001 - signal-handler signature
+    raise KeyboardInterrupt
+
+
+def _serve_until_interrupted(service: subprocess.Popen) -> None:
+    """Wait until SIGINT / SIGTERM reaches this process, or the service exits by itself."""
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        service.wait()
+    except KeyboardInterrupt:
+        print("stopping the service", flush=True)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def run_demo(
+    out: Path,
+    *,
+    keep_serving: bool = True,
+    frames: int = DEMO_OPTIONS["frames"],
+    cameras: int = DEMO_OPTIONS["cameras"],
+) -> Path:
+    """Run the demo into ``out`` (see the module docstring); returns the results folder.
+
+    keep_serving: after the job, keep the service (and the viewer) up until SIGINT / SIGTERM.
+    frames, cameras: size of the synthetic bundle.
+    """
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from client.client import TroupeClient
@@ -101,7 +136,8 @@ def run_demo(out: Path) -> Path:
 
     out = Path(out).resolve()
     bundle_dir = out / "bundle"
-    print(synthesize(bundle_dir, SynthOptions(**DEMO_OPTIONS), progress=True))
+    options = SynthOptions(**{**DEMO_OPTIONS, "frames": frames, "cameras": cameras})
+    print(synthesize(bundle_dir, options, progress=True))
     bundle = load_bundle(bundle_dir, check_images="all")
     picture = overview_image(bundle, bundle.n_frames - 1, bundle.cameras[:4])
     overview = out / "overview.png"
@@ -145,13 +181,12 @@ def run_demo(out: Path) -> Path:
         glb = results / "result.glb"
         if glb.exists():
             print(f"glTF:     {glb}")
-        print(f"viewer:   {url}/viewer/{job.id}#key={key}")
-        if sys.stdin.isatty():
-            print("serving; press Ctrl-C to stop")
-            try:
-                service.wait()
-            except KeyboardInterrupt:
-                pass
+        viewer = f"{url}/viewer/{job.id}#key={key}"
+        if keep_serving:
+            print(f"serving the viewer at {viewer}; Ctrl-C to stop", flush=True)
+            _serve_until_interrupted(service)
+        else:
+            print(f"viewer:   {viewer} (the service stops now: --exit)", flush=True)
     finally:
         _stop(service)
     return results
