@@ -4,6 +4,7 @@ problems, and nothing already stored changes (no partial files either)."""
 from __future__ import annotations
 
 import io
+import json
 import stat
 import zipfile
 from collections.abc import Iterator
@@ -83,8 +84,6 @@ def test_truncated_video(http, unchanged, tmp_path: Path) -> None:
 def test_wrong_calibration_shapes(http, unchanged) -> None:
     bad = {"cameras": [{"name": "cam0", "width": 10, "height": 10, "K": [[1, 0], [0, 1]],
                         "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "t": [0, 0, 1]}]}  # fmt: skip
-    import json
-
     response = http.post("/v1/calibrations", content=json.dumps(bad).encode())
     problems = assert_error(response, 422, errors.INVALID_CALIBRATION)
     assert problems == [
@@ -195,9 +194,57 @@ def test_not_a_zip_and_empty(http, unchanged) -> None:
     assert_error(http.post("/v1/sequences", content=b""), 400, errors.EMPTY_UPLOAD)
 
 
-def test_invalid_template(http, unchanged) -> None:
+def _assert_no_server_path(problems: list[str], live_api) -> None:
+    """No problem line names a folder of the server (data dir, staging folder)."""
+    for problem in problems:
+        assert str(live_api.layout.root) not in problem, problem
+        assert str(live_api.layout.tmp_dir) not in problem, problem
+        assert "/tmp/" not in problem, problem
+
+
+def test_invalid_template(http, unchanged, live_api) -> None:
     response = http.post("/v1/templates", content=b"glTF not really")
-    assert assert_error(response, 422, errors.INVALID_TEMPLATE)
+    problems = assert_error(response, 422, errors.INVALID_TEMPLATE)
+    assert len(problems) == 1 and problems[0].startswith("template.glb: GltfTemplateError: ")
+    assert "not a readable glTF file" in problems[0]
+    _assert_no_server_path(problems, live_api)
+    named = http.post("/v1/templates", params={"filename": "actor.glb"}, content=b"glTF no")
+    problems = assert_error(named, 422, errors.INVALID_TEMPLATE)
+    assert problems[0].startswith("actor.glb: GltfTemplateError: "), problems
+    _assert_no_server_path(problems, live_api)
+
+
+def test_bundle_with_broken_template(http, unchanged, live_api, tmp_path: Path) -> None:
+    folder = make_bundle(tmp_path / "b", frames=2)
+    (folder / "templates").mkdir()
+    (folder / "templates" / "p1.glb").write_bytes(b"glTF\x02\x00\x00\x00 garbage")
+    response = http.post(
+        "/v1/sequences", content=zip_folder(folder, tmp_path / "b.zip").read_bytes()
+    )
+    problems = assert_error(response, 422, errors.INVALID_BUNDLE)
+    assert len(problems) == 1 and problems[0].startswith("templates/p1.glb: "), problems
+    _assert_no_server_path(problems, live_api)
+
+
+MALFORMED_YAML = b"%YAML:1.0\n---\nfoo: [\n"
+"""An OpenCV FileStorage YAML file whose parse fails (cv2 raises SystemError)."""
+
+
+def test_malformed_easymocap_yaml(http, unchanged, live_api) -> None:
+    response = http.post(
+        "/v1/calibrations", params={"filename": "intri.yml"}, content=MALFORMED_YAML
+    )
+    problems = assert_error(response, 422, errors.INVALID_CALIBRATION)
+    assert problems == [
+        "intri.yml: not readable as OpenCV FileStorage YAML: line 3: Missing , between the "
+        "elements"
+    ]
+    pair = _zip_bytes({"intri.yml": MALFORMED_YAML, "extri.yml": MALFORMED_YAML})
+    response = http.post("/v1/calibrations", params={"filename": "calib.zip"}, content=pair)
+    problems = assert_error(response, 422, errors.INVALID_CALIBRATION)
+    assert len(problems) == 1, problems
+    assert problems[0].startswith("intri.yml: not readable as OpenCV FileStorage YAML: line 3")
+    _assert_no_server_path(problems, live_api)
 
 
 @pytest.mark.parametrize(
@@ -233,7 +280,7 @@ def test_unknown_ids_in_job_body(http, stored_sequence, unchanged) -> None:
     assert_error(missing_tpl, 404, errors.TEMPLATE_NOT_FOUND)
     bad_option = http.post("/v1/jobs", json={**base, "options": {"pipeline": "magic"}})
     assert assert_error(bad_option, 422, errors.REQUEST_VALIDATION) == [
-        "options.pipeline: expected one of capture, foreground"
+        "body.options.pipeline: Input should be 'capture' or 'foreground'"
     ]
     bad_body = http.post("/v1/jobs", json={"persons": "auto"})
     problems = assert_error(bad_body, 422, errors.REQUEST_VALIDATION)
@@ -273,3 +320,169 @@ def test_another_keys_resources(http, live_api, stored_sequence, tmp_path: Path)
         assert other.get("/v1/jobs").json() == {"data": [], "count": 0}
     assert http.get(f"/v1/jobs/{job['id']}").json()["state"] == "queued"
     http.post(f"/v1/jobs/{job['id']}/cancel")
+
+
+JOB_KEY_SUFFIXES = (":progress", ":cancel", ":lease")
+"""Suffixes of the Redis keys kept beside a job record (worker.jobs.store)."""
+
+
+def test_job_ids_are_parsed_before_any_lookup(http, live_api, stored_sequence) -> None:
+    """A job id with a store key's suffix answers 404, the same for the job's owner, another
+    key and an unknown id: no other Redis key is ever read as a job record."""
+    import redis
+
+    from api.progress import Progress
+    from worker.jobs.store import JobStore
+
+    job = http.post("/v1/jobs", json={"sequence_id": stored_sequence["id"]}).json()
+    with redis.Redis.from_url(live_api.redis_url) as r:
+        store = JobStore(r)
+        store.write_progress(job["id"], Progress(stage="tracking", frame=1, n_frames=2))
+        store.request_cancel(job["id"])
+        store.acquire_lease(job["id"], 60.0)
+    routes = [
+        ("GET", "{}"),
+        ("POST", "{}/cancel"),
+        ("DELETE", "{}"),
+        ("GET", "{}/results"),
+        ("GET", "{}/results/tracks.json"),
+    ]
+    with live_api.client(live_api.new_key("intruder")) as other:
+        for suffix in JOB_KEY_SUFFIXES:
+            for method, pattern in routes:
+                for client, job_id in (
+                    (other, job["id"]),
+                    (http, job["id"]),
+                    (other, UNKNOWN_JOB),
+                ):
+                    path = "/v1/jobs/" + pattern.format(job_id + suffix)
+                    assert_error(client.request(method, path), 404, errors.JOB_NOT_FOUND)
+        for malformed in ("job_x", "JOB_0123456789ABCDEF", "seq_0123456789abcdef", "job_%00"):
+            assert_error(other.get(f"/v1/jobs/{malformed}"), 404, errors.JOB_NOT_FOUND)
+    with redis.Redis.from_url(live_api.redis_url) as r:
+        JobStore(r).redis.delete(JobStore.lease_key(job["id"]))
+    http.post(f"/v1/jobs/{job['id']}/cancel")
+
+
+def test_nul_byte_in_names(http, live_api, stored_sequence) -> None:
+    job = http.post("/v1/jobs", json={"sequence_id": stored_sequence["id"]}).json()
+    for name in ("a%00b", "%00", "labels/%00.png"):
+        response = http.get(f"/v1/jobs/{job['id']}/results/{name}")
+        assert_error(response, 404, errors.RESULT_NOT_FOUND)
+    assert http.get("/viewer/app/src/app%00.js").status_code == 404
+    assert http.get("/viewer/three/build/%00").status_code == 404
+    http.post(f"/v1/jobs/{job['id']}/cancel")
+
+
+def test_job_options_checked_at_submit(http, stored_sequence, unchanged) -> None:
+    """Options are checked against the worker's settings models at submit: 422 naming each
+    bad field, nothing stored."""
+    base = {"sequence_id": stored_sequence["id"]}
+    cases = {
+        "tracking": {"no_such_field": 1, "processes": "many"},
+        "initialisation": {"particles": 1},
+        "min_frame_s": True,
+        "pad": "x",
+    }
+    problems = assert_error(
+        http.post("/v1/jobs", json={**base, "options": cases}), 422, errors.REQUEST_VALIDATION
+    )
+    fields = sorted(p.split(":")[0] for p in problems)
+    assert fields == [
+        "body.options.initialisation.particles",
+        "body.options.min_frame_s",
+        "body.options.pad",
+        "body.options.tracking.no_such_field",
+        "body.options.tracking.processes",
+    ], problems
+    nested = {"tracking": {"global": {"iterations": 0}}}
+    problems = assert_error(
+        http.post("/v1/jobs", json={**base, "options": nested}), 422, errors.REQUEST_VALIDATION
+    )
+    assert problems == [
+        "body.options.tracking.global.iterations: Input should be greater than or equal to 1"
+    ]
+    assert http.get("/v1/jobs").json()["count"] == 0
+
+
+def test_job_keeps_the_options_given(http, stored_sequence) -> None:
+    options = {"pipeline": "foreground", "tracking": {"global": {"iterations": 4}}}
+    created = http.post("/v1/jobs", json={"sequence_id": stored_sequence["id"], "options": options})
+    assert created.status_code == 201, created.text
+    job = created.json()
+    assert job["options"] == options
+    assert http.get(f"/v1/jobs/{job['id']}").json()["options"] == options
+    http.post(f"/v1/jobs/{job['id']}/cancel")
+
+
+OVERSIZE_JSON_BYTES = 2 * 1024 * 1024
+"""Size of the padded job bodies, bytes: over the default max_json_bytes (1 MiB)."""
+
+
+def test_oversize_json_body(http, live_api, stored_sequence, unchanged) -> None:
+    from server.settings import MAX_JSON_BYTES
+
+    assert live_api.settings.max_json_bytes == MAX_JSON_BYTES < OVERSIZE_JSON_BYTES
+    body = {"sequence_id": stored_sequence["id"], "options": {"pad": "x" * OVERSIZE_JSON_BYTES}}
+    declared = http.post("/v1/jobs", json=body)
+    problems = assert_error(declared, 413, errors.REQUEST_TOO_LARGE)
+    length = int(declared.request.headers["content-length"])
+    assert problems == [f"Content-Length {length} exceeds the limit of {MAX_JSON_BYTES} bytes"]
+    raw = json.dumps(body).encode()
+
+    def chunks() -> Iterator[bytes]:  # no Content-Length: chunked transfer
+        for start in range(0, len(raw), 65536):
+            yield raw[start : start + 65536]
+
+    response = http.post("/v1/jobs", content=chunks(), headers={"content-type": "application/json"})
+    problems = assert_error(response, 413, errors.REQUEST_TOO_LARGE)
+    assert problems == [f"body exceeds the limit of {MAX_JSON_BYTES} bytes"]
+    assert http.get("/v1/jobs").json() == {"data": [], "count": 0}
+
+
+SECURITY_HEADERS = {"referrer-policy": "no-referrer", "x-content-type-options": "nosniff"}
+
+
+def test_security_headers(http, live_api) -> None:
+    """API answers (errors too), the viewer page and its assets carry the security headers;
+    the viewer's policy allows its own scripts only, the API's nothing."""
+    from server.headers import API_POLICY, VIEWER_POLICY
+
+    responses = {
+        "/v1/jobs": (http.get("/v1/jobs"), API_POLICY),
+        "/v1/jobs/<unknown>": (http.get(f"/v1/jobs/{UNKNOWN_JOB}"), API_POLICY),
+        "/healthz": (http.get("/healthz"), API_POLICY),
+        "/viewer/<job>": (http.get(f"/viewer/{UNKNOWN_JOB}"), VIEWER_POLICY),
+        "/viewer/app.js": (http.get("/viewer/app/src/app.js"), VIEWER_POLICY),
+        "/v1/jobs (413)": (
+            http.post("/v1/jobs", content=b"x" * (2 * 1024 * 1024)),
+            API_POLICY,
+        ),
+    }
+    for what, (response, policy) in responses.items():
+        for name, value in SECURITY_HEADERS.items():
+            assert response.headers.get(name) == value, (what, response.headers)
+        assert response.headers.get("content-security-policy") == policy, what
+    assert "script-src 'self' 'sha256-" in VIEWER_POLICY and "unsafe" not in VIEWER_POLICY
+    assert API_POLICY.startswith("default-src 'none'")
+
+
+def test_api_key_never_in_the_access_log(redis_url: str, tmp_path: Path) -> None:
+    """A key in a query string (the viewer takes it from the fragment only) is masked in the
+    access log of a real server process."""
+    from service_fixtures import start_server, stop_process
+
+    secret = "trp_0123456789ab_NotARealSecretButLongEnough"
+    server = start_server(tmp_path / "data", redis_url, tmp_path / "server.log")
+    try:
+        with httpx.Client(base_url=server.url, timeout=10.0) as client:
+            assert client.get(f"/viewer/{UNKNOWN_JOB}?key={secret}").status_code == 200
+            assert client.get(f"/v1/jobs?api_key={secret}&state=queued").status_code == 401
+            assert client.get(f"/v1/jobs?x=1&KEY={secret}").status_code == 401
+    finally:
+        stop_process(server.process)
+    log = server.log()
+    assert f"GET /viewer/{UNKNOWN_JOB}?key=*** HTTP/1.1" in log, log
+    assert "GET /v1/jobs?api_key=***&state=queued HTTP/1.1" in log, log
+    assert "GET /v1/jobs?x=1&KEY=*** HTTP/1.1" in log, log
+    assert secret not in log and secret[:20] not in log

@@ -16,19 +16,18 @@ from api.errors import (
     JOB_NOT_FINISHED,
     JOB_NOT_FOUND,
     NO_CALIBRATION,
-    REQUEST_VALIDATION,
     SEQUENCE_NOT_FOUND,
     TEMPLATE_NOT_FOUND,
 )
-from api.jobs import JobCreate, JobPublic, JobsPublic, JobState, template_ids
+from api.jobs import JobPublic, JobsPublic, JobState, template_ids
 from api.sequences import SequencePublic
 from api.templates import TemplatePublic
 from server.deps import JobsDep, OwnerDep, Services, ServicesDep, queue_unavailable
 from server.errors import ApiProblem, error_responses
-from server.storage import new_id
+from server.job_options import JobSubmission
+from server.storage import new_id, valid_id
 from server.validation import validate_bundle
-from worker.capture.pipelines import OPTION_PIPELINE, PIPELINES
-from worker.jobs.spec import OPTION_MIN_FRAME_S, JobSpec, template_copy
+from worker.jobs.spec import JobSpec, template_copy
 from worker.jobs.store import JobRecord, JobStore, utcnow
 from worker.vision.calibration import read_calibration
 
@@ -38,19 +37,9 @@ CHECK_IMAGES_ON_SUBMIT = "first"
 """Frames decoded to check a sequence against the job's calibration (sizes, cameras)."""
 
 
-def _check_options(options: dict) -> None:
-    problems = []
-    if OPTION_PIPELINE in options and options[OPTION_PIPELINE] not in PIPELINES:
-        problems.append(f"options.{OPTION_PIPELINE}: expected one of {', '.join(PIPELINES)}")
-    if OPTION_MIN_FRAME_S in options:
-        value = options[OPTION_MIN_FRAME_S]
-        if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 60:
-            problems.append(f"options.{OPTION_MIN_FRAME_S}: expected seconds in [0, 60]")
-    if problems:
-        raise ApiProblem(422, REQUEST_VALIDATION, problems)
-
-
-def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: str) -> list[str]:
+def _prepare_job_dir(
+    services: Services, owner: str, body: JobSubmission, job_id: str
+) -> list[str]:
     """Check the ids and the sequence against the calibration (with the sequence's
     ``size_mismatch``); write ``jobs/<id>/``. Returns what the check tolerated (warnings)."""
     layout, resources = services.layout, services.resources
@@ -92,7 +81,7 @@ def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: st
             sequence_id=body.sequence_id,
             calibration_id=body.calibration_id,
             persons=body.persons,
-            options=body.options,
+            options=body.recorded_options(),
             size_mismatch=sequence.size_mismatch,
         ).write(job_dir)
     except BaseException:
@@ -105,12 +94,12 @@ def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: st
     "",
     response_model=JobPublic,
     status_code=201,
-    responses=error_responses(400, 401, 404, 422, 503),  # 400: a body that is not UTF-8 JSON
+    responses=error_responses(400, 401, 404, 413, 422, 503),  # 400: a body that is not JSON
 )
-async def create_job(body: JobCreate, owner: OwnerDep, services: ServicesDep) -> JobPublic:
+async def create_job(body: JobSubmission, owner: OwnerDep, services: ServicesDep) -> JobPublic:
     """Create a job and put it in the queue. 404 for unknown (or another key's) sequence,
-    calibration or template ids; 422 when the sequence does not fit the calibration."""
-    _check_options(body.options)
+    calibration or template ids; 422 when an option is unknown or out of range (naming it)
+    or the sequence does not fit the calibration; 413 for a body over ``max_json_bytes``."""
     job_id = new_id("jobs")
     warnings = await run_in_threadpool(_prepare_job_dir, services, owner, body, job_id)
     record = JobRecord(
@@ -120,7 +109,7 @@ async def create_job(body: JobCreate, owner: OwnerDep, services: ServicesDep) ->
         sequence_id=body.sequence_id,
         calibration_id=body.calibration_id,
         persons=body.persons,
-        options=body.options,
+        options=body.recorded_options(),
         owner=owner,
         job_timeout_s=services.settings.job_timeout_s,
         warnings=warnings,
@@ -134,7 +123,9 @@ async def create_job(body: JobCreate, owner: OwnerDep, services: ServicesDep) ->
 
 
 def _owned(jobs: JobStore, job_id: str, owner: str) -> JobRecord:
-    record = jobs.get_owned(job_id, owner)
+    """The caller's job; 404 for an unknown, foreign or malformed id (checked against the id
+    pattern before any store lookup, so no other Redis key is ever read as a job)."""
+    record = jobs.get_owned(job_id, owner) if valid_id("jobs", job_id) else None
     if record is None:
         raise ApiProblem(404, JOB_NOT_FOUND)
     return record

@@ -1,8 +1,7 @@
 """``/viewer/{job_id}``: the web viewer page and its static files (no API key here).
 
-The page itself holds no data: it reads the API key from the URL fragment (``#key=...``,
-preferred: fragments never reach the server or its logs) or the query (``?key=...``), and
-sends it as the ``X-API-Key`` header on its calls to ``/v1/jobs/{id}`` and
+The page itself holds no data: it reads the API key from the URL fragment (``#key=...``;
+fragments never reach the server or its logs), and sends it as the ``X-API-Key`` header on its calls to ``/v1/jobs/{id}`` and
 ``/v1/jobs/{id}/results/{name}``. Files served:
 
     /viewer/{job_id}             client/viewer/index.html
@@ -31,6 +30,8 @@ MEDIA_TYPES = {".js": "text/javascript", ".css": "text/css", ".html": "text/html
 
 def _serve(root: Path, folders: tuple[str, ...], name: str) -> FileResponse:
     """``root/name`` if it lies inside one of ``folders`` of ``root`` and is a file, else 404."""
+    if "\x00" in name:
+        raise HTTPException(404, detail=FILE_NOT_FOUND)
     path = (root / name).resolve()
     allowed = any(path.is_relative_to((root / f).resolve()) for f in folders)
     if not allowed or not path.is_file():
