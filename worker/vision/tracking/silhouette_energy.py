@@ -447,6 +447,96 @@ def _grow_box(box, other):
     )
 
 
+def _check_views(
+    observations: list[ViewObservation], visible_parts: Sequence[Collection[int]] | None
+) -> int:
+    """At least one view, and one visible-part set per view when given. Returns C."""
+    if not observations:
+        raise SilhouetteEnergyError("observations: need at least one view")
+    n_views = len(observations)
+    if visible_parts is not None and len(visible_parts) != n_views:
+        raise SilhouetteEnergyError(f"visible_parts: {len(visible_parts)} sets for {n_views} views")
+    return n_views
+
+
+def _regions_of_interest(
+    observations: list[ViewObservation],
+    bodies: list[np.ndarray],
+    faces: np.ndarray,
+    roi_margin_fraction: float | None,
+) -> list[tuple[int, int, int, int]]:
+    """Per-view region of interest (x0, y0, x1, y1), full-resolution pixels: the box of the
+    silhouette and the projected bodies (the reference pose, and the prediction when given;
+    each (V', 3) metres, world) grown by ``roi_margin_fraction`` of its larger side (at least
+    ROI_MIN_MARGIN_PX) and clipped to the image; None: the whole image, as the paper."""
+    boxes = [None] * len(observations)
+    for c, obs in enumerate(observations):
+        cam = obs.camera
+        if obs.silhouette.shape != (cam.height, cam.width):
+            raise _shape_error(
+                f"observations[{c}].silhouette",
+                obs.silhouette.shape,
+                f"({cam.height}, {cam.width})",
+            )
+        box = None
+        for vertices in bodies:
+            box = _grow_box(box, region_of_interest(cam, [RenderMesh(vertices, faces, 1)], 0))
+        ys, xs = np.nonzero(obs.silhouette)
+        if ys.size:
+            box = _grow_box(
+                box, (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
+            )
+        if box is None or roi_margin_fraction is None:  # None: the whole image
+            boxes[c] = (0, 0, cam.width, cam.height)
+            continue
+        margin = max(ROI_MIN_MARGIN_PX, roi_margin_fraction * max(box[2] - box[0], box[3] - box[1]))
+        m = int(np.ceil(margin))
+        boxes[c] = (
+            max(0, box[0] - m),
+            max(0, box[1] - m),
+            min(cam.width, box[2] + m),
+            min(cam.height, box[3] + m),
+        )
+    return boxes
+
+
+def _visible_table(
+    visible_parts: Sequence[Collection[int]] | None, n_views: int, n_parts: int
+) -> np.ndarray:
+    """(C, n_parts) bool: part p counts as visible in view c (eq. (8)'s "visible in the
+    previous frame"); None: every part in every view."""
+    visible = np.ones((n_views, n_parts), dtype=bool)
+    if visible_parts is not None:
+        visible[:] = False
+        for c, parts in enumerate(visible_parts):
+            ids = np.asarray(sorted(int(p) for p in parts), dtype=np.int64)
+            if ids.size and (ids.min() < 0 or ids.max() >= n_parts):
+                raise SilhouetteEnergyError(
+                    f"visible_parts[{c}]: part ids must be in 0..{n_parts - 1}, got {ids}"
+                )
+            visible[c, ids] = True
+    return visible
+
+
+def _grid_observation(
+    c: int, obs: ViewObservation, box: tuple[int, int, int, int], shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The observation of view c on its reduced grid (area resampling of the region of
+    interest ``box``): inside F (H', W') bool, occluded O (H', W') bool, and the distance
+    transform d of F (H', W') float64, full-resolution pixels (eq. (8))."""
+    inside = _grid_average(obs.silhouette, box, shape) >= GRID_COVER_FRACTION
+    if obs.occluded is not None:
+        if obs.occluded.shape != obs.silhouette.shape:
+            raise _shape_error(
+                f"observations[{c}].occluded", obs.occluded.shape, str(obs.silhouette.shape)
+            )
+        occluded = _grid_average(obs.occluded, box, shape) >= GRID_COVER_FRACTION
+    else:
+        occluded = np.zeros(shape, dtype=bool)
+    distance = _grid_average(obs.distance, box, shape).astype(np.float64)
+    return inside, occluded, distance
+
+
 @dataclass(eq=False)
 class _View:
     """Per-view grid data, flattened row-major; ``offset`` into the concatenated arrays."""
@@ -516,15 +606,47 @@ class SilhouetteEnergy:
         self.rays_cast = 0
         self.cells_rasterised = 0
         observations = list(observations)
-        if not observations:
-            raise SilhouetteEnergyError("observations: need at least one view")
-        n_views = len(observations)
-        if visible_parts is not None and len(visible_parts) != n_views:
-            raise SilhouetteEnergyError(
-                f"visible_parts: {len(visible_parts)} sets for {n_views} views"
-            )
+        n_views = _check_views(observations, visible_parts)
         theta_reference = self._check_theta(theta_reference, "theta_reference").reshape(-1)
         self.theta_reference = theta_reference.copy()
+        self._set_moving_dofs(moving_dofs)
+        n_parts = self._set_mesh(template, mesh, mesh_vertices, surface)
+        static_faces, static_parts = self._split_static_moving()
+        mesh = self._mesh
+
+        posed_reference = self._pose(theta_reference[None], np.arange(mesh.n_vertices))[0]
+        bodies = [posed_reference]
+        if theta_prediction is not None:
+            theta_prediction = self._check_theta(theta_prediction, "theta_prediction")
+            bodies.append(
+                self._pose(theta_prediction.reshape(1, -1), np.arange(mesh.n_vertices))[0]
+            )
+        boxes = _regions_of_interest(observations, bodies, mesh.faces, roi_margin_fraction)
+        cameras = [obs.camera for obs in observations]
+        self.rois = boxes
+        self._ray_cache = RayCache()
+        full_layers, static_layers = self._render_reference(
+            cameras, boxes, posed_reference, static_faces, static_parts
+        )
+        self._visible = _visible_table(visible_parts, n_views, n_parts)
+        self._build_grids(observations, full_layers, static_layers, boxes)
+        # Views where every part counts as visible: there the cost of a pixel depends only on
+        # whether the body covers it, so moving coverage is rasterised instead of ray cast.
+        self._raster_view = np.full(n_views, bool(rasterise)) & np.all(self._visible, axis=1)
+        self._pairs, self._solos = paired_half_edges(self._moving_faces)
+        self._delta_maps = [
+            (self._cost_visible - self._static_cost)[
+                v.offset : v.offset + v.shape[0] * v.shape[1]
+            ].reshape(v.shape)
+            for v in self.views
+        ]
+
+    # ------------------------------------------------------------------ set-up steps
+    def _set_moving_dofs(self, moving_dofs: np.ndarray | None) -> None:
+        """The DoF that vary between evaluated poses (``moving_dofs``, (h,) sorted indices into
+        Theta; None: all D) and the fixed rest (``_fixed``), which every pose shares with
+        theta_reference."""
+        skeleton = self.skeleton
         if moving_dofs is None:
             moving_dofs = np.arange(skeleton.n_dof)
         moving_dofs = np.unique(np.asarray(moving_dofs, dtype=np.int64).reshape(-1))
@@ -535,6 +657,16 @@ class SilhouetteEnergy:
         self.moving_dofs = moving_dofs
         self._fixed = np.setdiff1d(np.arange(skeleton.n_dof), moving_dofs)
 
+    def _set_mesh(
+        self,
+        template: BodyTemplate,
+        mesh: EnergyMesh | None,
+        mesh_vertices: int | None,
+        surface: np.ndarray | None,
+    ) -> int:
+        """The surface E_S renders: the energy mesh (``_mesh``) and its reference-pose rest
+        vertices (``_rest``, (V', 3) metres; taken from ``surface``, (V, 3) metres, when given).
+        Returns the number of body parts (part ids 0..n-1 of B(Theta), eq. (8))."""
         mesh = energy_mesh(template, mesh_vertices) if mesh is None else mesh
         rest = mesh.vertices
         if surface is not None:
@@ -544,10 +676,15 @@ class SilhouetteEnergy:
             rest = surface[mesh.source]
         self._rest = rest
         self._mesh = mesh
-        n_parts = max(len(template.part_names), int(mesh.face_parts.max(initial=0)) + 1)
+        return max(len(template.part_names), int(mesh.face_parts.max(initial=0)) + 1)
 
-        # Static / moving split (see the module docstring).
-        joint_moves = moving_joints(skeleton, moving_dofs)
+    def _split_static_moving(self) -> tuple[np.ndarray, np.ndarray]:
+        """Static / moving split of the energy mesh (module docstring): the faces that a bone
+        moved by ``moving_dofs`` touches are the *moving* faces (``_moving_faces`` (Fm, 3)
+        uint32 into ``_moving_vertex_ids``, their parts, and their clusters for the ray boxes).
+        Returns the static faces (Fs, 3) int64 and their parts (Fs,) int16, rendered once."""
+        mesh, rest = self._mesh, self._rest
+        joint_moves = moving_joints(self.skeleton, self.moving_dofs)
         vertex_moves = np.any(joint_moves[mesh.bones] & (mesh.bone_weights > 0.0), axis=1)
         face_moves = np.any(vertex_moves[mesh.faces], axis=1)
         moving_faces = mesh.faces[face_moves]
@@ -564,51 +701,23 @@ class SilhouetteEnergy:
             if moving_faces.size
             else np.zeros((0, 1), dtype=np.int64)
         )
-        static_faces = mesh.faces[~face_moves]
-        static_parts = mesh.face_parts[~face_moves]
+        return mesh.faces[~face_moves], mesh.face_parts[~face_moves]
 
-        posed_reference = self._pose(theta_reference[None], np.arange(mesh.n_vertices))[0]
-        boxes = [None] * n_views
-        extra = [posed_reference]
-        if theta_prediction is not None:
-            theta_prediction = self._check_theta(theta_prediction, "theta_prediction")
-            extra.append(self._pose(theta_prediction.reshape(1, -1), np.arange(mesh.n_vertices))[0])
-        for c, obs in enumerate(observations):
-            cam = obs.camera
-            if obs.silhouette.shape != (cam.height, cam.width):
-                raise _shape_error(
-                    f"observations[{c}].silhouette",
-                    obs.silhouette.shape,
-                    f"({cam.height}, {cam.width})",
-                )
-            box = None
-            for vertices in extra:
-                box = _grow_box(
-                    box, region_of_interest(cam, [RenderMesh(vertices, mesh.faces, 1)], 0)
-                )
-            ys, xs = np.nonzero(obs.silhouette)
-            if ys.size:
-                box = _grow_box(
-                    box, (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
-                )
-            if box is None or roi_margin_fraction is None:  # None: the whole image
-                boxes[c] = (0, 0, cam.width, cam.height)
-                continue
-            margin = max(
-                ROI_MIN_MARGIN_PX, roi_margin_fraction * max(box[2] - box[0], box[3] - box[1])
-            )
-            m = int(np.ceil(margin))
-            boxes[c] = (
-                max(0, box[0] - m),
-                max(0, box[1] - m),
-                min(cam.width, box[2] + m),
-                min(cam.height, box[3] + m),
-            )
-        cameras = [obs.camera for obs in observations]
-        self.rois = boxes
-        self._ray_cache = RayCache()
+    def _render_reference(
+        self,
+        cameras: list,
+        boxes: list[tuple[int, int, int, int]],
+        posed_reference: np.ndarray,
+        static_faces: np.ndarray,
+        static_parts: np.ndarray,
+    ) -> tuple[list[RenderLayers], list[RenderLayers]]:
+        """Render the reference pose on every view's grid: the whole energy mesh (its visible
+        parts give Z_B of eq. (8)) and the static layer alone (the cost without moving faces).
+
+        posed_reference: (V', 3) metres, world. Returns (full, static) RenderLayers per view.
+        """
         full_layers = SceneRenderer(
-            [RenderMesh(posed_reference, mesh.faces, 1, mesh.face_parts)],
+            [RenderMesh(posed_reference, self._mesh.faces, 1, self._mesh.face_parts)],
             nthreads=self.nthreads,
             ray_cache=self._ray_cache,
         ).render_many(cameras, scale=self.render_scale, rois=boxes)
@@ -617,19 +726,20 @@ class SilhouetteEnergy:
             nthreads=self.nthreads,
             ray_cache=self._ray_cache,
         ).render_many(cameras, scale=self.render_scale, rois=boxes)
+        return full_layers, static_layers
 
-        visible = np.ones((n_views, n_parts), dtype=bool)
-        if visible_parts is not None:
-            visible[:] = False
-            for c, parts in enumerate(visible_parts):
-                ids = np.asarray(sorted(int(p) for p in parts), dtype=np.int64)
-                if ids.size and (ids.min() < 0 or ids.max() >= n_parts):
-                    raise SilhouetteEnergyError(
-                        f"visible_parts[{c}]: part ids must be in 0..{n_parts - 1}, got {ids}"
-                    )
-                visible[c, ids] = True
-        self._visible = visible
-
+    def _build_grids(
+        self,
+        observations: list[ViewObservation],
+        full_layers: list[RenderLayers],
+        static_layers: list[RenderLayers],
+        boxes: list[tuple[int, int, int, int]],
+    ) -> None:
+        """Per-view grids of eq. (8), concatenated over the views (``views`` gives each view's
+        offset): ray directions, depth factors, the static layer's depth (metres), the cost of
+        a pixel covered by a visible part (``_cost_visible``, g_B where not in F nor O), the
+        cost without the moving faces (``_static_cost``), the pixels a moving face can change
+        (``_need``) and the static energy per view (``_static_energy``, (C,))."""
         views, dirs, depth_factor, static_depth = [], [], [], []
         cost_visible, static_cost, need = [], [], []
         offset = 0
@@ -639,27 +749,10 @@ class SilhouetteEnergy:
             cam = obs.camera
             shape = full.shape
             grid = self._ray_cache.get(cam, self.render_scale, boxes[c])
-            inside = _grid_average(obs.silhouette, boxes[c], shape) >= GRID_COVER_FRACTION
-            if obs.occluded is not None:
-                if obs.occluded.shape != obs.silhouette.shape:
-                    raise _shape_error(
-                        f"observations[{c}].occluded", obs.occluded.shape, str(obs.silhouette.shape)
-                    )
-                occluded = _grid_average(obs.occluded, boxes[c], shape) >= GRID_COVER_FRACTION
-            else:
-                occluded = np.zeros(shape, dtype=bool)
-            distance = _grid_average(obs.distance, boxes[c], shape).astype(np.float64)
-            z_f = int(np.count_nonzero(inside))
-            front = full.part
-            z_b = int(np.count_nonzero((front >= 0) & visible[c][np.maximum(front, 0)]))
-            c_u = np.where(inside, self.lambda_f / z_f, 0.0) if z_f else np.zeros(shape)
-            c_v = np.where(~inside & ~occluded, distance / z_b, 0.0) if z_b else np.zeros(shape)
-            s_part = static.part
-            covered = s_part >= 0
-            s_visible = covered & visible[c][np.maximum(s_part, 0)]
-            s_cost = np.where(covered, np.where(s_visible, c_v, 0.0), c_u)
-            hidden_possible = bool(np.any(~visible[c][self._moving_parts]))
-            needed = (c_v != s_cost) | (hidden_possible & (s_cost != 0.0))
+            inside, occluded, distance = _grid_observation(c, obs, boxes[c], shape)
+            z_f, z_b, c_v, s_cost, needed = self._grid_costs(
+                c, inside, occluded, distance, full, static
+            )
             views.append(
                 _View(
                     camera=cam,
@@ -690,16 +783,38 @@ class SilhouetteEnergy:
         self._need = np.concatenate(need)
         self._static_energy = np.array([s.sum() for s in static_cost])  # (C,)
         self._centers = np.array([v.camera.center for v in views])  # (C, 3)
-        # Views where every part counts as visible: there the cost of a pixel depends only on
-        # whether the body covers it, so moving coverage is rasterised instead of ray cast.
-        self._raster_view = np.full(n_views, bool(rasterise)) & np.all(visible, axis=1)
-        self._pairs, self._solos = paired_half_edges(self._moving_faces)
-        self._delta_maps = [
-            (self._cost_visible - self._static_cost)[
-                v.offset : v.offset + v.shape[0] * v.shape[1]
-            ].reshape(v.shape)
-            for v in views
-        ]
+
+    def _grid_costs(
+        self,
+        c: int,
+        inside: np.ndarray,
+        occluded: np.ndarray,
+        distance: np.ndarray,
+        full: RenderLayers,
+        static: RenderLayers,
+    ) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray]:
+        """Costs of eq. (8) on the grid of view c: g_F = lambda / Z_F on F, g_B = d / Z_B off
+        F and O, with Z_F the silhouette's and Z_B the reference pose's visible grid area.
+
+        inside, occluded: (H', W') bool; distance: (H', W') float64, full-resolution pixels.
+        Returns (z_f, z_b, c_v (H', W') the cost where a visible part covers a pixel,
+        s_cost (H', W') the cost of the static layer alone, needed (H', W') bool: pixels whose
+        cost a moving face can change).
+        """
+        visible = self._visible
+        shape = inside.shape
+        z_f = int(np.count_nonzero(inside))
+        front = full.part
+        z_b = int(np.count_nonzero((front >= 0) & visible[c][np.maximum(front, 0)]))
+        c_u = np.where(inside, self.lambda_f / z_f, 0.0) if z_f else np.zeros(shape)
+        c_v = np.where(~inside & ~occluded, distance / z_b, 0.0) if z_b else np.zeros(shape)
+        s_part = static.part
+        covered = s_part >= 0
+        s_visible = covered & visible[c][np.maximum(s_part, 0)]
+        s_cost = np.where(covered, np.where(s_visible, c_v, 0.0), c_u)
+        hidden_possible = bool(np.any(~visible[c][self._moving_parts]))
+        needed = (c_v != s_cost) | (hidden_possible & (s_cost != 0.0))
+        return z_f, z_b, c_v, s_cost, needed
 
     # ------------------------------------------------------------------ helpers
     def _check_theta(self, theta: np.ndarray, name: str) -> np.ndarray:
