@@ -176,6 +176,219 @@ def _mutation_factor(particles: np.ndarray, floor_std: np.ndarray) -> np.ndarray
         return vectors * np.sqrt(np.maximum(values, floor_std.min() ** 2))
 
 
+@dataclass(frozen=True, eq=False)
+class _Objective:
+    """E(x) = E_S(P^-1(x)) + gamma ||x - P(theta_hat)||^2 of eq. (6), (9) on the labelled DoF.
+
+    energy_s: E_S of eq. (7) with ``moving_dofs`` = dofs. theta_local: (D,) the local optimum
+    that P^-1 completes x with. dofs: (h,) indices of x in Theta. x_hat: (h,) P(theta_hat).
+    gamma: weight of the prediction term, 1 / rad^2 (and 1 / m^2 for root v).
+    """
+
+    energy_s: SilhouetteEnergy
+    theta_local: np.ndarray
+    dofs: np.ndarray
+    x_hat: np.ndarray
+    gamma: float
+
+    def full_pose(self, x: np.ndarray) -> np.ndarray:
+        """P^-1: (N, h) -> (N, D)."""
+        thetas = np.tile(self.theta_local, (x.shape[0], 1))
+        thetas[:, self.dofs] = x
+        return thetas
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(E (N,), E_S (N,)) of eq. (6) for particles x (N, h)."""
+        e_s = self.energy_s(self.full_pose(x))
+        return e_s + self.gamma * np.sum((x - self.x_hat) ** 2, axis=1), e_s
+
+
+@dataclass(frozen=True)
+class _Annealing:
+    """What the ISA iterations leave: the best particle seen (x (h,), E, E_S), the lowest E
+    and beta of every iteration ((T,) each), and the last particles (N, h) with their
+    normalised weights (N,)."""
+
+    best_x: np.ndarray
+    best_e: float
+    best_s: float
+    best_energies: np.ndarray
+    betas: np.ndarray
+    particles: np.ndarray
+    weights: np.ndarray
+
+
+def _resolve_settings(
+    settings: TrackingSettings | GlobalOptimisationSettings | None,
+    rng: np.random.Generator | int | None,
+) -> tuple[str, GlobalOptimisationSettings, np.random.Generator]:
+    """Skinning method, the global optimisation's settings and the random generator (seeded
+    from ``TrackingSettings.seed`` unless one is given)."""
+    method = "dqs"
+    seed = 0
+    if isinstance(settings, TrackingSettings):
+        method, seed, settings = settings.skinning, settings.seed, settings.global_
+    settings = GlobalOptimisationSettings() if settings is None else settings
+    if not isinstance(rng, np.random.Generator):
+        rng = np.random.default_rng(seed if rng is None else rng)
+    return method, settings, rng
+
+
+def _checked_inputs(
+    template: BodyTemplate,
+    theta_local: np.ndarray,
+    theta_prediction: np.ndarray,
+    dof_indices: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """theta_local (D,), theta_prediction (D,) clamped to the joint limits, and the labelled
+    DoF (h,) int64 distinct indices into Theta, checked."""
+    skeleton = template.skeleton
+    d = skeleton.n_dof
+    theta_local = np.asarray(theta_local, dtype=np.float64)
+    theta_prediction = np.asarray(theta_prediction, dtype=np.float64)
+    for name, value in (("theta_local", theta_local), ("theta_prediction", theta_prediction)):
+        if value.shape != (d,):
+            raise GlobalOptimisationError(f"{name}: expected shape ({d},), got {value.shape}")
+    dofs = np.asarray(dof_indices, dtype=np.int64).reshape(-1)
+    if dofs.size and (dofs.min() < 0 or dofs.max() >= d or np.unique(dofs).size != dofs.size):
+        raise GlobalOptimisationError(
+            f"dof_indices: expected distinct indices in 0..{d - 1}, got {dofs.tolist()}"
+        )
+    theta_prediction = skeleton.clamp(theta_prediction)
+    return theta_local, theta_prediction, dofs
+
+
+def _silhouette_energy(
+    template: BodyTemplate,
+    observations: Sequence[ViewObservation],
+    visible_parts: Sequence[Collection[int]] | None,
+    theta_local: np.ndarray,
+    theta_prediction: np.ndarray,
+    dofs: np.ndarray,
+    settings: GlobalOptimisationSettings,
+    *,
+    mesh: EnergyMesh | None,
+    surface: np.ndarray | None,
+    method: str,
+    nthreads: int,
+) -> SilhouetteEnergy:
+    """E_S of eq. (7)-(8) for poses that differ from theta_local (D,) only in ``dofs`` (h,),
+    its region of interest holding theta_local and the prediction (D,)."""
+    return SilhouetteEnergy(
+        template,
+        observations,
+        visible_parts,
+        theta_reference=theta_local,
+        moving_dofs=dofs,
+        theta_prediction=theta_prediction,
+        lambda_f=settings.lambda_f,
+        render_scale=settings.render_scale,
+        roi_margin_fraction=settings.roi_margin_fraction,
+        mesh=mesh,
+        mesh_vertices=settings.energy_mesh_vertices,
+        surface=surface,
+        method=method,
+        nthreads=nthreads,
+    )
+
+
+def _local_result(
+    theta_local: np.ndarray, e_local: np.ndarray, e_s_local: np.ndarray, estimate: Estimate
+) -> GlobalResult:
+    """The result of an empty search space (h = 0): the local pose (D,) and its E, E_S."""
+    return GlobalResult(
+        theta=theta_local.copy(),
+        energy=float(e_local[0]),
+        n_particles=0,
+        iterations=0,
+        silhouette_energy=float(e_s_local[0]),
+        energy_local=float(e_local[0]),
+        estimate=estimate,
+    )
+
+
+def _search_space(
+    skeleton, dofs: np.ndarray, settings: GlobalOptimisationSettings, diffusion_m: float
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The particle search over the labelled DoF (h,): N particles (at least 2), the joint
+    limits low, high (h,), the initial diffusion std (h,) (diffusion_m metres for root v,
+    ``diffusion_rad`` for angles) and the floor of the mutation std (h,)."""
+    n = max(particle_count(dofs.size, settings), 2)
+    low = skeleton.lower_limits[dofs]
+    high = skeleton.upper_limits[dofs]
+    translation = dofs < 3  # root v components (metres); everything else is an angle
+    diffusion = np.where(translation, diffusion_m, settings.diffusion_rad)
+    floor_std = np.where(translation, MIN_MUTATION_STD_M, MIN_MUTATION_STD_RAD)
+    return n, low, high, diffusion, floor_std
+
+
+def _initial_particles(
+    x_local: np.ndarray,
+    x_hat: np.ndarray,
+    n: int,
+    diffusion: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Initial particles (N, h) (Sec. 4.1.2): x_i = (1 - a_i) P(theta_local) + a_i
+    P(theta_hat) + N(0, diffusion^2), a_i evenly spaced in [0, 1], the two end particles
+    undiffused, clipped to the joint limits [low, high] (h,)."""
+    h = x_local.size
+    a = np.linspace(0.0, 1.0, n)[:, None]
+    x = (1.0 - a) * x_local + a * x_hat
+    x[1:-1] += rng.normal(size=(n - 2, h)) * diffusion
+    return np.clip(x, low, high)
+
+
+def _anneal(
+    energy: _Objective,
+    x: np.ndarray,
+    x_local: np.ndarray,
+    iterations: int,
+    low: np.ndarray,
+    high: np.ndarray,
+    floor_std: np.ndarray,
+    rng: np.random.Generator,
+) -> _Annealing:
+    """T iterations of interacting simulated annealing from the particles x (N, h): weight
+    by exp(-beta_t E) with the adaptive beta_t, keep the best particle seen, then (except
+    after the last weighting) ISA selection and mutation by N(0, Sigma_t) (module docstring)."""
+    n = x.shape[0]
+    best_x, best_e, best_s = x_local.copy(), np.inf, np.inf
+    best_energies = np.zeros(iterations)
+    betas = np.zeros(iterations)
+    beta = 0.0
+    weights = np.full(n, 1.0 / n)
+    for t in range(iterations):
+        e, e_s = energy(x)
+        i = int(np.argmin(e))
+        if e[i] < best_e:
+            best_x, best_e, best_s = x[i].copy(), float(e[i]), float(e_s[i])
+        best_energies[t] = e[i]
+        beta = annealing_beta(e, beta)
+        betas[t] = beta
+        weights = _normalised_weights(e, beta)
+        if t == iterations - 1:
+            break
+        x = x[isa_select(weights, rng)]
+        factor = _mutation_factor(x, floor_std)
+        x = np.clip(x + rng.normal(size=x.shape) @ factor.T, low, high)
+    return _Annealing(best_x, best_e, best_s, best_energies, betas, x, weights)
+
+
+def _final_estimate(
+    run: _Annealing, energy: _Objective, estimate: Estimate, low: np.ndarray, high: np.ndarray
+) -> tuple[np.ndarray, float, float]:
+    """The estimate x* (h,) with its E and E_S: the best particle seen ("best"), or the
+    weighted mean of the last particles clipped to [low, high] ("mean", one more evaluation)."""
+    if estimate == "mean":
+        mean = np.clip(run.weights @ run.particles, low, high)
+        e_mean, e_s_mean = energy(mean[None])
+        return mean, float(e_mean[0]), float(e_s_mean[0])
+    return run.best_x, run.best_e, run.best_s
+
+
 def global_optimisation(
     template: BodyTemplate,
     theta_local: np.ndarray,
@@ -205,118 +418,50 @@ def global_optimisation(
     of root translation DoF, metres. nthreads: ray-casting threads (0 = all).
     Returns a GlobalResult; with h = 0 the local pose and its energy, no particles.
     """
-    method = "dqs"
-    seed = 0
-    if isinstance(settings, TrackingSettings):
-        method, seed, settings = settings.skinning, settings.seed, settings.global_
-    settings = GlobalOptimisationSettings() if settings is None else settings
-    if not isinstance(rng, np.random.Generator):
-        rng = np.random.default_rng(seed if rng is None else rng)
+    method, settings, rng = _resolve_settings(settings, rng)
     if estimate not in ("best", "mean"):
         raise GlobalOptimisationError(f"estimate: expected 'best' or 'mean', got {estimate!r}")
     skeleton = template.skeleton
-    d = skeleton.n_dof
-    theta_local = np.asarray(theta_local, dtype=np.float64)
-    theta_prediction = np.asarray(theta_prediction, dtype=np.float64)
-    for name, value in (("theta_local", theta_local), ("theta_prediction", theta_prediction)):
-        if value.shape != (d,):
-            raise GlobalOptimisationError(f"{name}: expected shape ({d},), got {value.shape}")
-    dofs = np.asarray(dof_indices, dtype=np.int64).reshape(-1)
-    if dofs.size and (dofs.min() < 0 or dofs.max() >= d or np.unique(dofs).size != dofs.size):
-        raise GlobalOptimisationError(
-            f"dof_indices: expected distinct indices in 0..{d - 1}, got {dofs.tolist()}"
-        )
-    theta_prediction = skeleton.clamp(theta_prediction)
-    gamma = float(settings.gamma)
-
-    energy_s = SilhouetteEnergy(
+    theta_local, theta_prediction, dofs = _checked_inputs(
+        template, theta_local, theta_prediction, dof_indices
+    )
+    energy_s = _silhouette_energy(
         template,
         observations,
         visible_parts,
-        theta_reference=theta_local,
-        moving_dofs=dofs,
-        theta_prediction=theta_prediction,
-        lambda_f=settings.lambda_f,
-        render_scale=settings.render_scale,
-        roi_margin_fraction=settings.roi_margin_fraction,
+        theta_local,
+        theta_prediction,
+        dofs,
+        settings,
         mesh=mesh,
-        mesh_vertices=settings.energy_mesh_vertices,
         surface=surface,
         method=method,
         nthreads=nthreads,
     )
     x_hat = theta_prediction[dofs]
-
-    def full_pose(x: np.ndarray) -> np.ndarray:  # P^-1: (N, h) -> (N, D)
-        thetas = np.tile(theta_local, (x.shape[0], 1))
-        thetas[:, dofs] = x
-        return thetas
-
-    def energy(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # (E, E_S), eq. (6)
-        e_s = energy_s(full_pose(x))
-        return e_s + gamma * np.sum((x - x_hat) ** 2, axis=1), e_s
+    energy = _Objective(energy_s, theta_local, dofs, x_hat, float(settings.gamma))
 
     e_local, e_s_local = energy(theta_local[dofs][None])
     h = dofs.size
     if h == 0:
-        return GlobalResult(
-            theta=theta_local.copy(),
-            energy=float(e_local[0]),
-            n_particles=0,
-            iterations=0,
-            silhouette_energy=float(e_s_local[0]),
-            energy_local=float(e_local[0]),
-            estimate=estimate,
-        )
+        return _local_result(theta_local, e_local, e_s_local, estimate)
 
-    n = max(particle_count(h, settings), 2)
-    low = skeleton.lower_limits[dofs]
-    high = skeleton.upper_limits[dofs]
-    translation = dofs < 3  # root v components (metres); everything else is an angle
-    diffusion = np.where(translation, diffusion_m, settings.diffusion_rad)
-    floor_std = np.where(translation, MIN_MUTATION_STD_M, MIN_MUTATION_STD_RAD)
+    n, low, high, diffusion, floor_std = _search_space(skeleton, dofs, settings, diffusion_m)
 
     x_local = np.clip(theta_local[dofs], low, high)
-    a = np.linspace(0.0, 1.0, n)[:, None]
-    x = (1.0 - a) * x_local + a * x_hat
-    x[1:-1] += rng.normal(size=(n - 2, h)) * diffusion
-    x = np.clip(x, low, high)
+    x = _initial_particles(x_local, x_hat, n, diffusion, low, high, rng)
+    run = _anneal(energy, x, x_local, settings.iterations, low, high, floor_std, rng)
 
-    best_x, best_e, best_s = x_local.copy(), np.inf, np.inf
-    best_energies = np.zeros(settings.iterations)
-    betas = np.zeros(settings.iterations)
-    beta = 0.0
-    weights = np.full(n, 1.0 / n)
-    for t in range(settings.iterations):
-        e, e_s = energy(x)
-        i = int(np.argmin(e))
-        if e[i] < best_e:
-            best_x, best_e, best_s = x[i].copy(), float(e[i]), float(e_s[i])
-        best_energies[t] = e[i]
-        beta = annealing_beta(e, beta)
-        betas[t] = beta
-        weights = _normalised_weights(e, beta)
-        if t == settings.iterations - 1:
-            break
-        x = x[isa_select(weights, rng)]
-        factor = _mutation_factor(x, floor_std)
-        x = np.clip(x + rng.normal(size=x.shape) @ factor.T, low, high)
-
-    if estimate == "mean":
-        mean = np.clip(weights @ x, low, high)
-        e_mean, e_s_mean = energy(mean[None])
-        out_x, out_e, out_s = mean, float(e_mean[0]), float(e_s_mean[0])
-    else:
-        out_x, out_e, out_s = best_x, best_e, best_s
+    out_x, out_e, out_s = _final_estimate(run, energy, estimate, low, high)
     return GlobalResult(
-        theta=full_pose(out_x[None])[0],
+        theta=energy.full_pose(out_x[None])[0],
         energy=out_e,
         n_particles=n,
         iterations=settings.iterations,
         silhouette_energy=out_s,
         energy_local=float(e_local[0]),
-        best_energies=best_energies,
-        betas=betas,
+        best_energies=run.best_energies,
+        betas=run.betas,
         estimate=estimate,
     )
 
