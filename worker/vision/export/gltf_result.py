@@ -160,6 +160,34 @@ def _person_color(k: int) -> list[float]:
     return [float(c) for c in rgb] + [1.0]
 
 
+class _Channels:
+    """The animation ``capture`` under construction: LINEAR samplers keyed at ``time_acc``
+    (the accessor of the F key times, seconds), one channel per animated node property."""
+
+    def __init__(self, blob: _Blob, time_acc: int):
+        self.blob = blob
+        self.time_acc = time_acc
+        self.animation = pygltflib.Animation(name="capture", channels=[], samplers=[])
+
+    def add(self, node: int, path: str, values, type_: str, *, one_hot: int = 0) -> None:
+        """Animate ``path`` ("translation", "rotation" or "weights") of ``node`` with values
+        (F, n) float, or with one-hot morph weights of ``one_hot`` targets (sparse)."""
+        blob, animation = self.blob, self.animation
+        if one_hot:
+            out = blob.add_one_hot(one_hot)
+        else:
+            out = blob.add(values.astype(np.float32), _FLOAT, type_)
+        animation.samplers.append(
+            pygltflib.AnimationSampler(input=self.time_acc, output=out, interpolation="LINEAR")
+        )
+        animation.channels.append(
+            pygltflib.AnimationChannel(
+                sampler=len(animation.samplers) - 1,
+                target=pygltflib.AnimationChannelTarget(node=node, path=path),
+            )
+        )
+
+
 def result_gltf(
     tracks: TracksDocument,
     surfaces: dict[str, np.ndarray],
@@ -172,7 +200,6 @@ def result_gltf(
     tracked with. Persons are written in sorted id order; person k gets person_palette()[k+1].
     """
     C = up_to_y_rotation(tracks.up)
-    C4 = rigid_transform(C, np.zeros(3))
     fps = float(tracks.fps or DEFAULT_FPS)
     times = np.array([f.index for f in tracks.frames], dtype=np.float32) / np.float32(fps)
     F = len(tracks.frames)
@@ -181,145 +208,16 @@ def result_gltf(
     gltf = pygltflib.GLTF2(asset=pygltflib.Asset(version="2.0", generator=GENERATOR))
     blob = _Blob(gltf)
     time_acc = blob.add(times.reshape(F, 1), _FLOAT, "SCALAR", bounds=True)
-    animation = pygltflib.Animation(name="capture", channels=[], samplers=[])
+    channels = _Channels(blob, time_acc)
     scene_nodes: list[int] = []
     persons_extras = {}
-
-    def channel(node: int, path: str, values, type_: str, *, one_hot: int = 0) -> None:
-        if one_hot:
-            out = blob.add_one_hot(one_hot)
-        else:
-            out = blob.add(values.astype(np.float32), _FLOAT, type_)
-        animation.samplers.append(
-            pygltflib.AnimationSampler(input=time_acc, output=out, interpolation="LINEAR")
-        )
-        animation.channels.append(
-            pygltflib.AnimationChannel(
-                sampler=len(animation.samplers) - 1,
-                target=pygltflib.AnimationChannelTarget(node=node, path=path),
-            )
-        )
-
     for k, pid in enumerate(sorted(tracks.persons)):
         if pid not in templates:
             raise TracksError(f"no template for person {pid!r}")
-        template = templates[pid]
-        sk = template.skeleton
-        info = tracks.persons[pid]
-        if list(info.joint_names) != list(sk.names) or len(info.dof_names) != sk.n_dof:
-            raise TracksError(f"person {pid!r}: tracks.json does not match the template's skeleton")
-        theta, _, _ = person_arrays(tracks, pid)
-        T = sk.forward_kinematics(theta)  # (F, J, 4, 4)
-        G_ref = rigid_transform(sk.orientations, sk.positions)  # (J, 4, 4)
-        G = C4 @ T @ G_ref  # posed joint globals, y-up
-        base = len(gltf.nodes)
-        J = sk.n_joints
-        L_ref = np.empty((J, 4, 4))
-        L = np.empty_like(G)
-        for j, joint in enumerate(sk.joints):
-            if joint.parent < 0:
-                L_ref[j] = C4 @ G_ref[j]
-                L[:, j] = G[:, j]
-            else:
-                L_ref[j] = np.linalg.inv(G_ref[joint.parent]) @ G_ref[j]
-                L[:, j] = np.linalg.inv(G[:, joint.parent]) @ G[:, j]
-        for j, joint in enumerate(sk.joints):
-            gltf.nodes.append(
-                pygltflib.Node(
-                    name=f"{pid}_{joint.name}",
-                    children=[base + int(c) for c in sk.children[j]],
-                    translation=[float(v) for v in L_ref[j, :3, 3]],
-                    rotation=[float(v) for v in _quaternions(L_ref[j : j + 1, :3, :3])[0]],
-                )
-            )
-            channel(base + j, "translation", L[:, j, :3, 3], "VEC3")
-            channel(base + j, "rotation", _quaternions(L[:, j, :3, :3]), "VEC4")
-        scene_nodes += [base + j for j, joint in enumerate(sk.joints) if joint.parent < 0]
-
-        ibm = np.linalg.inv(C4 @ G_ref)
-        ibm_acc = blob.add(np.swapaxes(ibm, 1, 2).astype(np.float32), _FLOAT, "MAT4")
-        joints_idx, w = top_weights(template.weights, MAX_INFLUENCES)
-        w32 = w.astype(np.float32)
-        w32[:, 0] = np.float32(1.0) - w32[:, 1:].sum(axis=1, dtype=np.float32)
-        dense = np.zeros((template.n_vertices, J))
-        np.add.at(dense, (np.arange(template.n_vertices)[:, None], joints_idx), w32)
-        rest_y = template.vertices @ C.T
-        normals = _vertex_normals(rest_y, template.faces)
-        attributes = pygltflib.Attributes(
-            POSITION=blob.add(
-                rest_y.astype(np.float32), _FLOAT, "VEC3", target=_ARRAY_BUFFER, bounds=True
-            ),
-            NORMAL=blob.add(normals, _FLOAT, "VEC3", target=_ARRAY_BUFFER),
-            JOINTS_0=blob.add(joints_idx.astype(np.uint16), _USHORT, "VEC4", target=_ARRAY_BUFFER),
-            WEIGHTS_0=blob.add(w32, _FLOAT, "VEC4", target=_ARRAY_BUFFER),
+        persons_extras[pid] = _write_person(
+            gltf, blob, channels, scene_nodes, tracks, pid, k, templates[pid], surfaces.get(pid), C
         )
-        surface = surfaces.get(pid)
-        if surface is not None and np.shape(surface) != (F, template.n_vertices, 3):
-            raise TracksError(
-                f"surfaces[{pid!r}]: expected ({F}, {template.n_vertices}, 3), "
-                f"got {np.shape(surface)}"
-            )
-        targets = []
-        if surface is not None:
-            for f in range(F):
-                d = _inverse_skinning_deltas(template, dense, T[f], np.asarray(surface[f], float))
-                delta = (d @ C.T).astype(np.float32)
-                acc = blob.add(delta, _FLOAT, "VEC3", target=_ARRAY_BUFFER, bounds=True)
-                targets.append(pygltflib.Attributes(POSITION=acc))
-        indices = blob.add(
-            template.faces.astype(np.uint32).reshape(-1, 1),
-            _UINT,
-            "SCALAR",
-            target=_ELEMENT_ARRAY_BUFFER,
-        )
-        gltf.materials.append(
-            pygltflib.Material(
-                name=f"{pid}_material",
-                pbrMetallicRoughness=pygltflib.PbrMetallicRoughness(
-                    baseColorFactor=_person_color(k),
-                    metallicFactor=METALLIC_FACTOR,
-                    roughnessFactor=ROUGHNESS_FACTOR,
-                ),
-            )
-        )
-        gltf.meshes.append(
-            pygltflib.Mesh(
-                name=pid,
-                primitives=[
-                    pygltflib.Primitive(
-                        attributes=attributes,
-                        indices=indices,
-                        material=len(gltf.materials) - 1,
-                        targets=targets or None,
-                    )
-                ],
-                weights=[0.0] * len(targets) if targets else None,
-                extras={"targetNames": [f"frame_{f.index:06d}" for f in tracks.frames]}
-                if targets
-                else {},
-            )
-        )
-        gltf.skins.append(
-            pygltflib.Skin(
-                name=pid,
-                joints=list(range(base, base + J)),
-                skeleton=base + int(np.flatnonzero(sk.parents < 0)[0]),
-                inverseBindMatrices=ibm_acc,
-            )
-        )
-        mesh_node = len(gltf.nodes)
-        gltf.nodes.append(
-            pygltflib.Node(name=f"{pid}_mesh", mesh=len(gltf.meshes) - 1, skin=len(gltf.skins) - 1)
-        )
-        scene_nodes.append(mesh_node)
-        if targets:
-            channel(mesh_node, "weights", None, "SCALAR", one_hot=F)
-        persons_extras[pid] = {
-            "joint_nodes": list(range(base, base + J)),
-            "joint_names": list(sk.names),
-            "mesh_node": mesh_node,
-        }
-    gltf.animations.append(animation)
+    gltf.animations.append(channels.animation)
     gltf.scenes.append(pygltflib.Scene(name="capture", nodes=scene_nodes))
     gltf.scene = 0
     gltf.asset.extras = {
@@ -333,6 +231,212 @@ def result_gltf(
     gltf.buffers.append(pygltflib.Buffer(byteLength=len(blob.data)))
     gltf.set_binary_blob(bytes(blob.data))
     return gltf
+
+
+def _write_person(
+    gltf: pygltflib.GLTF2,
+    blob: _Blob,
+    channels: _Channels,
+    scene_nodes: list[int],
+    tracks: TracksDocument,
+    pid: str,
+    k: int,
+    template: BodyTemplate,
+    surface: np.ndarray | None,
+    C: np.ndarray,
+) -> dict:
+    """One person (module docstring): animated joint nodes, the skinned mesh with one morph
+    target per frame, its material and skin; the root and mesh nodes join ``scene_nodes``.
+
+    surface: (F, V, 3) refined vertices, metres, world frame, or None. C: (3, 3) up -> +y.
+    Returns the person's entry of ``asset.extras["troupe"]["persons"]``.
+    """
+    C4 = rigid_transform(C, np.zeros(3))
+    F = len(tracks.frames)
+    sk = template.skeleton
+    info = tracks.persons[pid]
+    if list(info.joint_names) != list(sk.names) or len(info.dof_names) != sk.n_dof:
+        raise TracksError(f"person {pid!r}: tracks.json does not match the template's skeleton")
+    theta, _, _ = person_arrays(tracks, pid)
+    T = sk.forward_kinematics(theta)  # (F, J, 4, 4)
+    G_ref, L_ref, L = _joint_locals(sk, C4, T)
+    base = len(gltf.nodes)
+    J = sk.n_joints
+    _write_joint_nodes(gltf, channels, pid, sk, L_ref, L)
+    scene_nodes += [base + j for j, joint in enumerate(sk.joints) if joint.parent < 0]
+
+    ibm_acc, attributes, dense = _write_skinned_attributes(blob, template, C, C4, G_ref)
+    targets = _write_morph_targets(blob, pid, template, dense, T, surface, F, C)
+    mesh_node = _write_mesh(
+        gltf, blob, tracks, pid, k, template, attributes, targets, ibm_acc, base
+    )
+    scene_nodes.append(mesh_node)
+    if targets:
+        channels.add(mesh_node, "weights", None, "SCALAR", one_hot=F)
+    return {
+        "joint_nodes": list(range(base, base + J)),
+        "joint_names": list(sk.names),
+        "mesh_node": mesh_node,
+    }
+
+
+def _joint_locals(sk, C4: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joint frames of the glTF node hierarchy, y-up: G_ref (J, 4, 4) the rigid reference
+    joint frames, L_ref (J, 4, 4) their local transforms (the bind pose) and L (F, J, 4, 4)
+    the animated locals inv(parent_global) @ global, global = C @ T_j(theta_f) @ G_j^ref
+    (T: (F, J, 4, 4), eq. (2)); translations in metres."""
+    G_ref = rigid_transform(sk.orientations, sk.positions)  # (J, 4, 4)
+    G = C4 @ T @ G_ref  # posed joint globals, y-up
+    J = sk.n_joints
+    L_ref = np.empty((J, 4, 4))
+    L = np.empty_like(G)
+    for j, joint in enumerate(sk.joints):
+        if joint.parent < 0:
+            L_ref[j] = C4 @ G_ref[j]
+            L[:, j] = G[:, j]
+        else:
+            L_ref[j] = np.linalg.inv(G_ref[joint.parent]) @ G_ref[j]
+            L[:, j] = np.linalg.inv(G[:, joint.parent]) @ G[:, j]
+    return G_ref, L_ref, L
+
+
+def _write_joint_nodes(
+    gltf: pygltflib.GLTF2, channels: _Channels, pid: str, sk, L_ref: np.ndarray, L: np.ndarray
+) -> None:
+    """One node ``<pid>_<joint>`` per joint in skeleton order, with the bind-pose local TRS
+    L_ref (J, 4, 4), and its translation and rotation channels from L (F, J, 4, 4)."""
+    base = len(gltf.nodes)
+    for j, joint in enumerate(sk.joints):
+        gltf.nodes.append(
+            pygltflib.Node(
+                name=f"{pid}_{joint.name}",
+                children=[base + int(c) for c in sk.children[j]],
+                translation=[float(v) for v in L_ref[j, :3, 3]],
+                rotation=[float(v) for v in _quaternions(L_ref[j : j + 1, :3, :3])[0]],
+            )
+        )
+        channels.add(base + j, "translation", L[:, j, :3, 3], "VEC3")
+        channels.add(base + j, "rotation", _quaternions(L[:, j, :3, :3]), "VEC4")
+
+
+def _write_skinned_attributes(
+    blob: _Blob, template: BodyTemplate, C: np.ndarray, C4: np.ndarray, G_ref: np.ndarray
+) -> tuple[int, pygltflib.Attributes, np.ndarray]:
+    """The skin's inverse bind matrices IBM_j = inv(C @ G_j^ref) and the mesh attributes:
+    POSITION = C @ reference vertices (metres), NORMAL, JOINTS_0 / WEIGHTS_0 = the
+    MAX_INFLUENCES largest template weights (renormalised in float32).
+    Returns (IBM accessor, attributes, the written weights as dense (V, J) float64)."""
+    J = G_ref.shape[0]
+    ibm = np.linalg.inv(C4 @ G_ref)
+    ibm_acc = blob.add(np.swapaxes(ibm, 1, 2).astype(np.float32), _FLOAT, "MAT4")
+    joints_idx, w = top_weights(template.weights, MAX_INFLUENCES)
+    w32 = w.astype(np.float32)
+    w32[:, 0] = np.float32(1.0) - w32[:, 1:].sum(axis=1, dtype=np.float32)
+    dense = np.zeros((template.n_vertices, J))
+    np.add.at(dense, (np.arange(template.n_vertices)[:, None], joints_idx), w32)
+    rest_y = template.vertices @ C.T
+    normals = _vertex_normals(rest_y, template.faces)
+    attributes = pygltflib.Attributes(
+        POSITION=blob.add(
+            rest_y.astype(np.float32), _FLOAT, "VEC3", target=_ARRAY_BUFFER, bounds=True
+        ),
+        NORMAL=blob.add(normals, _FLOAT, "VEC3", target=_ARRAY_BUFFER),
+        JOINTS_0=blob.add(joints_idx.astype(np.uint16), _USHORT, "VEC4", target=_ARRAY_BUFFER),
+        WEIGHTS_0=blob.add(w32, _FLOAT, "VEC4", target=_ARRAY_BUFFER),
+    )
+    return ibm_acc, attributes, dense
+
+
+def _write_morph_targets(
+    blob: _Blob,
+    pid: str,
+    template: BodyTemplate,
+    dense: np.ndarray,
+    T: np.ndarray,
+    surface: np.ndarray | None,
+    F: int,
+    C: np.ndarray,
+) -> list[pygltflib.Attributes]:
+    """One morph target per frame: POSITION deltas C @ (inv(A_v) s_f,v - v_ref) (inverse
+    skinning, module docstring) with dense (V, J) weights as written and T (F, J, 4, 4).
+    surface: (F, V, 3) metres, world frame; None: no targets (the skinned template)."""
+    if surface is not None and np.shape(surface) != (F, template.n_vertices, 3):
+        raise TracksError(
+            f"surfaces[{pid!r}]: expected ({F}, {template.n_vertices}, 3), got {np.shape(surface)}"
+        )
+    targets = []
+    if surface is not None:
+        for f in range(F):
+            d = _inverse_skinning_deltas(template, dense, T[f], np.asarray(surface[f], float))
+            delta = (d @ C.T).astype(np.float32)
+            acc = blob.add(delta, _FLOAT, "VEC3", target=_ARRAY_BUFFER, bounds=True)
+            targets.append(pygltflib.Attributes(POSITION=acc))
+    return targets
+
+
+def _write_mesh(
+    gltf: pygltflib.GLTF2,
+    blob: _Blob,
+    tracks: TracksDocument,
+    pid: str,
+    k: int,
+    template: BodyTemplate,
+    attributes: pygltflib.Attributes,
+    targets: list[pygltflib.Attributes],
+    ibm_acc: int,
+    base: int,
+) -> int:
+    """The person's triangle indices, material (person_palette()[k + 1]), mesh (morph
+    targets named ``frame_<index>``), skin over the joint nodes base.. base + J - 1, and the
+    mesh node. Returns the mesh node's index."""
+    sk = template.skeleton
+    J = sk.n_joints
+    indices = blob.add(
+        template.faces.astype(np.uint32).reshape(-1, 1),
+        _UINT,
+        "SCALAR",
+        target=_ELEMENT_ARRAY_BUFFER,
+    )
+    gltf.materials.append(
+        pygltflib.Material(
+            name=f"{pid}_material",
+            pbrMetallicRoughness=pygltflib.PbrMetallicRoughness(
+                baseColorFactor=_person_color(k),
+                metallicFactor=METALLIC_FACTOR,
+                roughnessFactor=ROUGHNESS_FACTOR,
+            ),
+        )
+    )
+    gltf.meshes.append(
+        pygltflib.Mesh(
+            name=pid,
+            primitives=[
+                pygltflib.Primitive(
+                    attributes=attributes,
+                    indices=indices,
+                    material=len(gltf.materials) - 1,
+                    targets=targets or None,
+                )
+            ],
+            weights=[0.0] * len(targets) if targets else None,
+            extras={"targetNames": [f"frame_{f.index:06d}" for f in tracks.frames]}
+            if targets
+            else {},
+        )
+    )
+    gltf.skins.append(
+        pygltflib.Skin(
+            name=pid,
+            joints=list(range(base, base + J)),
+            skeleton=base + int(np.flatnonzero(sk.parents < 0)[0]),
+            inverseBindMatrices=ibm_acc,
+        )
+    )
+    mesh_node = len(gltf.nodes)
+    gltf.nodes.append(
+        pygltflib.Node(name=f"{pid}_mesh", mesh=len(gltf.meshes) - 1, skin=len(gltf.skins) - 1)
+    )
+    return mesh_node
 
 
 def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
