@@ -164,12 +164,7 @@ class PersonTracker:
     ) -> FrameEstimate:
         """Estimate frame t+1 from its images (H, W, 3) uint8 and this person's silhouettes
         (H, W) bool, one per camera (occluded: pixels of other persons, or None)."""
-        from worker.vision.tracking.correspondences import detect_features, texture_correspondences
-        from worker.vision.tracking.global_optimisation import global_optimisation
-        from worker.vision.tracking.local_optimisation import local_optimisation
-        from worker.vision.tracking.misalignment import detect_misalignment
         from worker.vision.tracking.prediction import predict_pose
-        from worker.vision.tracking.surface_refinement import refine_surface
 
         s = self.settings
         times: dict[str, float] = {}
@@ -181,17 +176,83 @@ class PersonTracker:
             times[name] = times.get(name, 0.0) + now - tick
             tick = now
 
-        occluded = occluded or [None] * len(self.cameras)
-        obs: list[ViewObservation] = [
-            observe(cam, sil, img, occ, s.local.occlusion_margin_px)
-            for cam, sil, img, occ in zip(self.cameras, silhouettes, images, occluded, strict=True)
-        ]
+        obs = self._observe(images, silhouettes, occluded)
         prediction = predict_pose(
             self.history[-HISTORY_LENGTH:], s.local.autoregression_coefficients
         )
         lap("observations")
 
         run_local = s.pipeline != "global"
+        texture, features_t1 = self._texture_correspondences(images, silhouettes, run_local)
+        lap("sift")
+
+        n_joints = self.template.skeleton.n_joints
+        energies = np.full(n_joints, np.nan)
+        if run_local:
+            local = self._local_optimisation(obs, prediction, texture)
+            theta = local.theta
+            lap("local")
+            energies, dofs = self._misaligned_limbs(local, obs)
+        else:
+            # Global only (ablation): the whole space every frame, from the previous pose and
+            # the prediction (the two hypotheses of Sec. 4.1.2's initial particles).
+            theta = self.theta
+            dofs = np.arange(self.template.skeleton.n_dof)
+        theta, global_ran, h = self._global_optimisation(theta, prediction, dofs, obs)
+        lap("global")
+
+        vertices_p = self.template.pose(theta, method=self._skinning, vertices=self.surface_ref)
+        lap("skinning")
+        vertices, refined, residual = self._refine(theta, vertices_p, obs)
+        lap("refinement")
+
+        self._advance(theta, vertices, images, silhouettes, features_t1, remember)
+        lap("remember")
+        # The frame's surface is the refined S^r; the paper initiates the next frame with the
+        # blend (measured, salsa 1000 x 1000, frames 1-9: vertex error 4.7 mm for S^r against
+        # 5.2 mm for the blend).
+        return FrameEstimate(
+            theta=theta,
+            vertices=vertices if refined is None else refined,
+            carried_vertices=vertices,
+            joints=self.template.skeleton.joint_positions(theta),
+            limb_energies_mm2=energies,
+            global_ran=global_ran,
+            global_dofs=h,
+            refinement_residual_px=residual,
+            stage_seconds=times,
+        )
+
+    # ----------------------------------------------------------------- steps of Algorithm 1
+    def _observe(
+        self,
+        images: Sequence[np.ndarray | None],
+        silhouettes: Sequence[np.ndarray],
+        occluded: Sequence[np.ndarray | None] | None,
+    ) -> list[ViewObservation]:
+        """Frame t+1 as seen by every camera: silhouette F_c, its contour and distance
+        transform, the image and the pixels of other persons (``observe``)."""
+        s = self.settings
+        occluded = occluded or [None] * len(self.cameras)
+        obs: list[ViewObservation] = [
+            observe(cam, sil, img, occ, s.local.occlusion_margin_px)
+            for cam, sil, img, occ in zip(self.cameras, silhouettes, images, occluded, strict=True)
+        ]
+        return obs
+
+    def _texture_correspondences(
+        self,
+        images: Sequence[np.ndarray | None],
+        silhouettes: Sequence[np.ndarray],
+        run_local: bool,
+    ) -> tuple[list | None, list | None]:
+        """SIFT matches between frame t and t+1 lifted onto the surface V^t (the texture
+        correspondences of eq. (3), Sec. 4.1.1). Returns (texture correspondences or None,
+        frame t+1's SIFT features per view or None) (None: no local optimisation, or a view
+        without an image)."""
+        from worker.vision.tracking.correspondences import detect_features, texture_correspondences
+
+        s = self.settings
         texture = None
         if run_local and self.features is not None and all(f is not None for f in self.features):
             features_t1 = [
@@ -209,33 +270,50 @@ class PersonTracker:
             )
         else:
             features_t1 = None
-        lap("sift")
+        return texture, features_t1
 
-        n_joints = self.template.skeleton.n_joints
-        energies = np.full(n_joints, np.nan)
-        if run_local:
-            local = local_optimisation(
-                self.template,
-                self.theta,
-                obs,
-                theta_prediction=prediction,
-                texture=texture,
-                settings=s,
-                surface=self.surface_ref,
-            )
-            theta = local.theta
-            lap("local")
-            detection = local.correspondences if local.detection is None else local.detection
-            mis = detect_misalignment(
-                self.template, local.vertices, detection, obs, s.global_, local.detection_outline
-            )
-            energies = mis.energies_mm2
-            dofs = mis.dof if (mis.any and s.pipeline == "local+global") else np.zeros(0, int)
-        else:
-            # Global only (ablation): the whole space every frame, from the previous pose and
-            # the prediction (the two hypotheses of Sec. 4.1.2's initial particles).
-            theta = self.theta
-            dofs = np.arange(self.template.skeleton.n_dof)
+    def _local_optimisation(self, obs: list[ViewObservation], prediction: np.ndarray, texture):
+        """Local pose optimisation from Theta^t towards frame t+1 (Sec. 4.1.1, eq. (3)-(4)),
+        on the carried surface; prediction: (D,) the autoregressive pose."""
+        from worker.vision.tracking.local_optimisation import local_optimisation
+
+        return local_optimisation(
+            self.template,
+            self.theta,
+            obs,
+            theta_prediction=prediction,
+            texture=texture,
+            settings=self.settings,
+            surface=self.surface_ref,
+        )
+
+    def _misaligned_limbs(self, local, obs: list[ViewObservation]) -> tuple[np.ndarray, np.ndarray]:
+        """Misalignment test of eq. (5) after the local optimisation. Returns (E_m per limb
+        (J,) mm^2, NaN where a limb had no correspondence; the DoF indices of the misaligned
+        limbs to optimise globally, empty unless the pipeline is "local+global")."""
+        from worker.vision.tracking.misalignment import detect_misalignment
+
+        s = self.settings
+        detection = local.correspondences if local.detection is None else local.detection
+        mis = detect_misalignment(
+            self.template, local.vertices, detection, obs, s.global_, local.detection_outline
+        )
+        energies = mis.energies_mm2
+        dofs = mis.dof if (mis.any and s.pipeline == "local+global") else np.zeros(0, int)
+        return energies, dofs
+
+    def _global_optimisation(
+        self,
+        theta: np.ndarray,
+        prediction: np.ndarray,
+        dofs: np.ndarray,
+        obs: list[ViewObservation],
+    ) -> tuple[np.ndarray, bool, int]:
+        """Global optimisation of the DoF ``dofs`` (h,) of the misaligned limbs (Sec. 4.1.2,
+        eq. (6)-(9)), from theta (D,) and the prediction (D,). Returns (theta (D,), whether
+        it ran, h)."""
+        from worker.vision.tracking.global_optimisation import global_optimisation
+
         global_ran = False
         h = 0
         if len(dofs):
@@ -246,17 +324,25 @@ class PersonTracker:
                 dofs,
                 obs,
                 self.visible_parts,
-                settings=s,
+                settings=self.settings,
                 rng=self.rng,
                 surface=self.surface_ref,
             )
             theta = result.theta
             global_ran = True
             h = len(dofs)
-        lap("global")
+        return theta, global_ran, h
 
-        vertices_p = self.template.pose(theta, method=self._skinning, vertices=self.surface_ref)
-        lap("skinning")
+    def _refine(
+        self, theta: np.ndarray, vertices_p: np.ndarray, obs: list[ViewObservation]
+    ) -> tuple[np.ndarray, np.ndarray | None, float | None]:
+        """Surface refinement of the skinned surface S^p (Sec. 4.2, eq. (10)-(11)), when
+        enabled. vertices_p: (V, 3) metres. Returns (the surface carried to the next frame
+        (V, 3) metres (``_carry``; vertices_p without refinement), S^r (V, 3) metres or None,
+        the last refinement residual in pixels or None)."""
+        from worker.vision.tracking.surface_refinement import refine_surface
+
+        s = self.settings
         residual = None
         vertices = vertices_p
         refined = None
@@ -272,29 +358,26 @@ class PersonTracker:
             refined = ref.vertices_refined
             residual = float(ref.residual_px[-1]) if len(ref.residual_px) else None
             vertices = self._carry(theta, vertices_p, refined, ref.vertices)
-        lap("refinement")
+        return vertices, refined, residual
 
+    def _advance(
+        self,
+        theta: np.ndarray,
+        vertices: np.ndarray,
+        images: Sequence[np.ndarray | None],
+        silhouettes: Sequence[np.ndarray],
+        features_t1: list | None,
+        remember: bool,
+    ) -> None:
+        """Frame t+1 becomes frame t: the pose joins the history of the prediction, the carried
+        surface (V, 3) metres becomes V^t, and its features and visible parts are remembered
+        now or, with remember False, by ``remember_pending``."""
         self.history = (self.history + [theta])[-HISTORY_LENGTH:]
         self.vertices = vertices
         if remember:
             self._remember(images, silhouettes, vertices, features=features_t1)
         else:  # the caller remembers once every person has been stepped (remember_pending)
             self._pending = (images, silhouettes, vertices, features_t1)
-        lap("remember")
-        # The frame's surface is the refined S^r; the paper initiates the next frame with the
-        # blend (measured, salsa 1000 x 1000, frames 1-9: vertex error 4.7 mm for S^r against
-        # 5.2 mm for the blend).
-        return FrameEstimate(
-            theta=theta,
-            vertices=vertices if refined is None else refined,
-            carried_vertices=vertices,
-            joints=self.template.skeleton.joint_positions(theta),
-            limb_energies_mm2=energies,
-            global_ran=global_ran,
-            global_dofs=h,
-            refinement_residual_px=residual,
-            stage_seconds=times,
-        )
 
     def remember_pending(self) -> None:
         """Finish a ``step(..., remember=False)``: features and visible parts of the frame just
