@@ -537,6 +537,91 @@ def _grid_observation(
     return inside, occluded, distance
 
 
+def _face_planes(
+    posed: np.ndarray, faces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Face normals n = (X1 - X0) x (X2 - X0) and n . X0 of every pose's moving faces.
+
+    posed: (N, Vm, 3) metres; faces: (Fm, 3) int64. Returns (nx, ny, nz, offset), (N, Fm)
+    each (m^2 and m^3), written per component.
+    """
+    x, y, z = (np.ascontiguousarray(posed[..., k]) for k in range(3))
+    (ax, ay, az), (bx, by, bz) = (
+        (
+            x[:, faces[:, i]] - x[:, faces[:, 0]],
+            y[:, faces[:, i]] - y[:, faces[:, 0]],
+            z[:, faces[:, i]] - z[:, faces[:, 0]],
+        )
+        for i in (1, 2)
+    )
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    offset = nx * x[:, faces[:, 0]] + ny * y[:, faces[:, 0]] + nz * z[:, faces[:, 0]]
+    return nx, ny, nz, offset
+
+
+def _winding_coverage(
+    gx: np.ndarray,
+    gy: np.ndarray,
+    good: np.ndarray,
+    pose_k: np.ndarray,
+    src: np.ndarray,
+    dst: np.ndarray,
+    shape: tuple[int, int],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Grid pixel centres inside the outline (non-zero winding number), one canvas per pose.
+
+    gx, gy: (N, Vm) grid coordinates of the moving vertices; good: (K,) the poses rasterised;
+    pose_k: (E,) index into good of each outline half-edge, running from vertex src (E,) to
+    dst (E,); shape: the grid (H', W'). Returns (covered (K, ch, cw) bool on each pose's
+    canvas, whose top-left grid pixel is (oi (K,), oj (K,))), or None when no edge crosses a
+    row centre.
+    """
+    h, w = shape
+    row_of = good[pose_k]
+    xa, ya = gx[row_of, src], gy[row_of, src]
+    xb, yb = gx[row_of, dst], gy[row_of, dst]
+    # Per pose a canvas over the box of its projected vertices (clipped to the grid).
+    oi = np.clip(np.ceil(gy[good].min(axis=1)), 0, h).astype(np.int64)
+    oj = np.clip(np.floor(gx[good].min(axis=1)), 0, w).astype(np.int64)
+    top = np.clip(np.ceil(gy[good].max(axis=1)), 0, h).astype(np.int64)
+    right = np.clip(np.floor(gx[good].max(axis=1)) + 1, 0, w).astype(np.int64)
+    ch = max(int((top - oi).max()), 1)
+    cw = max(int((right - oj).max()), 1)
+    # Rows r (grid row centres) crossed by the edge: min(ya, yb) <= r < max(ya, yb).
+    r_lo = np.clip(np.ceil(np.minimum(ya, yb)), oi[pose_k], oi[pose_k] + ch).astype(np.int64)
+    r_hi = np.clip(np.ceil(np.maximum(ya, yb)), oi[pose_k], oi[pose_k] + ch).astype(np.int64)
+    count = r_hi - r_lo
+    live = np.flatnonzero(count > 0)
+    if live.size == 0:
+        return None
+    reps = count[live]
+    edge = np.repeat(live, reps)
+    r = r_lo[edge] + (np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps))
+    t = (r - ya[edge]) / (yb[edge] - ya[edge])
+    x = xa[edge] + t * (xb[edge] - xa[edge])
+    # Pixel centres j > x lie right of the crossing: the crossing adds at floor(x) + 1.
+    col = np.clip(np.floor(x) + 1 - oj[pose_k[edge]], 0, cw).astype(np.int64)
+    sign = np.where(yb[edge] > ya[edge], 1, -1).astype(np.int16)
+    k = pose_k[edge]
+    canvas = np.zeros((good.size, ch, cw + 1), dtype=np.int16)
+    np.add.at(canvas, (k, r - oi[k], col), sign)
+    covered = canvas.cumsum(axis=2, dtype=np.int16)[:, :, :cw] != 0
+    return covered, oi, oj
+
+
+def _covered_sum(
+    delta_map: np.ndarray, covered: np.ndarray, oi: np.ndarray, oj: np.ndarray
+) -> np.ndarray:
+    """Sum of the per-pixel cost change delta_map (H', W') over each pose's covered pixels
+    (covered (K, ch, cw) bool at grid offset (oi (K,), oj (K,))). Returns (K,) float64."""
+    h, w = delta_map.shape
+    ch, cw = covered.shape[1:]
+    padded = np.zeros((h + ch, w + cw))
+    padded[:h, :w] = delta_map
+    blocks = np.lib.stride_tricks.sliding_window_view(padded, (ch, cw))[oi, oj]
+    return np.einsum("kij,kij->k", covered, blocks)
+
+
 @dataclass(eq=False)
 class _View:
     """Per-view grid data, flattened row-major; ``offset`` into the concatenated arrays."""
@@ -960,22 +1045,9 @@ class SilhouetteEnergy:
         delta = np.zeros((n, n_views))
         failed = np.zeros((n, n_views), dtype=bool)
         faces = self._moving_faces.astype(np.int64)
-        # Face normals n = (X1 - X0) x (X2 - X0) and n . X0, per component: (N, Fm) each.
-        x, y, z = (np.ascontiguousarray(posed[..., k]) for k in range(3))
-        (ax, ay, az), (bx, by, bz) = (
-            (
-                x[:, faces[:, i]] - x[:, faces[:, 0]],
-                y[:, faces[:, i]] - y[:, faces[:, 0]],
-                z[:, faces[:, i]] - z[:, faces[:, 0]],
-            )
-            for i in (1, 2)
-        )
-        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-        offset = nx * x[:, faces[:, 0]] + ny * y[:, faces[:, 0]] + nz * z[:, faces[:, 0]]
+        nx, ny, nz, offset = _face_planes(posed, faces)
         src = faces.reshape(-1)
         dst = np.roll(faces, -1, axis=1).reshape(-1)
-        pair_faces = self._pairs // 3  # (P, 2)
-        solo_faces = self._solos // 3
         for c in np.flatnonzero(self._raster_view):
             view = self.views[c]
             h, w = view.shape
@@ -993,55 +1065,33 @@ class SilhouetteEnergy:
             facing = nx * cx + ny * cy + nz * cz > offset  # (N, Fm)
             if good.size < n:
                 facing = facing[good]
-            # Outline half-edges: pairs with exactly one camera-facing face (walked as in that
-            # face), solos of camera-facing faces.
-            f1, f2 = facing[:, pair_faces[:, 0]], facing[:, pair_faces[:, 1]]
-            k1, e1 = np.nonzero(f1 & ~f2)
-            k2, e2 = np.nonzero(f2 & ~f1)
-            k3, e3 = np.nonzero(facing[:, solo_faces])
-            pose_k = np.concatenate([k1, k2, k3])
-            half = np.concatenate([self._pairs[e1, 0], self._pairs[e2, 1], self._solos[e3]])
+            pose_k, half = self._outline_half_edges(facing)
             if half.size == 0:
                 continue
-            row_of = good[pose_k]
-            xa, ya = gx[row_of, src[half]], gy[row_of, src[half]]
-            xb, yb = gx[row_of, dst[half]], gy[row_of, dst[half]]
-            # Per pose a canvas over the box of its projected vertices (clipped to the grid).
-            oi = np.clip(np.ceil(gy[good].min(axis=1)), 0, h).astype(np.int64)
-            oj = np.clip(np.floor(gx[good].min(axis=1)), 0, w).astype(np.int64)
-            top = np.clip(np.ceil(gy[good].max(axis=1)), 0, h).astype(np.int64)
-            right = np.clip(np.floor(gx[good].max(axis=1)) + 1, 0, w).astype(np.int64)
-            ch = max(int((top - oi).max()), 1)
-            cw = max(int((right - oj).max()), 1)
-            # Rows r (grid row centres) crossed by the edge: min(ya, yb) <= r < max(ya, yb).
-            r_lo = np.clip(np.ceil(np.minimum(ya, yb)), oi[pose_k], oi[pose_k] + ch).astype(
-                np.int64
-            )
-            r_hi = np.clip(np.ceil(np.maximum(ya, yb)), oi[pose_k], oi[pose_k] + ch).astype(
-                np.int64
-            )
-            count = r_hi - r_lo
-            live = np.flatnonzero(count > 0)
-            if live.size == 0:
+            found = _winding_coverage(gx, gy, good, pose_k, src[half], dst[half], (h, w))
+            if found is None:
                 continue
-            reps = count[live]
-            edge = np.repeat(live, reps)
-            r = r_lo[edge] + (np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps))
-            t = (r - ya[edge]) / (yb[edge] - ya[edge])
-            x = xa[edge] + t * (xb[edge] - xa[edge])
-            # Pixel centres j > x lie right of the crossing: the crossing adds at floor(x) + 1.
-            col = np.clip(np.floor(x) + 1 - oj[pose_k[edge]], 0, cw).astype(np.int64)
-            sign = np.where(yb[edge] > ya[edge], 1, -1).astype(np.int16)
-            k = pose_k[edge]
-            canvas = np.zeros((good.size, ch, cw + 1), dtype=np.int16)
-            np.add.at(canvas, (k, r - oi[k], col), sign)
-            covered = canvas.cumsum(axis=2, dtype=np.int16)[:, :, :cw] != 0
+            covered, oi, oj = found
             self.cells_rasterised += covered.size
-            padded = np.zeros((h + ch, w + cw))
-            padded[:h, :w] = self._delta_maps[c]
-            blocks = np.lib.stride_tricks.sliding_window_view(padded, (ch, cw))[oi, oj]
-            delta[good, c] = np.einsum("kij,kij->k", covered, blocks)
+            delta[good, c] = _covered_sum(self._delta_maps[c], covered, oi, oj)
         return delta, failed
+
+    def _outline_half_edges(self, facing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Outline of the camera-facing moving faces: pairs with exactly one camera-facing
+        face (walked as in that face), solos of camera-facing faces.
+
+        facing: (K, Fm) bool per pose. Returns (pose (E,) int64 row of ``facing``, half-edge
+        (E,) int64: 3 f + k, as ``paired_half_edges``).
+        """
+        pair_faces = self._pairs // 3  # (P, 2)
+        solo_faces = self._solos // 3
+        f1, f2 = facing[:, pair_faces[:, 0]], facing[:, pair_faces[:, 1]]
+        k1, e1 = np.nonzero(f1 & ~f2)
+        k2, e2 = np.nonzero(f2 & ~f1)
+        k3, e3 = np.nonzero(facing[:, solo_faces])
+        pose_k = np.concatenate([k1, k2, k3])
+        half = np.concatenate([self._pairs[e1, 0], self._pairs[e2, 1], self._solos[e3]])
+        return pose_k, half
 
     def _candidate_pixels(
         self, posed: np.ndarray, owners_mask: np.ndarray
