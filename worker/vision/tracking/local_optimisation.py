@@ -464,6 +464,74 @@ def _not_worse(new: float, old: float) -> bool:
     return new <= old * (1.0 + ENERGY_RTOL)
 
 
+def _checked_poses(
+    skeleton, theta_init: np.ndarray, theta_prediction: np.ndarray, observations
+) -> tuple[np.ndarray, np.ndarray]:
+    """theta_init (copied) and theta_prediction as (D,) float64, checked, with at least one
+    view."""
+    theta = np.asarray(theta_init, dtype=np.float64).copy()
+    prediction = np.asarray(theta_prediction, dtype=np.float64)
+    for name, value in (("theta_init", theta), ("theta_prediction", prediction)):
+        if value.shape != (skeleton.n_dof,):
+            raise LocalOptimisationError(
+                f"{name}: expected shape ({skeleton.n_dof},), got {value.shape}"
+            )
+    if not observations:
+        raise LocalOptimisationError("observations: at least one view is needed")
+    return theta, prediction
+
+
+def _gauss_newton_delta(
+    problem: _Problem,
+    state: _State,
+    inliers: np.ndarray,
+    alpha: float,
+    beta: float,
+    prediction: np.ndarray,
+) -> np.ndarray:
+    """The Gauss-Newton step (D,) of eq. (4) at ``state``: contour and texture point-to-ray
+    terms weighted by alpha, the prediction theta_hat (D,) weighted by beta."""
+    vertex, D, M, U, w = _objective_terms(problem, state, inliers, alpha)
+    return gauss_newton_step(
+        problem.skeleton,
+        state.theta,
+        state.vertices[vertex],
+        problem.bones[vertex],
+        D,
+        M,
+        w,
+        prediction,
+        beta,
+        problem.chain_mask,
+        U,
+    )
+
+
+def _line_search(
+    problem: _Problem,
+    state: _State,
+    delta: np.ndarray,
+    inliers: np.ndarray,
+    alpha: float,
+    beta: float,
+    current: float,
+) -> _State | None:
+    """Step delta (D,), halved up to MAX_STEP_HALVINGS times, until neither the objective
+    (``current`` at ``state``) nor the contour energy (mm^2) gets worse. Returns the state
+    reached, or None when no step did."""
+    skeleton = problem.skeleton
+    step = 1.0
+    for _ in range(MAX_STEP_HALVINGS + 1):
+        trial = _state(problem, compose_update(state.theta, step * delta, skeleton))
+        value = _objective(problem, trial, inliers, alpha, beta)
+        if _not_worse(value, current) and _not_worse(
+            trial.contour_energy_mm2, state.contour_energy_mm2
+        ):
+            return trial
+        step *= 0.5
+    return None
+
+
 def local_optimisation(
     template: BodyTemplate,
     theta_init: np.ndarray,
@@ -488,15 +556,7 @@ def local_optimisation(
     """
     settings = TrackingSettings() if settings is None else settings
     skeleton = template.skeleton
-    theta = np.asarray(theta_init, dtype=np.float64).copy()
-    prediction = np.asarray(theta_prediction, dtype=np.float64)
-    for name, value in (("theta_init", theta), ("theta_prediction", prediction)):
-        if value.shape != (skeleton.n_dof,):
-            raise LocalOptimisationError(
-                f"{name}: expected shape ({skeleton.n_dof},), got {value.shape}"
-            )
-    if not observations:
-        raise LocalOptimisationError("observations: at least one view is needed")
+    theta, prediction = _checked_poses(skeleton, theta_init, theta_prediction, observations)
     local = settings.local
     problem = _Problem(template, observations, prediction, texture, settings, surface)
     beta = local.beta
@@ -514,37 +574,31 @@ def local_optimisation(
             break
         current = _objective(problem, state, inliers, alpha, beta)
         objectives.append(current)
-        vertex, D, M, U, w = _objective_terms(problem, state, inliers, alpha)
-        delta = gauss_newton_step(
-            skeleton,
-            state.theta,
-            state.vertices[vertex],
-            problem.bones[vertex],
-            D,
-            M,
-            w,
-            prediction,
-            beta,
-            problem.chain_mask,
-            U,
-        )
-        step = 1.0
-        new_state = None
-        for _ in range(MAX_STEP_HALVINGS + 1):
-            trial = _state(problem, compose_update(state.theta, step * delta, skeleton))
-            value = _objective(problem, trial, inliers, alpha, beta)
-            if _not_worse(value, current) and _not_worse(
-                trial.contour_energy_mm2, state.contour_energy_mm2
-            ):
-                new_state = trial
-                break
-            step *= 0.5
+        delta = _gauss_newton_delta(problem, state, inliers, alpha, beta, prediction)
+        new_state = _line_search(problem, state, delta, inliers, alpha, beta, current)
         if new_state is None:
             notes.append(f"iteration {it}: no step lowered the energy, stopped")
             break
         state = new_state
         energies.append(state.contour_energy_mm2)
         accepted += 1
+    return _result(problem, state, energies, objectives, notes, accepted, settings)
+
+
+def _result(
+    problem: _Problem,
+    state: _State,
+    energies: list[float],
+    objectives: list[float],
+    notes: list[str],
+    accepted: int,
+    settings: TrackingSettings,
+) -> LocalResult:
+    """The LocalResult at the last accepted state: the final objective and correspondences
+    (contour and texture inliers), and the contour correspondences of the misalignment test
+    (eq. (5)) searched at ``misalignment_search_px``."""
+    local = settings.local
+    beta = local.beta
     final_inliers = problem.texture_inliers(state.vertices, local.texture_outlier_px)
     alpha = local.alpha_after if accepted else local.alpha_first
     objectives.append(_objective(problem, state, final_inliers, alpha, beta))
