@@ -174,7 +174,6 @@ class SynthReport:
 
 def synthesize(out: str | Path, options: SynthOptions, *, progress: bool = False) -> SynthReport:
     """Render the bundle described by ``options`` into ``out``; returns timings and a summary."""
-    from worker.vision.body.gltf_writer import write_template_glb
     from worker.vision.synth.motions import make_motion
 
     options.validate()
@@ -186,26 +185,10 @@ def synthesize(out: str | Path, options: SynthOptions, *, progress: bool = False
     thetas = make_motion(
         options.motion, [t.skeleton for t in templates], options.frames, options.fps, options.seed
     )
-    truth = _ring(options)
-    jitter_rng = np.random.default_rng([options.seed, 1])
-    written = Calibration(
-        cameras=tuple(jitter_camera(c, options.calib_jitter_px, jitter_rng) for c in truth.cameras),
-        up=truth.up,
-    )
-    write_calibration_json(written, out / "calibration.json")
-    (out / "ground_truth").mkdir(exist_ok=True)
-    write_calibration_json(truth, out / "ground_truth" / "calibration.json")
-
-    studio = Studio(np.random.default_rng([options.seed, 2]))
-    plates = {cam.name: studio.background(cam) for cam in truth.cameras}
-    for name, plate in plates.items():
-        _write_png(out / "backgrounds" / f"{name}.png", add_sensor_noise(plate, 0.0, rng))
-
+    truth = _write_calibrations(out, options)
+    plates = _write_backgrounds(out, options, truth, rng)
     pids = person_ids(options.persons)
-    for pid, tmpl, theta in zip(pids, templates, thetas, strict=True):
-        (out / "templates").mkdir(exist_ok=True)
-        posed0 = rereference(tmpl, theta[0], name=pid)
-        write_template_glb(posed0, out / "templates" / f"{pid}.glb")
+    _write_templates(out, pids, templates, thetas)
 
     wobbles = [
         Wobble(options.wobble_m, np.random.default_rng([options.seed, 3, k]))
@@ -228,16 +211,9 @@ def synthesize(out: str | Path, options: SynthOptions, *, progress: bool = False
     try:
         for f in frames:
             t_frame = time.perf_counter()
-            time_s = f / options.fps
-            meshes = []
-            for k, (tmpl, theta) in enumerate(zip(templates, thetas, strict=True)):
-                posed = tmpl.pose(theta[f])
-                posed = wobbles[k].displace(tmpl.vertices, posed, tmpl.faces, time_s)
-                gt_vertices[k][f] = posed
-                joints[pids[k]].append(tmpl.skeleton.joint_positions(theta[f]).round(9).tolist())
-                meshes.append(
-                    RenderMesh(posed, tmpl.faces, k + 1, tmpl.face_parts.astype(np.int16))
-                )
+            meshes = _pose_persons(
+                f, options, pids, templates, thetas, wobbles, gt_vertices, joints
+            )
             if renderer is None:
                 renderer = SceneRenderer(meshes)
             else:
@@ -245,31 +221,8 @@ def synthesize(out: str | Path, options: SynthOptions, *, progress: bool = False
             shading = [face_shading(m.vertices, m.faces) for m in meshes]
             layers = renderer.render_many(list(truth.cameras))
             for cam, lay in zip(truth.cameras, layers, strict=True):
-                image = plates[cam.name].copy()
-                hit = lay.mesh >= 0
-                for k in range(len(meshes)):
-                    pixels = np.argwhere(hit & (lay.mesh == k))
-                    faces = lay.face[pixels[:, 0], pixels[:, 1]]
-                    points, vertex = hit_points(
-                        cam, lay, pixels, meshes[k].vertices, templates[k].vertices,
-                        templates[k].faces,
-                    )  # fmt: skip
-                    image[pixels[:, 0], pixels[:, 1]] = (
-                        looks[k].albedo(points, vertex) * shading[k][faces, None]
-                    )
-                noise_rng = np.random.default_rng([options.seed, 4, f, truth.names.index(cam.name)])
-                frame_name = f"{f:0{FRAME_DIGITS}d}.png"
-                _write_png(
-                    out / "cameras" / cam.name / frame_name,
-                    add_sensor_noise(image, options.sensor_noise, noise_rng),
-                )
-                mask = disturb_silhouette(lay.person > 0, options.silhouette_noise, noise_rng)
-                _write_png(out / "masks" / cam.name / frame_name, mask.astype(np.uint8) * 255)
-                _write_png(out / "ground_truth" / "labels" / cam.name / frame_name, lay.person)
-                _write_png(
-                    out / "ground_truth" / "parts" / cam.name / frame_name,
-                    (lay.part.astype(np.int32) + 1).astype(np.uint8),
-                )
+                image = _shade_view(cam, lay, plates[cam.name], meshes, shading, templates, looks)
+                _write_view(out, options, truth, f, cam, lay, image)
             frame_s.append(time.perf_counter() - t_frame)
             if bar is not None:
                 bar.advance(task)
@@ -277,6 +230,130 @@ def synthesize(out: str | Path, options: SynthOptions, *, progress: bool = False
         if bar is not None:
             bar.stop()
 
+    _write_ground_truth(out, options, pids, templates, thetas, joints, gt_vertices)
+    return SynthReport(out=out, options=options, setup_s=setup_s, frame_s=tuple(frame_s))
+
+
+def _write_calibrations(out: Path, options: SynthOptions) -> Calibration:
+    """The true camera ring (ground_truth/calibration.json) and the calibration handed to the
+    tracker, jittered by ``calib_jitter_px`` (calibration.json). Returns the true one."""
+    truth = _ring(options)
+    jitter_rng = np.random.default_rng([options.seed, 1])
+    written = Calibration(
+        cameras=tuple(jitter_camera(c, options.calib_jitter_px, jitter_rng) for c in truth.cameras),
+        up=truth.up,
+    )
+    write_calibration_json(written, out / "calibration.json")
+    (out / "ground_truth").mkdir(exist_ok=True)
+    write_calibration_json(truth, out / "ground_truth" / "calibration.json")
+    return truth
+
+
+def _write_backgrounds(
+    out: Path, options: SynthOptions, truth: Calibration, rng: np.random.Generator
+) -> dict[str, np.ndarray]:
+    """The empty studio seen by every camera, written as backgrounds/<camera>.png. Returns
+    {camera: (H, W, 3) uint8 plate}."""
+    studio = Studio(np.random.default_rng([options.seed, 2]))
+    plates = {cam.name: studio.background(cam) for cam in truth.cameras}
+    for name, plate in plates.items():
+        _write_png(out / "backgrounds" / f"{name}.png", add_sensor_noise(plate, 0.0, rng))
+    return plates
+
+
+def _write_templates(
+    out: Path, pids: list[str], templates: list[BodyTemplate], thetas: list[np.ndarray]
+) -> None:
+    """Every person's template re-referenced to its frame-0 pose, templates/<pid>.glb."""
+    from worker.vision.body.gltf_writer import write_template_glb
+
+    for pid, tmpl, theta in zip(pids, templates, thetas, strict=True):
+        (out / "templates").mkdir(exist_ok=True)
+        posed0 = rereference(tmpl, theta[0], name=pid)
+        write_template_glb(posed0, out / "templates" / f"{pid}.glb")
+
+
+def _pose_persons(
+    f: int,
+    options: SynthOptions,
+    pids: list[str],
+    templates: list[BodyTemplate],
+    thetas: list[np.ndarray],
+    wobbles: list[Wobble],
+    gt_vertices: list[np.ndarray],
+    joints: dict[str, list],
+) -> list[RenderMesh]:
+    """Every person skinned at frame f and displaced by its wobble (metres); the vertices
+    go into gt_vertices[k][f] and the joint positions (metres, 9 decimals) into joints.
+    Returns one RenderMesh per person (person id k + 1)."""
+    time_s = f / options.fps
+    meshes = []
+    for k, (tmpl, theta) in enumerate(zip(templates, thetas, strict=True)):
+        posed = tmpl.pose(theta[f])
+        posed = wobbles[k].displace(tmpl.vertices, posed, tmpl.faces, time_s)
+        gt_vertices[k][f] = posed
+        joints[pids[k]].append(tmpl.skeleton.joint_positions(theta[f]).round(9).tolist())
+        meshes.append(RenderMesh(posed, tmpl.faces, k + 1, tmpl.face_parts.astype(np.int16)))
+    return meshes
+
+
+def _shade_view(
+    cam,
+    lay,
+    plate: np.ndarray,
+    meshes: list[RenderMesh],
+    shading: list[np.ndarray],
+    templates: list[BodyTemplate],
+    looks: list[PersonLook],
+) -> np.ndarray:
+    """One camera's image before sensor noise: the plate (H, W, 3) with every person's
+    pixels painted with its look's albedo at the hit surface point times the face shading."""
+    image = plate.copy()
+    hit = lay.mesh >= 0
+    for k in range(len(meshes)):
+        pixels = np.argwhere(hit & (lay.mesh == k))
+        faces = lay.face[pixels[:, 0], pixels[:, 1]]
+        points, vertex = hit_points(
+            cam, lay, pixels, meshes[k].vertices, templates[k].vertices,
+            templates[k].faces,
+        )  # fmt: skip
+        image[pixels[:, 0], pixels[:, 1]] = (
+            looks[k].albedo(points, vertex) * shading[k][faces, None]
+        )
+    return image
+
+
+def _write_view(
+    out: Path, options: SynthOptions, truth: Calibration, f: int, cam, lay, image: np.ndarray
+) -> None:
+    """Frame f of one camera: the noisy image (cameras/), the disturbed silhouette (masks/)
+    and the ground-truth person labels and body parts (ground_truth/labels, parts)."""
+    noise_rng = np.random.default_rng([options.seed, 4, f, truth.names.index(cam.name)])
+    frame_name = f"{f:0{FRAME_DIGITS}d}.png"
+    _write_png(
+        out / "cameras" / cam.name / frame_name,
+        add_sensor_noise(image, options.sensor_noise, noise_rng),
+    )
+    mask = disturb_silhouette(lay.person > 0, options.silhouette_noise, noise_rng)
+    _write_png(out / "masks" / cam.name / frame_name, mask.astype(np.uint8) * 255)
+    _write_png(out / "ground_truth" / "labels" / cam.name / frame_name, lay.person)
+    _write_png(
+        out / "ground_truth" / "parts" / cam.name / frame_name,
+        (lay.part.astype(np.int32) + 1).astype(np.uint8),
+    )
+
+
+def _write_ground_truth(
+    out: Path,
+    options: SynthOptions,
+    pids: list[str],
+    templates: list[BodyTemplate],
+    thetas: list[np.ndarray],
+    joints: dict[str, list],
+    gt_vertices: list[np.ndarray],
+) -> None:
+    """ground_truth/joints.json (metres), vertices.npz, poses.npz (with faces) and
+    synth.json (the options and the persons' heights, metres)."""
     gt = out / "ground_truth"
     joints_doc = {
         "units": "m",
@@ -297,4 +374,3 @@ def synthesize(out: str | Path, options: SynthOptions, *, progress: bool = False
     doc = asdict(options)
     doc["person_heights_m"] = [t.metadata["height_m"] for t in templates]
     (out / "synth.json").write_text(json.dumps(doc, indent=2, sort_keys=True))
-    return SynthReport(out=out, options=options, setup_s=setup_s, frame_s=tuple(frame_s))
