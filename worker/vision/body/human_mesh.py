@@ -256,9 +256,20 @@ def body_primitives(shape: BodyShape, skeleton: Skeleton) -> list[Solid]:
     Proportions are fractions of the stature H (values in comments for H = 1.75 m, girth 1).
     """
     H = shape.height_m
-    ts, ars, ls = shape.torso_scale, shape.arm_scale, shape.leg_scale
     P = {n: skeleton.positions[i] for i, n in enumerate(skeleton.names)}
-    trunk, head, leg_gap = REGIONS.index("trunk"), REGIONS.index("head"), LEG_HALF_GAP_REL * H
+    prims = _trunk_primitives(shape)
+    for side in ("l", "r"):
+        prims += _arm_primitives(shape, side, P)
+    for side, sx in (("l", -1.0), ("r", 1.0)):
+        prims += _leg_primitives(shape, side, sx, P, LEG_HALF_GAP_REL * H)
+    return prims
+
+
+def _trunk_primitives(shape: BodyShape) -> list[Solid]:
+    """Head, neck, chest, shoulders, abdomen, pelvis and buttocks (metres, fractions of H)."""
+    H = shape.height_m
+    ts = shape.torso_scale
+    trunk, head = REGIONS.index("trunk"), REGIONS.index("head")
     prims = [
         # Head 0.150 x 0.190 x 0.224 m, top at H; neck circumference ~0.37 m.
         _ellipsoid_prim("head", head, [0, 0.008 * H, 0.936 * H], [0.043 * H, 0.054 * H, 0.064 * H]),
@@ -298,67 +309,80 @@ def body_primitives(shape: BodyShape, skeleton: Skeleton) -> list[Solid]:
                 [0.048 * H * ts, 0.042 * H * ts, 0.05 * H],
             )
         )
-    for side in ("l", "r"):
-        arm_region = REGIONS.index(f"arm_{side}")
-        shoulder, elbow, wrist = (P[f"{n}_{side}"] for n in ("shoulder", "elbow", "wrist"))
-        along = _unit(wrist - elbow)
-        # Hand plane holds the arm and the forward axis (palms towards the thighs).
-        normal = _unit(np.cross(along, [0.0, 1.0, 0.0]))
-        hand_frame = np.column_stack([along, [0.0, 1.0, 0.0], normal])
-        prims += [
-            _ellipsoid_prim(f"deltoid_{side}", arm_region, shoulder, [0.031 * H * ars] * 3),
-            _cone_prim(
-                f"upper_arm_{side}", arm_region, shoulder, elbow, 0.028 * H * ars, 0.021 * H * ars
-            ),
-            _cone_prim(
-                f"forearm_{side}", arm_region, elbow, wrist, 0.021 * H * ars, 0.0155 * H * ars
-            ),
-            # Hand 0.19 x 0.088 x 0.033 m.
-            _ellipsoid_prim(
-                f"hand_{side}",
-                arm_region,
-                wrist + 0.05 * H * along,
-                [0.056 * H, 0.025 * H, 0.0095 * H],
-                hand_frame,
-            ),
-        ]
-    for side, sx in (("l", -1.0), ("r", 1.0)):
-        leg_region = REGIONS.index(f"leg_{side}")
-        hip, knee, ankle = (P[f"{n}_{side}"] for n in ("hip", "knee", "ankle"))
-        hip_x = abs(hip[0])
-        # Inner surfaces of both legs stay leg_gap off the midline (crotch gap).
-        r_thigh = 0.047 * H * ls
-        thigh_x = max(hip_x + 0.008 * H, r_thigh + leg_gap)
-        r_knee = min(0.030 * H * ls, hip_x - leg_gap)
-        calf_rx = min(0.030 * H * ls, hip_x - leg_gap)
-        prims += [
-            _cone_prim(
-                f"thigh_{side}",
-                leg_region,
-                [sx * thigh_x, -0.004 * H, 0.515 * H],
-                knee,
-                r_thigh,
-                r_knee,
-            ),
-            _cone_prim(f"shank_{side}", leg_region, knee, ankle, r_knee, 0.019 * H * ls),
-            _ellipsoid_prim(
-                f"calf_{side}",
-                leg_region,
-                [sx * hip_x, -0.010 * H, 0.215 * H],
-                [calf_rx, 0.032 * H * ls, 0.08 * H],
-            ),
-            # Foot 0.27 m long (heel 0.06 m behind the ankle), 0.09 m wide, sole on z = 0.
-            Solid(
-                name=f"foot_{side}",
-                kind="round_box",
-                region=leg_region,
-                a=np.array([sx * hip_x, 0.0425 * H, 0.0205 * H]),
-                radii=np.array([0.026 * H, 0.0775 * H, 0.0205 * H]),
-                ra=0.016 * H,
-                frame=np.eye(3),
-            ),
-        ]
     return prims
+
+
+def _arm_primitives(shape: BodyShape, side: str, P: dict[str, np.ndarray]) -> list[Solid]:
+    """Deltoid, upper arm, forearm and hand of one side ("l" or "r"), on the shoulder, elbow
+    and wrist joints P (metres, reference pose)."""
+    H = shape.height_m
+    ars = shape.arm_scale
+    arm_region = REGIONS.index(f"arm_{side}")
+    shoulder, elbow, wrist = (P[f"{n}_{side}"] for n in ("shoulder", "elbow", "wrist"))
+    along = _unit(wrist - elbow)
+    # Hand plane holds the arm and the forward axis (palms towards the thighs).
+    normal = _unit(np.cross(along, [0.0, 1.0, 0.0]))
+    hand_frame = np.column_stack([along, [0.0, 1.0, 0.0], normal])
+    return [
+        _ellipsoid_prim(f"deltoid_{side}", arm_region, shoulder, [0.031 * H * ars] * 3),
+        _cone_prim(
+            f"upper_arm_{side}", arm_region, shoulder, elbow, 0.028 * H * ars, 0.021 * H * ars
+        ),
+        _cone_prim(f"forearm_{side}", arm_region, elbow, wrist, 0.021 * H * ars, 0.0155 * H * ars),
+        # Hand 0.19 x 0.088 x 0.033 m.
+        _ellipsoid_prim(
+            f"hand_{side}",
+            arm_region,
+            wrist + 0.05 * H * along,
+            [0.056 * H, 0.025 * H, 0.0095 * H],
+            hand_frame,
+        ),
+    ]
+
+
+def _leg_primitives(
+    shape: BodyShape, side: str, sx: float, P: dict[str, np.ndarray], leg_gap: float
+) -> list[Solid]:
+    """Thigh, shank, calf and foot of one side (sx: -1 left, +1 right), on the hip, knee and
+    ankle joints P (metres, reference pose); the inner leg surfaces stay leg_gap (metres)
+    off the midline."""
+    H = shape.height_m
+    ls = shape.leg_scale
+    leg_region = REGIONS.index(f"leg_{side}")
+    hip, knee, ankle = (P[f"{n}_{side}"] for n in ("hip", "knee", "ankle"))
+    hip_x = abs(hip[0])
+    # Inner surfaces of both legs stay leg_gap off the midline (crotch gap).
+    r_thigh = 0.047 * H * ls
+    thigh_x = max(hip_x + 0.008 * H, r_thigh + leg_gap)
+    r_knee = min(0.030 * H * ls, hip_x - leg_gap)
+    calf_rx = min(0.030 * H * ls, hip_x - leg_gap)
+    return [
+        _cone_prim(
+            f"thigh_{side}",
+            leg_region,
+            [sx * thigh_x, -0.004 * H, 0.515 * H],
+            knee,
+            r_thigh,
+            r_knee,
+        ),
+        _cone_prim(f"shank_{side}", leg_region, knee, ankle, r_knee, 0.019 * H * ls),
+        _ellipsoid_prim(
+            f"calf_{side}",
+            leg_region,
+            [sx * hip_x, -0.010 * H, 0.215 * H],
+            [calf_rx, 0.032 * H * ls, 0.08 * H],
+        ),
+        # Foot 0.27 m long (heel 0.06 m behind the ankle), 0.09 m wide, sole on z = 0.
+        Solid(
+            name=f"foot_{side}",
+            kind="round_box",
+            region=leg_region,
+            a=np.array([sx * hip_x, 0.0425 * H, 0.0205 * H]),
+            radii=np.array([0.026 * H, 0.0775 * H, 0.0205 * H]),
+            ra=0.016 * H,
+            frame=np.eye(3),
+        ),
+    ]
 
 
 def _region_fields(shape: BodyShape, prims: list[Solid], evaluate) -> list[np.ndarray]:
