@@ -32,6 +32,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from worker.vision.body.gltf_template import EXTRAS_KEY, PART_ATTRIBUTE
+from worker.vision.body.skeleton import Skeleton
 from worker.vision.body.template import BodyTemplate
 from worker.vision.body.twists import rigid_transform
 
@@ -179,7 +180,7 @@ def template_gltf(template: BodyTemplate, *, color=None) -> pygltflib.GLTF2:
     (if any) on a white material.
     """
     sk = template.skeleton
-    J, V = sk.n_joints, template.n_vertices
+    J = sk.n_joints
     if J > 65535 or len(template.part_names) > 65535:
         raise GltfWriteError("more than 65535 joints or parts do not fit unsigned short")
     base_color = _base_color(color)
@@ -188,6 +189,27 @@ def template_gltf(template: BodyTemplate, *, color=None) -> pygltflib.GLTF2:
 
     G = rigid_transform(sk.orientations, sk.positions)  # (J, 4, 4) reference joint frames
     G_inv = _rigid_inverse(G)
+    _write_joint_nodes(gltf, sk, G, G_inv)
+    ibm = blob.add(np.swapaxes(G_inv, 1, 2).astype(np.float32), _FLOAT, "MAT4")  # column-major
+    attributes = _write_vertex_attributes(blob, template, color)
+    _write_mesh(gltf, blob, template, attributes, base_color)
+    gltf.skins.append(pygltflib.Skin(name=template.name, joints=list(range(J)), skeleton=0))
+    gltf.skins[0].inverseBindMatrices = ibm
+    gltf.nodes.append(pygltflib.Node(name=template.name, mesh=0, skin=0))
+    roots = [i for i, j in enumerate(sk.joints) if j.parent < 0]
+    gltf.scenes.append(pygltflib.Scene(name=template.name, nodes=roots + [J]))
+    gltf.scene = 0
+    gltf.buffers.append(pygltflib.Buffer(byteLength=len(blob.data)))
+    gltf.set_binary_blob(bytes(blob.data))
+    return gltf
+
+
+def _write_joint_nodes(
+    gltf: pygltflib.GLTF2, sk: Skeleton, G: np.ndarray, G_inv: np.ndarray
+) -> None:
+    """One node per joint in skeleton order: the local transform of the reference pose
+    (G: (J, 4, 4) joint frames, metres; G_inv their inverses) and the joint's DoF, axes,
+    limits, tip and reference angles in the node's extras."""
     for i, joint in enumerate(sk.joints):
         local = G[i] if joint.parent < 0 else G_inv[joint.parent] @ G[i]
         extras = {
@@ -208,8 +230,13 @@ def template_gltf(template: BodyTemplate, *, color=None) -> pygltflib.GLTF2:
                 extras={EXTRAS_KEY: extras},
             )
         )
-    ibm = blob.add(np.swapaxes(G_inv, 1, 2).astype(np.float32), _FLOAT, "MAT4")  # column-major
 
+
+def _write_vertex_attributes(blob: _Blob, template: BodyTemplate, color) -> dict[str, int]:
+    """POSITION (metres), NORMAL, JOINTS_0 / WEIGHTS_0 (the largest skinning weights),
+    COLOR_0 (template.colors, when no material colour is given) and the body part of every
+    vertex. Returns {attribute: accessor}."""
+    V = template.n_vertices
     vertices = template.vertices.astype(np.float32)
     joints, weights = top_weights(template.weights)
     attributes = {
@@ -232,6 +259,18 @@ def template_gltf(template: BodyTemplate, *, color=None) -> pygltflib.GLTF2:
         target=_ARRAY_BUFFER,
         stride=PART_STRIDE_BYTES,
     )
+    return attributes
+
+
+def _write_mesh(
+    gltf: pygltflib.GLTF2,
+    blob: _Blob,
+    template: BodyTemplate,
+    attributes: dict[str, int],
+    base_color: list[float],
+) -> None:
+    """The triangle indices, the material (baseColorFactor RGBA) and the mesh, with the
+    template's part names in its extras."""
     indices = blob.add(
         template.faces.astype(np.uint32).reshape(-1, 1),
         _UINT,
@@ -262,15 +301,6 @@ def template_gltf(template: BodyTemplate, *, color=None) -> pygltflib.GLTF2:
             extras={EXTRAS_KEY: {"part_names": list(template.part_names)}},
         )
     )
-    gltf.skins.append(pygltflib.Skin(name=template.name, joints=list(range(J)), skeleton=0))
-    gltf.skins[0].inverseBindMatrices = ibm
-    gltf.nodes.append(pygltflib.Node(name=template.name, mesh=0, skin=0))
-    roots = [i for i, j in enumerate(sk.joints) if j.parent < 0]
-    gltf.scenes.append(pygltflib.Scene(name=template.name, nodes=roots + [J]))
-    gltf.scene = 0
-    gltf.buffers.append(pygltflib.Buffer(byteLength=len(blob.data)))
-    gltf.set_binary_blob(bytes(blob.data))
-    return gltf
 
 
 def template_glb_bytes(template: BodyTemplate, *, color=None) -> bytes:
