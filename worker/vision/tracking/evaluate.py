@@ -193,19 +193,7 @@ def evaluate(
     if match not in ("id", "nearest"):
         raise EvaluationError(f"match must be 'id' or 'nearest', got {match!r}")
     bundle_path, tracks_dir = Path(bundle_path), Path(tracks_dir)
-    gt_dir = bundle_path / "ground_truth"
-    if not (gt_dir / "joints.json").exists():
-        raise EvaluationError(
-            f"{bundle_path}: no ground_truth/joints.json (not a synthetic bundle)"
-        )
-    tracks_file = tracks_dir / "tracks.json"
-    if not tracks_file.exists():
-        raise EvaluationError(f"{tracks_dir}: no tracks.json")
-    doc = TracksDocument.model_validate_json(tracks_file.read_text())
-    gt = json.loads((gt_dir / "joints.json").read_text())
-    gt_vertices = np.load(gt_dir / "vertices.npz") if (gt_dir / "vertices.npz").exists() else None
-    surfaces_file = tracks_dir / (doc.surfaces or "surfaces.npz")
-    surfaces = np.load(surfaces_file) if surfaces_file.exists() else None
+    doc, gt, gt_vertices, surfaces, tracks_file = _read_inputs(bundle_path, tracks_dir)
 
     n = len(doc.frames)
     if n == 0:
@@ -221,16 +209,7 @@ def evaluate(
             raise EvaluationError(
                 f"person {pid!r} has no ground truth (has {sorted(gt['persons'])})"
             )
-        g = gt["persons"][gid]
-        names = [nm for nm in info.joint_names if nm in g["joint_names"]]
-        if not names:
-            raise EvaluationError(f"person {pid!r}: no joint names in common with the ground truth")
-        gi = [g["joint_names"].index(nm) for nm in names]
-        gt_pos = np.asarray(g["positions"], dtype=np.float64)[:n][:, gi]  # (F, J, 3)
-        if len(gt_pos) < n:
-            raise EvaluationError(f"tracks have {n} frames, ground truth only {len(gt_pos)}")
-        est = np.array([[f.persons[pid].joints[nm] for nm in names] for f in doc.frames])
-        err = np.linalg.norm(est - gt_pos, axis=-1) * 1000.0  # (F, J) mm
+        names, err = _joint_errors(doc, pid, info.joint_names, gt["persons"][gid], n)
         per_frame = err.mean(axis=1)
         lost.update(int(i) for i in np.flatnonzero(per_frame > LOST_FRAME_MM))
         all_errors.append(err)
@@ -243,18 +222,9 @@ def evaluate(
             ],
         }
         entry["ground_truth_person"] = gid
-        if gt_vertices is not None and surfaces is not None and pid in surfaces.files:
-            est_v, true_v = surfaces[pid][:n], gt_vertices[gid][:n]
-            if est_v.shape[1:] == true_v.shape[1:]:
-                ve = np.linalg.norm(est_v - true_v, axis=-1) * 1000.0
-                entry["vertex_error_mm"] = _stats(ve)
-                vertex_errors.append(ve)
-            else:  # e.g. a template sized from the frames: no vertex-to-vertex truth
-                entry["vertex_error_mm"] = None
-                entry["vertex_error_skipped"] = (
-                    f"the tracked mesh has {est_v.shape[1]} vertices, the true one "
-                    f"{true_v.shape[1]}"
-                )
+        ve = _vertex_errors(entry, pid, gid, n, gt_vertices, surfaces)
+        if ve is not None:
+            vertex_errors.append(ve)
         persons[pid] = entry
     report = {
         "frames": n,
@@ -277,6 +247,63 @@ def evaluate(
     if plots:
         _plots(report, tracks_dir)
     return report
+
+
+def _read_inputs(bundle_path: Path, tracks_dir: Path):
+    """The tracks (tracks.json), the true joints (ground_truth/joints.json, metres), the true
+    vertices (ground_truth/vertices.npz, or None) and the tracked surfaces (or None).
+    Returns (doc, gt, gt_vertices, surfaces, the tracks.json path)."""
+    gt_dir = bundle_path / "ground_truth"
+    if not (gt_dir / "joints.json").exists():
+        raise EvaluationError(
+            f"{bundle_path}: no ground_truth/joints.json (not a synthetic bundle)"
+        )
+    tracks_file = tracks_dir / "tracks.json"
+    if not tracks_file.exists():
+        raise EvaluationError(f"{tracks_dir}: no tracks.json")
+    doc = TracksDocument.model_validate_json(tracks_file.read_text())
+    gt = json.loads((gt_dir / "joints.json").read_text())
+    gt_vertices = np.load(gt_dir / "vertices.npz") if (gt_dir / "vertices.npz").exists() else None
+    surfaces_file = tracks_dir / (doc.surfaces or "surfaces.npz")
+    surfaces = np.load(surfaces_file) if surfaces_file.exists() else None
+    return doc, gt, gt_vertices, surfaces, tracks_file
+
+
+def _joint_errors(
+    doc: TracksDocument, pid: str, joint_names: list[str], g: dict, n: int
+) -> tuple[list[str], np.ndarray]:
+    """Position error of the joints that person pid shares with its ground truth g, over
+    the n tracked frames. Returns (the joint names, errors (F, J) mm)."""
+    names = [nm for nm in joint_names if nm in g["joint_names"]]
+    if not names:
+        raise EvaluationError(f"person {pid!r}: no joint names in common with the ground truth")
+    gi = [g["joint_names"].index(nm) for nm in names]
+    gt_pos = np.asarray(g["positions"], dtype=np.float64)[:n][:, gi]  # (F, J, 3)
+    if len(gt_pos) < n:
+        raise EvaluationError(f"tracks have {n} frames, ground truth only {len(gt_pos)}")
+    est = np.array([[f.persons[pid].joints[nm] for nm in names] for f in doc.frames])
+    err = np.linalg.norm(est - gt_pos, axis=-1) * 1000.0  # (F, J) mm
+    return names, err
+
+
+def _vertex_errors(
+    entry: dict, pid: str, gid: str, n: int, gt_vertices, surfaces
+) -> np.ndarray | None:
+    """Vertex-to-vertex error (F, V) mm of person pid's tracked surface against the true one
+    of gid, written into ``entry`` (None and the reason there when the meshes differ).
+    Returns the errors, or None without a surface, truth or matching mesh."""
+    if gt_vertices is not None and surfaces is not None and pid in surfaces.files:
+        est_v, true_v = surfaces[pid][:n], gt_vertices[gid][:n]
+        if est_v.shape[1:] == true_v.shape[1:]:
+            ve = np.linalg.norm(est_v - true_v, axis=-1) * 1000.0
+            entry["vertex_error_mm"] = _stats(ve)
+            return ve
+        # e.g. a template sized from the frames: no vertex-to-vertex truth
+        entry["vertex_error_mm"] = None
+        entry["vertex_error_skipped"] = (
+            f"the tracked mesh has {est_v.shape[1]} vertices, the true one {true_v.shape[1]}"
+        )
+    return None
 
 
 def _plots(report: dict, out: Path) -> None:
