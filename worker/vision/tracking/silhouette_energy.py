@@ -447,6 +447,181 @@ def _grow_box(box, other):
     )
 
 
+def _check_views(
+    observations: list[ViewObservation], visible_parts: Sequence[Collection[int]] | None
+) -> int:
+    """At least one view, and one visible-part set per view when given. Returns C."""
+    if not observations:
+        raise SilhouetteEnergyError("observations: need at least one view")
+    n_views = len(observations)
+    if visible_parts is not None and len(visible_parts) != n_views:
+        raise SilhouetteEnergyError(f"visible_parts: {len(visible_parts)} sets for {n_views} views")
+    return n_views
+
+
+def _regions_of_interest(
+    observations: list[ViewObservation],
+    bodies: list[np.ndarray],
+    faces: np.ndarray,
+    roi_margin_fraction: float | None,
+) -> list[tuple[int, int, int, int]]:
+    """Per-view region of interest (x0, y0, x1, y1), full-resolution pixels: the box of the
+    silhouette and the projected bodies (the reference pose, and the prediction when given;
+    each (V', 3) metres, world) grown by ``roi_margin_fraction`` of its larger side (at least
+    ROI_MIN_MARGIN_PX) and clipped to the image; None: the whole image, as the paper."""
+    boxes = [None] * len(observations)
+    for c, obs in enumerate(observations):
+        cam = obs.camera
+        if obs.silhouette.shape != (cam.height, cam.width):
+            raise _shape_error(
+                f"observations[{c}].silhouette",
+                obs.silhouette.shape,
+                f"({cam.height}, {cam.width})",
+            )
+        box = None
+        for vertices in bodies:
+            box = _grow_box(box, region_of_interest(cam, [RenderMesh(vertices, faces, 1)], 0))
+        ys, xs = np.nonzero(obs.silhouette)
+        if ys.size:
+            box = _grow_box(
+                box, (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
+            )
+        if box is None or roi_margin_fraction is None:  # None: the whole image
+            boxes[c] = (0, 0, cam.width, cam.height)
+            continue
+        margin = max(ROI_MIN_MARGIN_PX, roi_margin_fraction * max(box[2] - box[0], box[3] - box[1]))
+        m = int(np.ceil(margin))
+        boxes[c] = (
+            max(0, box[0] - m),
+            max(0, box[1] - m),
+            min(cam.width, box[2] + m),
+            min(cam.height, box[3] + m),
+        )
+    return boxes
+
+
+def _visible_table(
+    visible_parts: Sequence[Collection[int]] | None, n_views: int, n_parts: int
+) -> np.ndarray:
+    """(C, n_parts) bool: part p counts as visible in view c (eq. (8)'s "visible in the
+    previous frame"); None: every part in every view."""
+    visible = np.ones((n_views, n_parts), dtype=bool)
+    if visible_parts is not None:
+        visible[:] = False
+        for c, parts in enumerate(visible_parts):
+            ids = np.asarray(sorted(int(p) for p in parts), dtype=np.int64)
+            if ids.size and (ids.min() < 0 or ids.max() >= n_parts):
+                raise SilhouetteEnergyError(
+                    f"visible_parts[{c}]: part ids must be in 0..{n_parts - 1}, got {ids}"
+                )
+            visible[c, ids] = True
+    return visible
+
+
+def _grid_observation(
+    c: int, obs: ViewObservation, box: tuple[int, int, int, int], shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The observation of view c on its reduced grid (area resampling of the region of
+    interest ``box``): inside F (H', W') bool, occluded O (H', W') bool, and the distance
+    transform d of F (H', W') float64, full-resolution pixels (eq. (8))."""
+    inside = _grid_average(obs.silhouette, box, shape) >= GRID_COVER_FRACTION
+    if obs.occluded is not None:
+        if obs.occluded.shape != obs.silhouette.shape:
+            raise _shape_error(
+                f"observations[{c}].occluded", obs.occluded.shape, str(obs.silhouette.shape)
+            )
+        occluded = _grid_average(obs.occluded, box, shape) >= GRID_COVER_FRACTION
+    else:
+        occluded = np.zeros(shape, dtype=bool)
+    distance = _grid_average(obs.distance, box, shape).astype(np.float64)
+    return inside, occluded, distance
+
+
+def _face_planes(
+    posed: np.ndarray, faces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Face normals n = (X1 - X0) x (X2 - X0) and n . X0 of every pose's moving faces.
+
+    posed: (N, Vm, 3) metres; faces: (Fm, 3) int64. Returns (nx, ny, nz, offset), (N, Fm)
+    each (m^2 and m^3), written per component.
+    """
+    x, y, z = (np.ascontiguousarray(posed[..., k]) for k in range(3))
+    (ax, ay, az), (bx, by, bz) = (
+        (
+            x[:, faces[:, i]] - x[:, faces[:, 0]],
+            y[:, faces[:, i]] - y[:, faces[:, 0]],
+            z[:, faces[:, i]] - z[:, faces[:, 0]],
+        )
+        for i in (1, 2)
+    )
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    offset = nx * x[:, faces[:, 0]] + ny * y[:, faces[:, 0]] + nz * z[:, faces[:, 0]]
+    return nx, ny, nz, offset
+
+
+def _winding_coverage(
+    gx: np.ndarray,
+    gy: np.ndarray,
+    good: np.ndarray,
+    pose_k: np.ndarray,
+    src: np.ndarray,
+    dst: np.ndarray,
+    shape: tuple[int, int],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Grid pixel centres inside the outline (non-zero winding number), one canvas per pose.
+
+    gx, gy: (N, Vm) grid coordinates of the moving vertices; good: (K,) the poses rasterised;
+    pose_k: (E,) index into good of each outline half-edge, running from vertex src (E,) to
+    dst (E,); shape: the grid (H', W'). Returns (covered (K, ch, cw) bool on each pose's
+    canvas, whose top-left grid pixel is (oi (K,), oj (K,))), or None when no edge crosses a
+    row centre.
+    """
+    h, w = shape
+    row_of = good[pose_k]
+    xa, ya = gx[row_of, src], gy[row_of, src]
+    xb, yb = gx[row_of, dst], gy[row_of, dst]
+    # Per pose a canvas over the box of its projected vertices (clipped to the grid).
+    oi = np.clip(np.ceil(gy[good].min(axis=1)), 0, h).astype(np.int64)
+    oj = np.clip(np.floor(gx[good].min(axis=1)), 0, w).astype(np.int64)
+    top = np.clip(np.ceil(gy[good].max(axis=1)), 0, h).astype(np.int64)
+    right = np.clip(np.floor(gx[good].max(axis=1)) + 1, 0, w).astype(np.int64)
+    ch = max(int((top - oi).max()), 1)
+    cw = max(int((right - oj).max()), 1)
+    # Rows r (grid row centres) crossed by the edge: min(ya, yb) <= r < max(ya, yb).
+    r_lo = np.clip(np.ceil(np.minimum(ya, yb)), oi[pose_k], oi[pose_k] + ch).astype(np.int64)
+    r_hi = np.clip(np.ceil(np.maximum(ya, yb)), oi[pose_k], oi[pose_k] + ch).astype(np.int64)
+    count = r_hi - r_lo
+    live = np.flatnonzero(count > 0)
+    if live.size == 0:
+        return None
+    reps = count[live]
+    edge = np.repeat(live, reps)
+    r = r_lo[edge] + (np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps))
+    t = (r - ya[edge]) / (yb[edge] - ya[edge])
+    x = xa[edge] + t * (xb[edge] - xa[edge])
+    # Pixel centres j > x lie right of the crossing: the crossing adds at floor(x) + 1.
+    col = np.clip(np.floor(x) + 1 - oj[pose_k[edge]], 0, cw).astype(np.int64)
+    sign = np.where(yb[edge] > ya[edge], 1, -1).astype(np.int16)
+    k = pose_k[edge]
+    canvas = np.zeros((good.size, ch, cw + 1), dtype=np.int16)
+    np.add.at(canvas, (k, r - oi[k], col), sign)
+    covered = canvas.cumsum(axis=2, dtype=np.int16)[:, :, :cw] != 0
+    return covered, oi, oj
+
+
+def _covered_sum(
+    delta_map: np.ndarray, covered: np.ndarray, oi: np.ndarray, oj: np.ndarray
+) -> np.ndarray:
+    """Sum of the per-pixel cost change delta_map (H', W') over each pose's covered pixels
+    (covered (K, ch, cw) bool at grid offset (oi (K,), oj (K,))). Returns (K,) float64."""
+    h, w = delta_map.shape
+    ch, cw = covered.shape[1:]
+    padded = np.zeros((h + ch, w + cw))
+    padded[:h, :w] = delta_map
+    blocks = np.lib.stride_tricks.sliding_window_view(padded, (ch, cw))[oi, oj]
+    return np.einsum("kij,kij->k", covered, blocks)
+
+
 @dataclass(eq=False)
 class _View:
     """Per-view grid data, flattened row-major; ``offset`` into the concatenated arrays."""
@@ -516,15 +691,47 @@ class SilhouetteEnergy:
         self.rays_cast = 0
         self.cells_rasterised = 0
         observations = list(observations)
-        if not observations:
-            raise SilhouetteEnergyError("observations: need at least one view")
-        n_views = len(observations)
-        if visible_parts is not None and len(visible_parts) != n_views:
-            raise SilhouetteEnergyError(
-                f"visible_parts: {len(visible_parts)} sets for {n_views} views"
-            )
+        n_views = _check_views(observations, visible_parts)
         theta_reference = self._check_theta(theta_reference, "theta_reference").reshape(-1)
         self.theta_reference = theta_reference.copy()
+        self._set_moving_dofs(moving_dofs)
+        n_parts = self._set_mesh(template, mesh, mesh_vertices, surface)
+        static_faces, static_parts = self._split_static_moving()
+        mesh = self._mesh
+
+        posed_reference = self._pose(theta_reference[None], np.arange(mesh.n_vertices))[0]
+        bodies = [posed_reference]
+        if theta_prediction is not None:
+            theta_prediction = self._check_theta(theta_prediction, "theta_prediction")
+            bodies.append(
+                self._pose(theta_prediction.reshape(1, -1), np.arange(mesh.n_vertices))[0]
+            )
+        boxes = _regions_of_interest(observations, bodies, mesh.faces, roi_margin_fraction)
+        cameras = [obs.camera for obs in observations]
+        self.rois = boxes
+        self._ray_cache = RayCache()
+        full_layers, static_layers = self._render_reference(
+            cameras, boxes, posed_reference, static_faces, static_parts
+        )
+        self._visible = _visible_table(visible_parts, n_views, n_parts)
+        self._build_grids(observations, full_layers, static_layers, boxes)
+        # Views where every part counts as visible: there the cost of a pixel depends only on
+        # whether the body covers it, so moving coverage is rasterised instead of ray cast.
+        self._raster_view = np.full(n_views, bool(rasterise)) & np.all(self._visible, axis=1)
+        self._pairs, self._solos = paired_half_edges(self._moving_faces)
+        self._delta_maps = [
+            (self._cost_visible - self._static_cost)[
+                v.offset : v.offset + v.shape[0] * v.shape[1]
+            ].reshape(v.shape)
+            for v in self.views
+        ]
+
+    # ------------------------------------------------------------------ set-up steps
+    def _set_moving_dofs(self, moving_dofs: np.ndarray | None) -> None:
+        """The DoF that vary between evaluated poses (``moving_dofs``, (h,) sorted indices into
+        Theta; None: all D) and the fixed rest (``_fixed``), which every pose shares with
+        theta_reference."""
+        skeleton = self.skeleton
         if moving_dofs is None:
             moving_dofs = np.arange(skeleton.n_dof)
         moving_dofs = np.unique(np.asarray(moving_dofs, dtype=np.int64).reshape(-1))
@@ -535,6 +742,16 @@ class SilhouetteEnergy:
         self.moving_dofs = moving_dofs
         self._fixed = np.setdiff1d(np.arange(skeleton.n_dof), moving_dofs)
 
+    def _set_mesh(
+        self,
+        template: BodyTemplate,
+        mesh: EnergyMesh | None,
+        mesh_vertices: int | None,
+        surface: np.ndarray | None,
+    ) -> int:
+        """The surface E_S renders: the energy mesh (``_mesh``) and its reference-pose rest
+        vertices (``_rest``, (V', 3) metres; taken from ``surface``, (V, 3) metres, when given).
+        Returns the number of body parts (part ids 0..n-1 of B(Theta), eq. (8))."""
         mesh = energy_mesh(template, mesh_vertices) if mesh is None else mesh
         rest = mesh.vertices
         if surface is not None:
@@ -544,10 +761,15 @@ class SilhouetteEnergy:
             rest = surface[mesh.source]
         self._rest = rest
         self._mesh = mesh
-        n_parts = max(len(template.part_names), int(mesh.face_parts.max(initial=0)) + 1)
+        return max(len(template.part_names), int(mesh.face_parts.max(initial=0)) + 1)
 
-        # Static / moving split (see the module docstring).
-        joint_moves = moving_joints(skeleton, moving_dofs)
+    def _split_static_moving(self) -> tuple[np.ndarray, np.ndarray]:
+        """Static / moving split of the energy mesh (module docstring): the faces that a bone
+        moved by ``moving_dofs`` touches are the *moving* faces (``_moving_faces`` (Fm, 3)
+        uint32 into ``_moving_vertex_ids``, their parts, and their clusters for the ray boxes).
+        Returns the static faces (Fs, 3) int64 and their parts (Fs,) int16, rendered once."""
+        mesh, rest = self._mesh, self._rest
+        joint_moves = moving_joints(self.skeleton, self.moving_dofs)
         vertex_moves = np.any(joint_moves[mesh.bones] & (mesh.bone_weights > 0.0), axis=1)
         face_moves = np.any(vertex_moves[mesh.faces], axis=1)
         moving_faces = mesh.faces[face_moves]
@@ -564,51 +786,23 @@ class SilhouetteEnergy:
             if moving_faces.size
             else np.zeros((0, 1), dtype=np.int64)
         )
-        static_faces = mesh.faces[~face_moves]
-        static_parts = mesh.face_parts[~face_moves]
+        return mesh.faces[~face_moves], mesh.face_parts[~face_moves]
 
-        posed_reference = self._pose(theta_reference[None], np.arange(mesh.n_vertices))[0]
-        boxes = [None] * n_views
-        extra = [posed_reference]
-        if theta_prediction is not None:
-            theta_prediction = self._check_theta(theta_prediction, "theta_prediction")
-            extra.append(self._pose(theta_prediction.reshape(1, -1), np.arange(mesh.n_vertices))[0])
-        for c, obs in enumerate(observations):
-            cam = obs.camera
-            if obs.silhouette.shape != (cam.height, cam.width):
-                raise _shape_error(
-                    f"observations[{c}].silhouette",
-                    obs.silhouette.shape,
-                    f"({cam.height}, {cam.width})",
-                )
-            box = None
-            for vertices in extra:
-                box = _grow_box(
-                    box, region_of_interest(cam, [RenderMesh(vertices, mesh.faces, 1)], 0)
-                )
-            ys, xs = np.nonzero(obs.silhouette)
-            if ys.size:
-                box = _grow_box(
-                    box, (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
-                )
-            if box is None or roi_margin_fraction is None:  # None: the whole image
-                boxes[c] = (0, 0, cam.width, cam.height)
-                continue
-            margin = max(
-                ROI_MIN_MARGIN_PX, roi_margin_fraction * max(box[2] - box[0], box[3] - box[1])
-            )
-            m = int(np.ceil(margin))
-            boxes[c] = (
-                max(0, box[0] - m),
-                max(0, box[1] - m),
-                min(cam.width, box[2] + m),
-                min(cam.height, box[3] + m),
-            )
-        cameras = [obs.camera for obs in observations]
-        self.rois = boxes
-        self._ray_cache = RayCache()
+    def _render_reference(
+        self,
+        cameras: list,
+        boxes: list[tuple[int, int, int, int]],
+        posed_reference: np.ndarray,
+        static_faces: np.ndarray,
+        static_parts: np.ndarray,
+    ) -> tuple[list[RenderLayers], list[RenderLayers]]:
+        """Render the reference pose on every view's grid: the whole energy mesh (its visible
+        parts give Z_B of eq. (8)) and the static layer alone (the cost without moving faces).
+
+        posed_reference: (V', 3) metres, world. Returns (full, static) RenderLayers per view.
+        """
         full_layers = SceneRenderer(
-            [RenderMesh(posed_reference, mesh.faces, 1, mesh.face_parts)],
+            [RenderMesh(posed_reference, self._mesh.faces, 1, self._mesh.face_parts)],
             nthreads=self.nthreads,
             ray_cache=self._ray_cache,
         ).render_many(cameras, scale=self.render_scale, rois=boxes)
@@ -617,19 +811,20 @@ class SilhouetteEnergy:
             nthreads=self.nthreads,
             ray_cache=self._ray_cache,
         ).render_many(cameras, scale=self.render_scale, rois=boxes)
+        return full_layers, static_layers
 
-        visible = np.ones((n_views, n_parts), dtype=bool)
-        if visible_parts is not None:
-            visible[:] = False
-            for c, parts in enumerate(visible_parts):
-                ids = np.asarray(sorted(int(p) for p in parts), dtype=np.int64)
-                if ids.size and (ids.min() < 0 or ids.max() >= n_parts):
-                    raise SilhouetteEnergyError(
-                        f"visible_parts[{c}]: part ids must be in 0..{n_parts - 1}, got {ids}"
-                    )
-                visible[c, ids] = True
-        self._visible = visible
-
+    def _build_grids(
+        self,
+        observations: list[ViewObservation],
+        full_layers: list[RenderLayers],
+        static_layers: list[RenderLayers],
+        boxes: list[tuple[int, int, int, int]],
+    ) -> None:
+        """Per-view grids of eq. (8), concatenated over the views (``views`` gives each view's
+        offset): ray directions, depth factors, the static layer's depth (metres), the cost of
+        a pixel covered by a visible part (``_cost_visible``, g_B where not in F nor O), the
+        cost without the moving faces (``_static_cost``), the pixels a moving face can change
+        (``_need``) and the static energy per view (``_static_energy``, (C,))."""
         views, dirs, depth_factor, static_depth = [], [], [], []
         cost_visible, static_cost, need = [], [], []
         offset = 0
@@ -639,27 +834,10 @@ class SilhouetteEnergy:
             cam = obs.camera
             shape = full.shape
             grid = self._ray_cache.get(cam, self.render_scale, boxes[c])
-            inside = _grid_average(obs.silhouette, boxes[c], shape) >= GRID_COVER_FRACTION
-            if obs.occluded is not None:
-                if obs.occluded.shape != obs.silhouette.shape:
-                    raise _shape_error(
-                        f"observations[{c}].occluded", obs.occluded.shape, str(obs.silhouette.shape)
-                    )
-                occluded = _grid_average(obs.occluded, boxes[c], shape) >= GRID_COVER_FRACTION
-            else:
-                occluded = np.zeros(shape, dtype=bool)
-            distance = _grid_average(obs.distance, boxes[c], shape).astype(np.float64)
-            z_f = int(np.count_nonzero(inside))
-            front = full.part
-            z_b = int(np.count_nonzero((front >= 0) & visible[c][np.maximum(front, 0)]))
-            c_u = np.where(inside, self.lambda_f / z_f, 0.0) if z_f else np.zeros(shape)
-            c_v = np.where(~inside & ~occluded, distance / z_b, 0.0) if z_b else np.zeros(shape)
-            s_part = static.part
-            covered = s_part >= 0
-            s_visible = covered & visible[c][np.maximum(s_part, 0)]
-            s_cost = np.where(covered, np.where(s_visible, c_v, 0.0), c_u)
-            hidden_possible = bool(np.any(~visible[c][self._moving_parts]))
-            needed = (c_v != s_cost) | (hidden_possible & (s_cost != 0.0))
+            inside, occluded, distance = _grid_observation(c, obs, boxes[c], shape)
+            z_f, z_b, c_v, s_cost, needed = self._grid_costs(
+                c, inside, occluded, distance, full, static
+            )
             views.append(
                 _View(
                     camera=cam,
@@ -690,16 +868,38 @@ class SilhouetteEnergy:
         self._need = np.concatenate(need)
         self._static_energy = np.array([s.sum() for s in static_cost])  # (C,)
         self._centers = np.array([v.camera.center for v in views])  # (C, 3)
-        # Views where every part counts as visible: there the cost of a pixel depends only on
-        # whether the body covers it, so moving coverage is rasterised instead of ray cast.
-        self._raster_view = np.full(n_views, bool(rasterise)) & np.all(visible, axis=1)
-        self._pairs, self._solos = paired_half_edges(self._moving_faces)
-        self._delta_maps = [
-            (self._cost_visible - self._static_cost)[
-                v.offset : v.offset + v.shape[0] * v.shape[1]
-            ].reshape(v.shape)
-            for v in views
-        ]
+
+    def _grid_costs(
+        self,
+        c: int,
+        inside: np.ndarray,
+        occluded: np.ndarray,
+        distance: np.ndarray,
+        full: RenderLayers,
+        static: RenderLayers,
+    ) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray]:
+        """Costs of eq. (8) on the grid of view c: g_F = lambda / Z_F on F, g_B = d / Z_B off
+        F and O, with Z_F the silhouette's and Z_B the reference pose's visible grid area.
+
+        inside, occluded: (H', W') bool; distance: (H', W') float64, full-resolution pixels.
+        Returns (z_f, z_b, c_v (H', W') the cost where a visible part covers a pixel,
+        s_cost (H', W') the cost of the static layer alone, needed (H', W') bool: pixels whose
+        cost a moving face can change).
+        """
+        visible = self._visible
+        shape = inside.shape
+        z_f = int(np.count_nonzero(inside))
+        front = full.part
+        z_b = int(np.count_nonzero((front >= 0) & visible[c][np.maximum(front, 0)]))
+        c_u = np.where(inside, self.lambda_f / z_f, 0.0) if z_f else np.zeros(shape)
+        c_v = np.where(~inside & ~occluded, distance / z_b, 0.0) if z_b else np.zeros(shape)
+        s_part = static.part
+        covered = s_part >= 0
+        s_visible = covered & visible[c][np.maximum(s_part, 0)]
+        s_cost = np.where(covered, np.where(s_visible, c_v, 0.0), c_u)
+        hidden_possible = bool(np.any(~visible[c][self._moving_parts]))
+        needed = (c_v != s_cost) | (hidden_possible & (s_cost != 0.0))
+        return z_f, z_b, c_v, s_cost, needed
 
     # ------------------------------------------------------------------ helpers
     def _check_theta(self, theta: np.ndarray, name: str) -> np.ndarray:
@@ -845,22 +1045,9 @@ class SilhouetteEnergy:
         delta = np.zeros((n, n_views))
         failed = np.zeros((n, n_views), dtype=bool)
         faces = self._moving_faces.astype(np.int64)
-        # Face normals n = (X1 - X0) x (X2 - X0) and n . X0, per component: (N, Fm) each.
-        x, y, z = (np.ascontiguousarray(posed[..., k]) for k in range(3))
-        (ax, ay, az), (bx, by, bz) = (
-            (
-                x[:, faces[:, i]] - x[:, faces[:, 0]],
-                y[:, faces[:, i]] - y[:, faces[:, 0]],
-                z[:, faces[:, i]] - z[:, faces[:, 0]],
-            )
-            for i in (1, 2)
-        )
-        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-        offset = nx * x[:, faces[:, 0]] + ny * y[:, faces[:, 0]] + nz * z[:, faces[:, 0]]
+        nx, ny, nz, offset = _face_planes(posed, faces)
         src = faces.reshape(-1)
         dst = np.roll(faces, -1, axis=1).reshape(-1)
-        pair_faces = self._pairs // 3  # (P, 2)
-        solo_faces = self._solos // 3
         for c in np.flatnonzero(self._raster_view):
             view = self.views[c]
             h, w = view.shape
@@ -878,55 +1065,33 @@ class SilhouetteEnergy:
             facing = nx * cx + ny * cy + nz * cz > offset  # (N, Fm)
             if good.size < n:
                 facing = facing[good]
-            # Outline half-edges: pairs with exactly one camera-facing face (walked as in that
-            # face), solos of camera-facing faces.
-            f1, f2 = facing[:, pair_faces[:, 0]], facing[:, pair_faces[:, 1]]
-            k1, e1 = np.nonzero(f1 & ~f2)
-            k2, e2 = np.nonzero(f2 & ~f1)
-            k3, e3 = np.nonzero(facing[:, solo_faces])
-            pose_k = np.concatenate([k1, k2, k3])
-            half = np.concatenate([self._pairs[e1, 0], self._pairs[e2, 1], self._solos[e3]])
+            pose_k, half = self._outline_half_edges(facing)
             if half.size == 0:
                 continue
-            row_of = good[pose_k]
-            xa, ya = gx[row_of, src[half]], gy[row_of, src[half]]
-            xb, yb = gx[row_of, dst[half]], gy[row_of, dst[half]]
-            # Per pose a canvas over the box of its projected vertices (clipped to the grid).
-            oi = np.clip(np.ceil(gy[good].min(axis=1)), 0, h).astype(np.int64)
-            oj = np.clip(np.floor(gx[good].min(axis=1)), 0, w).astype(np.int64)
-            top = np.clip(np.ceil(gy[good].max(axis=1)), 0, h).astype(np.int64)
-            right = np.clip(np.floor(gx[good].max(axis=1)) + 1, 0, w).astype(np.int64)
-            ch = max(int((top - oi).max()), 1)
-            cw = max(int((right - oj).max()), 1)
-            # Rows r (grid row centres) crossed by the edge: min(ya, yb) <= r < max(ya, yb).
-            r_lo = np.clip(np.ceil(np.minimum(ya, yb)), oi[pose_k], oi[pose_k] + ch).astype(
-                np.int64
-            )
-            r_hi = np.clip(np.ceil(np.maximum(ya, yb)), oi[pose_k], oi[pose_k] + ch).astype(
-                np.int64
-            )
-            count = r_hi - r_lo
-            live = np.flatnonzero(count > 0)
-            if live.size == 0:
+            found = _winding_coverage(gx, gy, good, pose_k, src[half], dst[half], (h, w))
+            if found is None:
                 continue
-            reps = count[live]
-            edge = np.repeat(live, reps)
-            r = r_lo[edge] + (np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps))
-            t = (r - ya[edge]) / (yb[edge] - ya[edge])
-            x = xa[edge] + t * (xb[edge] - xa[edge])
-            # Pixel centres j > x lie right of the crossing: the crossing adds at floor(x) + 1.
-            col = np.clip(np.floor(x) + 1 - oj[pose_k[edge]], 0, cw).astype(np.int64)
-            sign = np.where(yb[edge] > ya[edge], 1, -1).astype(np.int16)
-            k = pose_k[edge]
-            canvas = np.zeros((good.size, ch, cw + 1), dtype=np.int16)
-            np.add.at(canvas, (k, r - oi[k], col), sign)
-            covered = canvas.cumsum(axis=2, dtype=np.int16)[:, :, :cw] != 0
+            covered, oi, oj = found
             self.cells_rasterised += covered.size
-            padded = np.zeros((h + ch, w + cw))
-            padded[:h, :w] = self._delta_maps[c]
-            blocks = np.lib.stride_tricks.sliding_window_view(padded, (ch, cw))[oi, oj]
-            delta[good, c] = np.einsum("kij,kij->k", covered, blocks)
+            delta[good, c] = _covered_sum(self._delta_maps[c], covered, oi, oj)
         return delta, failed
+
+    def _outline_half_edges(self, facing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Outline of the camera-facing moving faces: pairs with exactly one camera-facing
+        face (walked as in that face), solos of camera-facing faces.
+
+        facing: (K, Fm) bool per pose. Returns (pose (E,) int64 row of ``facing``, half-edge
+        (E,) int64: 3 f + k, as ``paired_half_edges``).
+        """
+        pair_faces = self._pairs // 3  # (P, 2)
+        solo_faces = self._solos // 3
+        f1, f2 = facing[:, pair_faces[:, 0]], facing[:, pair_faces[:, 1]]
+        k1, e1 = np.nonzero(f1 & ~f2)
+        k2, e2 = np.nonzero(f2 & ~f1)
+        k3, e3 = np.nonzero(facing[:, solo_faces])
+        pose_k = np.concatenate([k1, k2, k3])
+        half = np.concatenate([self._pairs[e1, 0], self._pairs[e2, 1], self._solos[e3]])
+        return pose_k, half
 
     def _candidate_pixels(
         self, posed: np.ndarray, owners_mask: np.ndarray
