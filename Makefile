@@ -1,13 +1,13 @@
 # Troupe: the targets that README.md and .ci/run use.
 #
 #   make setup   install what is missing (apt packages, .venv, the project, npm packages); idempotent
-#   make test    setup, ruff check, pytest (no tests collected is a failure)
+#   make test    setup, ruff check, mypy, pytest (no tests collected is a failure)
 #   make run     setup, then the demo (`troupe demo`)
 #   make bench   setup, then the benchmark suite (benchmarks/suite.py: docs/BENCHMARKS.md)
 #   make clean   remove caches, build outputs and the venv
 #
 # Variables: PYTHON (interpreter that makes the venv), PYTEST_ARGS (e.g. "-m 'not slow'"),
-# DEMO_ARGS, BENCH_ARGS (e.g. "--quick" or "--only scaling"); PYTEST and RUFF name the tools
+# DEMO_ARGS, BENCH_ARGS (e.g. "--quick" or "--only scaling"); PYTEST, RUFF and MYPY name the tools
 # (tests of this Makefile replace them).
 
 SHELL := bash
@@ -33,6 +33,7 @@ DEMO_ARGS ?=
 BENCH_ARGS ?=
 PYTEST ?= $(VENV)/bin/pytest
 RUFF ?= $(VENV)/bin/ruff
+MYPY ?= $(VENV)/bin/mypy
 
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
@@ -90,6 +91,8 @@ npm:
 test: setup
 	@echo "+ ruff check $(LINT_PATHS)"
 	$(RUFF) check $(LINT_PATHS)
+	echo "+ mypy"
+	$(MYPY)
 	echo "+ pytest $(PYTEST_ARGS)"
 	rc=0
 	TROUPE_REQUIRE_VALIDATOR=1 TROUPE_REQUIRE_BROWSER=1 $(PYTEST) -p no:cacheprovider $(PYTEST_ARGS) || rc=$$?

@@ -26,7 +26,7 @@ OPEN3D_APT_PACKAGES = ("libusb-1.0-0", "libgl1", "libgomp1", "libegl1")
 
 
 def _make_test_with_stub_pytest(exit_code: int) -> subprocess.CompletedProcess[str]:
-    """`make test` with setup skipped (-o) and pytest / ruff replaced by stubs."""
+    """`make test` with setup skipped (-o) and pytest / ruff / mypy replaced by stubs."""
     stub = f"{sys.executable} -c 'import sys; sys.exit({exit_code})'"
     return subprocess.run(
         [
@@ -36,6 +36,7 @@ def _make_test_with_stub_pytest(exit_code: int) -> subprocess.CompletedProcess[s
             "test",
             f"PYTEST={stub}",
             "RUFF=true",
+            "MYPY=true",
         ],
         cwd=REPO,
         capture_output=True,
