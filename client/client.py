@@ -30,9 +30,10 @@ import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import httpx
+from httpx import Timeout
 
 from api import API_PREFIX
 from api.calibrations import CalibrationPublic, CalibrationsPublic
@@ -177,7 +178,7 @@ class Timeouts:
             return self.upload_read
         return self.read + self.upload_read_per_gib * nbytes / GIB
 
-    def for_upload(self, nbytes: int) -> httpx.Timeout:
+    def for_upload(self, nbytes: int) -> Timeout:
         """The timeouts of an upload of ``nbytes`` bytes (read: :meth:`upload_read_s`)."""
         return httpx.Timeout(
             connect=self.connect,
@@ -218,7 +219,7 @@ BARE_TOP_FILES = ("calibration.json", "initial_poses.json")
 worker.vision.bundle's suffixes): a video per camera, a still frame, a top-level bundle file."""
 
 
-def is_bundle_folder(folder: Path) -> bool:
+def is_bundle_folder(folder: Path | str) -> bool:
     """Whether ``folder`` is a bundle (it has ``cameras/``): it is sent zipped. Any other
     folder is sent as bare files (:func:`bare_files`)."""
     return (Path(folder) / "cameras").is_dir()
@@ -266,7 +267,7 @@ class _LazyFile:
         self.path, self.on_bytes = path, on_bytes
         self.size = path.stat().st_size
         self._pos = 0
-        self._handle = None
+        self._handle: BinaryIO | None = None
 
     def tell(self) -> int:
         return self._pos

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path, PurePosixPath
+from typing import TYPE_CHECKING, BinaryIO
 
 from python_multipart.exceptions import MultipartParseError
 from python_multipart.multipart import MultipartParser, parse_options_header
@@ -45,6 +46,9 @@ from worker.vision.bundle import (
     TEMPLATE_SUFFIXES,
     VIDEO_SUFFIXES,
 )
+
+if TYPE_CHECKING:
+    from python_multipart.multipart import MultipartCallbacks
 
 MULTIPART = "multipart/form-data"
 
@@ -122,9 +126,9 @@ class _Unpacker:
         self._field = b""
         self._value = b""
         self.current: str | None = None  # field name of the part being read
-        self._out = None  # its open target file, None when the part is refused
+        self._out: BinaryIO | None = None  # its open target file, None when the part is refused
 
-    def callbacks(self) -> dict:
+    def callbacks(self) -> MultipartCallbacks:
         return {
             "on_part_begin": self.part_begin,
             "on_header_field": self.header_field,
@@ -165,6 +169,7 @@ class _Unpacker:
         if problem is not None:
             self.problems.append(problem)
             return
+        assert rel is not None  # bundle_path gives a path or a problem
         if rel in self.seen:
             self.problems.append(f"{name}: twice in the upload (as {rel})")
             return

@@ -8,6 +8,7 @@ from typing import Annotated
 import redis
 from fastapi import Depends, Request, Security
 from fastapi.security import APIKeyHeader
+from redis import Redis
 from rq import Queue
 
 from api.errors import INVALID_API_KEY, MISSING_API_KEY, QUEUE_UNAVAILABLE
@@ -33,7 +34,7 @@ class Services:
     resources: ResourceStore
     keyring: KeyRing
     redis: redis.Redis
-    health_redis: redis.Redis  # no retries: /healthz answers at once when Redis is down
+    health_redis: Redis  # no retries: /healthz answers at once when Redis is down
     jobs: JobStore
     queue: Queue
 

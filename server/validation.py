@@ -64,7 +64,7 @@ def provisional_calibration(root: Path) -> Calibration | None:
     folder = root / "cameras"
     if not folder.is_dir():
         return None
-    cameras = []
+    cameras: list[Camera] = []
     for entry in sorted(folder.iterdir()):
         if entry.name.startswith("."):
             continue

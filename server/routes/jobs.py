@@ -67,6 +67,7 @@ def _prepare_job_dir(services: Services, owner: str, body: JobCreate, job_id: st
         cal_file = bundle_dir / "calibration.json"
         if not cal_file.is_file():
             raise ApiProblem(422, NO_CALIBRATION)
+    assert not isinstance(body.persons, int)  # JobCreate's validator made a count a list
     templates = template_ids(body.persons)
     for template_id in templates:
         if resources.get("templates", template_id, owner, TemplatePublic) is None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import mimetypes
 from pathlib import Path
+from typing import Any
 
 from fastapi import APIRouter
 from fastapi.responses import FileResponse
@@ -17,7 +18,7 @@ router = APIRouter(prefix="/jobs/{job_id}/results", tags=["results"])
 
 MEDIA_TYPES = {".glb": "model/gltf-binary", ".json": "application/json", ".bvh": "text/plain"}
 
-RESULT_CONTENT = {
+RESULT_CONTENT: dict[str, dict[str, Any]] = {
     **{t: {} for t in sorted({*MEDIA_TYPES.values(), "image/png", "application/octet-stream"})},
     "*/*": {},  # any other extension: mimetypes' guess
 }

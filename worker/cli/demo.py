@@ -18,6 +18,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -25,7 +26,7 @@ import numpy as np
 from worker.vision.render.colorize import colorize_persons
 
 #: The demo's bundle: small enough to make and track in a few minutes on 2 cores.
-DEMO_OPTIONS = dict(persons=2, cameras=8, frames=8, width=320, height=320, seed=0, motion="hug")
+DEMO_OPTIONS: dict[str, Any] = dict(persons=2, cameras=8, frames=8, width=320, height=320, seed=0, motion="hug")
 #: Longest wait for the server to answer /healthz, seconds.
 SERVER_START_TIMEOUT_S = 60.0
 #: Longest wait for the demo job, seconds.

@@ -22,7 +22,7 @@ import time
 import uuid
 from collections.abc import Callable
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, cast
 
 import redis
 from pydantic import Field
@@ -139,7 +139,7 @@ class JobStore:
 
     def list_owned(self, owner: str, state: JobState | None = None) -> list[JobRecord]:
         """The owner's jobs, newest first (optionally only those in ``state``)."""
-        ids = [i.decode() for i in self.redis.zrevrange(self.owner_key(owner), 0, -1)]
+        ids = [cast(bytes, i).decode() for i in self.redis.zrevrange(self.owner_key(owner), 0, -1)]
         if not ids:
             return []
         raws = self.redis.mget([self.job_key(i) for i in ids])
@@ -147,7 +147,7 @@ class JobStore:
         return [r for r in records if state is None or r.state == state]
 
     def active_ids(self) -> list[str]:
-        return sorted(i.decode() for i in self.redis.smembers(self.ACTIVE_KEY))
+        return sorted(cast(bytes, i).decode() for i in self.redis.smembers(self.ACTIVE_KEY))
 
     def create(self, record: JobRecord, queue: Queue) -> JobRecord:
         """Store a new queued record and enqueue its RQ job, in one MULTI / EXEC."""
@@ -256,7 +256,7 @@ class JobStore:
 
     def lease_holder(self, job_id: str) -> str | None:
         raw = self.redis.get(self.lease_key(job_id))
-        return None if raw is None else raw.decode()
+        return None if raw is None else cast(bytes, raw).decode()
 
 
 def _ms(seconds: float) -> int:
