@@ -108,8 +108,8 @@ def bone_visibility(
     """
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
-        o3d.core.Tensor(vertices.astype(np.float32)),
-        o3d.core.Tensor(faces.astype(np.uint32)),
+        o3d.core.Tensor(vertices.astype(np.float32)),  # type: ignore[call-overload]  # open3d stub incomplete
+        o3d.core.Tensor(faces.astype(np.uint32)),  # type: ignore[call-overload]  # open3d stub incomplete
     )
     offset = vertices[:, None, :] - closest  # (V, M, 3)
     dist = np.linalg.norm(offset, axis=2)
@@ -120,7 +120,7 @@ def bone_visibility(
     origin = closest + epsilon * unit
     direction = unit * np.where(long_enough, dist - 2.0 * epsilon, 1.0)[..., None]
     rays = np.concatenate([origin, direction], axis=2).reshape(-1, 6).astype(np.float32)
-    occluded = scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=1.0).numpy()
+    occluded = scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=1.0).numpy()  # type: ignore[call-overload]  # open3d stub incomplete
     return ~occluded.reshape(dist.shape) | ~long_enough
 
 

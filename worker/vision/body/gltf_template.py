@@ -41,7 +41,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from worker.vision.body.human_skeleton import BODY_PARTS, PART_OF_JOINT
 from worker.vision.body.skeleton import ROOT_DOF, Joint, Skeleton
-from worker.vision.body.skinning import linear_blend_skinning, skin
+from worker.vision.body.skinning import SkinningMethod, linear_blend_skinning, skin
 from worker.vision.body.template import BodyTemplate
 from worker.vision.body.twists import exp_twist, log_twist, rigid_transform
 
@@ -58,7 +58,7 @@ ORTHONORMAL_TOL = 1e-9
 #: A weight row summing to less than this has no influence and is given to the root joint.
 MIN_WEIGHT_SUM = 1e-12
 
-_COMPONENT_DTYPES = {
+_COMPONENT_DTYPES: dict[int, np.dtype] = {
     5120: np.dtype("<i1"),
     5121: np.dtype("<u1"),
     5122: np.dtype("<i2"),
@@ -498,12 +498,19 @@ def _attribute(prim: pygltflib.Primitive, name: str) -> int | None:
     return getattr(prim.attributes, name, None)
 
 
+def _present(prim: pygltflib.Primitive, name: str) -> int:
+    """The accessor of an attribute that ``_attribute`` found."""
+    index = _attribute(prim, name)
+    assert index is not None
+    return index
+
+
 def _read_primitive(data: _GltfData, prim: pygltflib.Primitive, n_joints: int) -> dict:
     """Positions, triangles, dense weights (V, n_joints) or None, colours, part ids of one
     primitive."""
     if _attribute(prim, "POSITION") is None:
         raise GltfTemplateError("a skinned primitive has no POSITION")
-    positions = data.accessor(_attribute(prim, "POSITION"))[:, :3].astype(np.float64)
+    positions = data.accessor(_present(prim, "POSITION"))[:, :3].astype(np.float64)
     V = len(positions)
     indices = np.arange(V) if prim.indices is None else data.accessor(prim.indices).ravel()
     faces = _triangles(indices.astype(np.int64), prim.mode if prim.mode is not None else 4)
@@ -512,8 +519,8 @@ def _read_primitive(data: _GltfData, prim: pygltflib.Primitive, n_joints: int) -
     while (
         _attribute(prim, f"JOINTS_{k}") is not None and _attribute(prim, f"WEIGHTS_{k}") is not None
     ):
-        j = data.accessor(_attribute(prim, f"JOINTS_{k}")).astype(np.int64)
-        w = data.accessor(_attribute(prim, f"WEIGHTS_{k}")).astype(np.float64)
+        j = data.accessor(_present(prim, f"JOINTS_{k}")).astype(np.int64)
+        w = data.accessor(_present(prim, f"WEIGHTS_{k}")).astype(np.float64)
         if j.shape != (V, 4) or w.shape != (V, 4):
             raise GltfTemplateError(f"JOINTS_{k}/WEIGHTS_{k}: expected ({V}, 4) each")
         if weights is None:
@@ -526,10 +533,10 @@ def _read_primitive(data: _GltfData, prim: pygltflib.Primitive, n_joints: int) -
         k += 1
     colors = None
     if _attribute(prim, "COLOR_0") is not None:
-        colors = data.accessor(_attribute(prim, "COLOR_0"))[:, :3].astype(np.float64)
+        colors = data.accessor(_present(prim, "COLOR_0"))[:, :3].astype(np.float64)
     parts = None
     if _attribute(prim, PART_ATTRIBUTE) is not None:
-        parts = data.accessor(_attribute(prim, PART_ATTRIBUTE)).ravel().astype(np.int64)
+        parts = data.accessor(_present(prim, PART_ATTRIBUTE)).ravel().astype(np.int64)
     base = None
     if prim.material is not None:
         pbr = data.gltf.materials[prim.material].pbrMetallicRoughness
@@ -1037,7 +1044,7 @@ def pose_residual_m(template: BodyTemplate, joint_globals: np.ndarray, theta: np
 
 
 def pose_from_rig_globals(
-    template: BodyTemplate, joint_globals: np.ndarray, method: str = "lbs"
+    template: BodyTemplate, joint_globals: np.ndarray, method: SkinningMethod = "lbs"
 ) -> np.ndarray:
     """Surface (V, 3) posed with the rig transforms T_j directly (joint translations included):
     the bind mesh skinned with T_j @ S_j, or the reference mesh with T_j if there is no bind."""

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import open3d as o3d
@@ -166,7 +167,9 @@ class Solid:
     def distance(self, p: np.ndarray) -> np.ndarray:
         """Signed distance (exact or a close bound near the surface) of points p (..., 3)."""
         if self.kind == "round_cone":
+            assert self.b is not None  # a round cone has both centres
             return _round_cone(p, self.a, self.b, self.ra, self.rb)
+        assert self.frame is not None and self.radii is not None  # ellipsoids and boxes have both
         local = (p - self.a) @ self.frame
         if self.kind == "ellipsoid":
             return _ellipsoid(local, self.radii)
@@ -175,9 +178,11 @@ class Solid:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned box (lo (3,), hi (3,)) containing the solid, metres."""
         if self.kind == "round_cone":
+            assert self.b is not None  # a round cone has both centres
             lo = np.minimum(self.a - self.ra, self.b - self.rb)
             hi = np.maximum(self.a + self.ra, self.b + self.rb)
             return lo, hi
+        assert self.frame is not None and self.radii is not None  # ellipsoids and boxes have both
         extent = np.abs(self.frame) @ self.radii
         return self.a - extent, self.a + extent
 
@@ -375,7 +380,7 @@ def _region_fields(shape: BodyShape, prims: list[Solid], evaluate) -> list[np.nd
         k = (BLEND_TRUNK_REL if prim.region == trunk else BLEND_LIMB_REL) * H
         current = fields[prim.region]
         fields[prim.region] = d if current is None else smooth_min(current, d, k)
-    return fields
+    return cast(list[np.ndarray], fields)  # every region has primitives
 
 
 #: Smooth-min radius (fraction of the stature) with which each limb joins the core.

@@ -93,7 +93,9 @@ def label_parts(skeleton: Skeleton, vertices: np.ndarray, regions: np.ndarray) -
         raise TemplateError(f"regions: expected shape ({len(vertices)},), got {regions.shape}")
     part = {name: BODY_PARTS.index(name) for name in BODY_PARTS}
     z = vertices[:, 2]
-    height = float(skeleton.joints[skeleton.index["neck"]].tip[2])
+    neck_tip = skeleton.joints[skeleton.index["neck"]].tip
+    assert neck_tip is not None  # human_skeleton gives the neck a tip
+    height = float(neck_tip[2])
     joint_z = {n: skeleton.positions[skeleton.index[n]][2] for n in ("neck", "spine")}
     out = np.full(len(vertices), part["torso"], dtype=np.int64)
 
@@ -144,8 +146,8 @@ def _part_colors(vertex_parts: np.ndarray, colors: Mapping[str, Sequence[float]]
     if unknown:
         raise TemplateError(f"colors: unknown body parts {unknown}; expected among {BODY_PARTS}")
     table = np.tile(np.asarray(DEFAULT_PART_COLOR, dtype=np.float64), (len(BODY_PARTS), 1))
-    for name, rgb in colors.items():
-        rgb = np.asarray(rgb, dtype=np.float64)
+    for name, rgb_given in colors.items():
+        rgb = np.asarray(rgb_given, dtype=np.float64)
         if rgb.shape != (3,) or not np.all((rgb >= 0.0) & (rgb <= 1.0)):
             raise TemplateError(
                 f"colors[{name!r}]: expected 3 values in [0, 1], got {np.asarray(rgb).tolist()}"

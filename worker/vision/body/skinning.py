@@ -18,7 +18,7 @@ are vectorised over vertices, nothing loops in Python.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, TypeAlias
 
 import numpy as np
 import scipy.sparse as sp
@@ -41,7 +41,7 @@ class SkinningShapeError(ValueError):
     """Vertices, weights or transforms given to a skinning function have the wrong shape."""
 
 
-Weights = np.ndarray | sp.spmatrix | sp.sparray
+Weights: TypeAlias = np.ndarray | sp.spmatrix | sp.sparray
 
 
 def _check_inputs(
@@ -103,6 +103,7 @@ def _signed_weights(weights: np.ndarray | sp.csr_matrix, real: np.ndarray):
     """Weights times the hemisphere signs s_{i,m} relative to each vertex's largest bone."""
     gram = real @ real.T  # (M, M) dot products of the rotation quaternions
     if sp.issparse(weights):
+        assert not isinstance(weights, np.ndarray)  # narrowing: issparse said so
         rows = np.repeat(np.arange(weights.shape[0]), np.diff(weights.indptr))
         dominant = _sparse_row_argmax(weights, rows)
         sign = np.where(gram[dominant[rows], weights.indices] >= 0.0, 1.0, -1.0)
