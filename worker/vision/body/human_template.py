@@ -140,7 +140,7 @@ def limit_influences(weights: np.ndarray, max_influences: int, min_weight: float
     return out / out.sum(axis=1, keepdims=True)
 
 
-def _part_colors(vertex_parts: np.ndarray, colors: Mapping[str, Sequence[float]]) -> np.ndarray:
+def _part_colors(vertex_parts: np.ndarray, colors: Mapping[str, Sequence[float] | np.ndarray]) -> np.ndarray:
     """(V, 3) float64 RGB in [0, 1] from a part -> colour mapping."""
     unknown = sorted(set(colors) - set(BODY_PARTS))
     if unknown:
@@ -180,7 +180,7 @@ def _cached_parts(shape: BodyShape, target_vertices: int):
 def human_template(
     shape: BodyShape | None = None,
     name: str = "person",
-    colors: Mapping[str, Sequence[float]] | None = None,
+    colors: Mapping[str, Sequence[float] | np.ndarray] | None = None,
     *,
     target_vertices: int = DEFAULT_TARGET_VERTICES,
 ) -> BodyTemplate:

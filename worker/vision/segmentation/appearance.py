@@ -27,6 +27,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -110,7 +111,7 @@ class GaussianMixture:
         """``log_density`` of (N, 10) ``colour_features`` -> (N,) float64."""
         # (M, N), finite; rows, not a max / sum over a short last axis (numpy's reductions
         # along 3 columns cost several times the arithmetic).
-        per = self._coefficients.T @ features.T
+        per = self._coefficients.T @ features.T  # type: ignore[attr-defined]  # set in __post_init__
         top = per[0].copy()
         for row in per[1:]:
             np.maximum(top, row, out=top)
@@ -163,7 +164,7 @@ def fit_mixtures(jobs: Sequence[tuple], settings: AppearanceSettings) -> list[Ga
     for components, group in groups.items():
         for start in range(0, len(group), EM_BATCH):
             _fit_batch(jobs, group[start : start + EM_BATCH], components, settings, out)
-    return out
+    return cast(list[GaussianMixture], out)  # every job fitted
 
 
 def _fit_batch(jobs, members: list[int], components: int, settings, out: list) -> None:
@@ -498,15 +499,15 @@ def _fit_appearance(
         results = executor.map(
             _fit_star, [[jobs[j] for j in b] for b in batches], [settings] * len(batches)
         )
-        fitted = [None] * len(jobs)
+        fitted = cast(list[GaussianMixture], [None] * len(jobs))  # filled below
         for batch, done in zip(batches, results, strict=True):
             for j, gmm in zip(batch, done, strict=True):
                 fitted[j] = gmm
     bodies = fitted[: labels.n_persons]
     rest = iter(fitted[labels.n_persons :])
     person_of = labels.label_person_index
-    parts = [bodies[person_of[b]] if fallback[b] else next(rest) for b in range(labels.n_labels)]
-    return AppearanceModel(labels, tuple(parts), tuple(bodies), fallback)
+    part_models = [bodies[person_of[b]] if fallback[b] else next(rest) for b in range(labels.n_labels)]
+    return AppearanceModel(labels, tuple(part_models), tuple(bodies), fallback)
 
 
 def _fit_star(jobs: list, settings: AppearanceSettings) -> list[GaussianMixture]:

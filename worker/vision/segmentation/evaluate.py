@@ -78,7 +78,7 @@ class AccuracyReport:
 
     @property
     def worst_camera(self) -> tuple[str, float]:
-        name = min(self.per_camera, key=self.per_camera.get)
+        name = min(self.per_camera, key=self.per_camera.get)  # type: ignore[arg-type]  # dict.get overload
         return name, self.per_camera[name]
 
     def to_dict(self) -> dict:

@@ -157,5 +157,6 @@ class PartBoxFootprints:
             )  # (m, V, H, W)
             person = (hits > 0).astype(np.uint8)
             covered = person if covered is None else covered + person
+        assert covered is not None  # at least one person
         flat = covered.reshape(covered.shape[0], n_views * h_max * w_max)
         return flat[:, self.gather]

@@ -181,6 +181,7 @@ def ray_labels(
     Returns int16 labels of the same shape, -1 where none."""
     part = part.astype(np.int32)
     if swap and back_person is not None:
+        assert back_part is not None  # given with back_person
         take = (back_person != 0) & (person != 0) & (back_person != person)
         person = np.where(take, back_person, person)
         part = np.where(take, back_part.astype(np.int32), part)
@@ -329,7 +330,7 @@ def person_depths(
     (inf where missed), over the view's roi at ``scale``; None for a view without roi.
     Rasterised (``worker.vision.render.raster``), the views sharing the cores."""
     active = [c for c, roi in enumerate(rois) if roi is not None]
-    grids = [RasterGrid.of(cameras[c], scale, rois[c]) for c in active]
+    grids = [RasterGrid.of(cameras[c], scale, roi) for c, roi in enumerate(rois) if roi is not None]
     out: list[list[np.ndarray]] = [[] for _ in cameras]
     for person in persons:
         renders = rasterize_front(
@@ -392,7 +393,7 @@ def _compute_shape_prior(
         raise SegmentationError("no view has foreground pixels or a visible person")
     # The scale follows the models' boxes: stray foreground far away widens the grid, not its
     # resolution.
-    sized = [box for box in model_rois if box is not None] or [rois[c] for c in active]
+    sized = [box for box in model_rois if box is not None] or [r for r in rois if r is not None]
     longest = max(max(x1 - x0, y1 - y0) for x0, y0, x1, y1 in sized)
     scale = min(1.0, settings.grid_px / longest)
 
@@ -403,10 +404,12 @@ def _compute_shape_prior(
 
     t0 = time.perf_counter()
     active_cams = [cameras[c] for c in active]
-    active_rois = [rois[c] for c in active]
+    active_rois = [roi for roi in rois if roi is not None]
     fractions = []
     for cam, c in zip(active_cams, active, strict=True):
-        x0, y0, x1, y1 = rois[c]
+        roi = rois[c]
+        assert roi is not None  # c is active
+        x0, y0, x1, y1 = roi
         crop = foregrounds[c][y0:y1, x0:x1].astype(np.float32)
         h, w = cam.pixel_grid(scale, rois[c]).shape[:2]
         fractions.append(cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA))
@@ -425,12 +428,13 @@ def _compute_shape_prior(
     # The rasteriser shares the samples between threads in-process (its kernel releases the
     # GIL): cheaper than sending them to the pool's processes. The ray caster uses the pool.
     pooled = executor is not None and settings.renderer == "raycast"
-    chunks = _chunks(n, executor_size(executor) if pooled else 1)
+    chunks = _chunks(n, executor_size(executor) if pooled and executor is not None else 1)
     parts = [[v[a:b] for v in samples] for a, b in chunks]
     if not pooled or len(chunks) == 1:
         done = [job(p) for p in parts]
     else:
         job.nthreads = 1  # one process per core already
+        assert executor is not None  # pooled
         done = list(executor.map(job, parts))
     maps = [np.concatenate([d[0][v] for d in done]) for v in range(len(active))]
     energies = np.concatenate([d[1] for d in done])
@@ -442,7 +446,7 @@ def _compute_shape_prior(
     views: dict[str, ViewPrior] = {}
     for v, c in enumerate(active):
         views[cameras[c].name] = ViewPrior(
-            cameras[c].name, rois[c], scale, accumulate(maps[v], weights, labels.n_labels)
+            cameras[c].name, active_rois[v], scale, accumulate(maps[v], weights, labels.n_labels)
         )
     timings["accumulate"] = time.perf_counter() - t0
 
@@ -586,6 +590,8 @@ class _SampleRenders:
             part[:] = -1
             part[cast] = hits.part
             if swap:
+                assert back_person is not None and back_part is not None  # made when swap
+                assert hits.back_person is not None and hits.back_part is not None  # asked for
                 back_person[:] = 0
                 back_person[cast] = hits.back_person
                 back_part[:] = -1

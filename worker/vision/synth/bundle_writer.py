@@ -213,7 +213,7 @@ def synthesize(out: str | Path, options: SynthOptions, *, progress: bool = False
     ]
     renderer: SceneRenderer | None = None
     gt_vertices = [np.zeros((options.frames, t.n_vertices, 3), np.float32) for t in templates]
-    joints = {pid: [] for pid in pids}
+    joints: dict[str, list[list[list[float]]]] = {pid: [] for pid in pids}
 
     frames = range(options.frames)
     bar = None

@@ -156,8 +156,8 @@ class BvhMotion:
                 by_order.setdefault(order, []).append((j, cols))
         for order, items in by_order.items():
             joints = [j for j, _ in items]
-            cols = np.array([c for _, c in items])  # (n, k)
-            angles = self.values[:, cols]  # (F, n, k)
+            col_index = np.array([c for _, c in items])  # (n, k)
+            angles = self.values[:, col_index]  # (F, n, k)
             R = Rotation.from_euler(order, angles.reshape(-1, len(order)), degrees=True)
             out[:, joints, :3, :3] = R.as_matrix().reshape(F, len(joints), 3, 3)
         return out

@@ -79,7 +79,7 @@ def smootherstep(u: np.ndarray) -> np.ndarray:
     return u * u * u * (u * (6 * u - 15) + 10)
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
+def _wrap(a: np.ndarray | float) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
@@ -303,6 +303,7 @@ def plan_feet(skeleton: Skeleton, plan: BodyPlan) -> FeetTrack:
 def _pelvis_rotation(plan: BodyPlan) -> np.ndarray:
     """(N, 3, 3): heading, then forward lean and sideways tilt in the body frame."""
     Rz = yaw_rotation(plan.yaw)
+    assert plan.lean is not None and plan.tilt is not None  # __post_init__ fills them
     lean = Rotation.from_rotvec(np.outer(-plan.lean, [1.0, 0, 0])).as_matrix()
     tilt = Rotation.from_rotvec(np.outer(plan.tilt, [0, 1.0, 0])).as_matrix()
     return Rz @ lean @ tilt
@@ -348,6 +349,7 @@ def realise(skeleton: Skeleton, plan: BodyPlan) -> np.ndarray:
     ankle_z = sk.positions[sk.index["ankle_l"], 2]
     # Lean about the ankles: the pelvis moves forward / sideways by its height above them.
     lever = pelvis_ref[2] - ankle_z
+    assert plan.lean is not None and plan.tilt is not None  # __post_init__ fills them
     fwd = np.stack([-np.sin(plan.yaw), np.cos(plan.yaw)], 1)
     right = np.stack([np.cos(plan.yaw), np.sin(plan.yaw)], 1)
     pelvis_xy = (
@@ -373,12 +375,12 @@ def realise(skeleton: Skeleton, plan: BodyPlan) -> np.ndarray:
         a = sk.positions[j]
         joints += [j, j, j]
         refs += [a, a + heel, a + toe]
-    refs = np.array(refs)
+    ref_points = np.array(refs)
     free = np.zeros(sk.n_dof, dtype=bool)
     for side in ("l", "r"):
-        for j in ("hip", "knee", "ankle"):
-            free[sk.dof_slices[sk.index[f"{j}_{side}"]]] = True
-    ik = PointIK(sk, joints, refs, free=free)
+        for joint in ("hip", "knee", "ankle"):
+            free[sk.dof_slices[sk.index[f"{joint}_{side}"]]] = True
+    ik = PointIK(sk, joints, ref_points, free=free)
     knees = [sk.dof_slices[sk.index[f"knee_{side}"]].start for side in ("l", "r")]
     retry_pose = np.zeros(sk.n_dof)
     for side in ("l", "r"):

@@ -381,7 +381,7 @@ def push(
     add(angles_b, "neck.0", -0.2 * (tl.ramp("shove") - tl.ramp("recover")), n)
     plans = [
         BodyPlan(
-            fps, ca, -np.pi / 2, lean=lean_a, angles=angles_a, step_period_s=0.9, step_offset_s=0.4
+            fps, ca, -np.pi / 2, lean=lean_a, angles=angles_a, step_period_s=0.9, step_offset_s=0.4  # type: ignore[arg-type]  # scalar yaw broadcast
         ),
         BodyPlan(
             fps,
@@ -396,7 +396,7 @@ def push(
     bodies = [realise(sk, p) for sk, p in zip((A, B), plans, strict=True)]
 
     def contacts(thetas: list[np.ndarray]):
-        spec = {0: {}}
+        spec: dict[int, dict[str, tuple]] = {0: {}}
         for side in ("l", "r"):
             spec[0][side] = (_shoulder_targets(A, B, thetas[1], side), reach_w, [0.0, 1.0, 1.0])
         return spec

@@ -69,7 +69,7 @@ class PointIK:
     def __init__(
         self,
         skeleton: Skeleton,
-        joints: Sequence[int],
+        joints: Sequence[int] | np.ndarray,
         points: np.ndarray,
         free: np.ndarray | None = None,
     ):
@@ -167,7 +167,8 @@ class PointIK:
         prior_free = prior[ROOT_DOF:][self.free_dofs]
 
         x0_parts = []
-        lower, upper = [], []
+        lower: list[float] | np.ndarray = []
+        upper: list[float] | np.ndarray = []
         if self.root_free:
             R0, p0 = root_pose(sk, theta0)
             r0 = continuous_rotvec(R0, theta0[3:ROOT_DOF])

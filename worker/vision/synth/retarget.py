@@ -193,7 +193,8 @@ class _Source:
         G = motion.global_transforms()
         rest = BvhMotion(sk, motion.frame_time_s, np.zeros((1, sk.n_channels))).global_transforms()
         self.columns: dict[str, int] = {}
-        pos, rest_pos = [], []
+        pos: list[np.ndarray] = []
+        rest_pos: list[np.ndarray] = []
         for key in (k for k in joint_map if k not in ("pelvis", "head")):
             names = joint_map[key]
             names = (names,) if isinstance(names, str) else tuple(names)
@@ -291,7 +292,7 @@ def _leg_length(points: Mapping[str, np.ndarray]) -> float:
 
 def _our_points(skeleton: Skeleton) -> tuple[list[str], np.ndarray, np.ndarray, dict]:
     H = stature(skeleton)
-    names, joints, refs = [], [], []
+    names, joints, ref_list = [], [], []
     for name, joint, where, _ in _POINTS:
         j = skeleton.index[joint]
         if where == "joint":
@@ -304,8 +305,8 @@ def _our_points(skeleton: Skeleton) -> tuple[list[str], np.ndarray, np.ndarray, 
             )
         names.append(name)
         joints.append(j)
-        refs.append(np.asarray(ref, dtype=np.float64))
-    refs = np.array(refs)
+        ref_list.append(np.asarray(ref, dtype=np.float64))
+    refs = np.array(ref_list)
     return names, np.array(joints), refs, dict(zip(names, refs, strict=True))
 
 

@@ -50,7 +50,7 @@ def clothing_palettes(
     identical: person 2 wears exactly person 1's clothes.
     """
     base_hue = rng.uniform(0, 1)
-    palettes = []
+    palettes: list[dict[str, np.ndarray]] = []
     for k in range(n_persons):
         if identical and k == 1:
             palettes.append({p: c.copy() for p, c in palettes[0].items()})
