@@ -228,7 +228,7 @@ class _VideoReader:
         return {"path": self.path}
 
     def __setstate__(self, state: dict) -> None:
-        self.__init__(state["path"])
+        type(self).__init__(self, state["path"])
 
 
 @dataclass
@@ -495,7 +495,7 @@ class _Loader:
         video_cams = [c for c in cameras if sources[c].video is not None]
         ids: list[str] = []
         if image_cams:
-            sets = {c: set(sources[c].files) for c in image_cams}
+            sets = {c: set(sources[c].files or {}) for c in image_cams}
             # Reference set: frame ids that at least half the image cameras have, so that one
             # camera with an extra or a missing frame is the one named.
             votes = Counter(i for s in sets.values() for i in s)
@@ -730,13 +730,13 @@ def load_bundle(
         for source in sources.values():
             if source.video is not None:
                 source.video.close()
-        hint = (
+        crop_hint = (
             f"hint: frames at most {MAX_CROP_PX} px larger than calibrated can be used with "
             "load_bundle(..., size_mismatch='crop'), which crops them to the calibrated size"
             if loader.croppable
             else None
         )
-        raise BundleError(loader.problems, root, hint, croppable=loader.croppable)
+        raise BundleError(loader.problems, root, crop_hint, croppable=loader.croppable)
 
     initial = root / INITIAL_POSES_FILE
     return Bundle(

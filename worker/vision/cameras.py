@@ -242,7 +242,7 @@ class Camera:
         K: np.ndarray,
         eye: np.ndarray,
         target: np.ndarray,
-        up: np.ndarray = (0.0, 0.0, 1.0),
+        up: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 1.0),
         dist: np.ndarray | None = None,
     ) -> Camera:
         """Camera at ``eye`` (3,) metres looking at ``target`` (3,) metres, image "up" along

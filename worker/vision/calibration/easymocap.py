@@ -264,7 +264,7 @@ def _resolve_sizes(
         if image_sizes is not None and n in image_sizes:
             sizes[n] = tuple(image_sizes[n])  # type: ignore[assignment]
         elif file_size[0] is not None and file_size[1] is not None:
-            sizes[n] = file_size  # type: ignore[assignment]
+            sizes[n] = file_size
         else:
             media = _size_from_media(folder, n)
             if media is not None:

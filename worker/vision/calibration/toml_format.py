@@ -74,7 +74,7 @@ def calibration_from_toml_dict(data: dict[str, Any]) -> Calibration:
                 table["translation"],
             )
         except CalibrationError as exc:
-            renamed = {"t": "translation", "K": "matrix", "dist": "distortions"}
+            renamed: dict[str | None, str] = {"t": "translation", "K": "matrix", "dist": "distortions"}
             raise CalibrationError(
                 exc.detail, exc.camera, renamed.get(exc.field, exc.field)
             ) from None

@@ -62,7 +62,8 @@ def person_bvh_motion(
     G = C4 @ sk.forward_kinematics(theta) @ G_ref  # (F, J, 4, 4)
     order = depth_first_order(sk.parents)
     new_of = {old: k for k, old in enumerate(order)}
-    names, parents, offsets, channels, end_sites, columns = [], [], [], [], {}, []
+    names, parents, offsets, end_sites, columns = [], [], [], {}, []
+    channels: list[tuple[str, ...]] = []
     children = sk.children
     for k, j in enumerate(order):
         joint = sk.joints[j]

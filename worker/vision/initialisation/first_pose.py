@@ -173,6 +173,7 @@ def _energy(template, obs, theta_ref, settings: FirstPoseSettings):
     from worker.vision.tracking.silhouette_energy import SilhouetteEnergy
 
     g = settings.tracking.global_
+    assert settings.render_scale is not None  # resolved by the caller
     return SilhouetteEnergy(
         template,
         obs,
@@ -275,7 +276,7 @@ def initial_pose_search(
             break
     search = _search_settings(settings, whole_space=True)
     all_dofs = np.arange(template.skeleton.n_dof)
-    candidates = []
+    refined = []
     for i in chosen:
         result = global_optimisation(
             template,
@@ -288,8 +289,8 @@ def initial_pose_search(
             rng=rng,
             diffusion_m=settings.diffusion_m,
         )
-        candidates.append(refine_pose(template, result.theta, obs, settings, rng))
-    candidates = np.array(candidates)
+        refined.append(refine_pose(template, result.theta, obs, settings, rng))
+    candidates = np.array(refined)
     cand_e = _energy(template, obs, candidates[0], settings)(candidates)
     best = int(np.argmin(cand_e))
     return FirstPoseResult(

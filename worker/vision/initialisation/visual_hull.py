@@ -108,7 +108,9 @@ def _paired(cameras, masks: Mapping[str, np.ndarray]) -> list[tuple[Camera, np.n
     return pairs
 
 
-def _pixels_in_view(cam: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _pixels_in_view(
+    cam: Camera, points: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Rounded pixel (u, v) (N,) int, depth (N,) metres, and whether the view sees each point."""
     pixels, depth = cam.project_with_depth(points)
     with np.errstate(invalid="ignore"):

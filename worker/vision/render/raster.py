@@ -30,6 +30,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import cast
 
 import numba
 import numpy as np
@@ -346,7 +347,7 @@ def raster_layers(
     meshes = list(meshes)
     rois = [None] * len(cameras) if rois is None else list(rois)
     boxes = [
-        (0, 0, int(c.width), int(c.height)) if r is None else tuple(int(v) for v in r)
+        (0, 0, int(c.width), int(c.height)) if r is None else cast(tuple[int, int, int, int], tuple(int(v) for v in r))
         for c, r in zip(cameras, rois, strict=True)
     ]
     grids = [RasterGrid.of(c, scale, b) for c, b in zip(cameras, boxes, strict=True)]

@@ -112,7 +112,7 @@ class SceneRenderer:
         """Replace the meshes (new poses, or a new set of persons) and rebuild the scene."""
         meshes = _check_meshes(meshes)
         self._face_tensors = [
-            o3d.core.Tensor(np.ascontiguousarray(m.faces, dtype=np.uint32)) if m.n_faces else None
+            o3d.core.Tensor(np.ascontiguousarray(m.faces, dtype=np.uint32)) if m.n_faces else None  # type: ignore[call-overload]  # open3d stub incomplete
             for m in meshes
         ]
         scene, mesh_of_geometry = self._build(meshes)
@@ -158,7 +158,7 @@ class SceneRenderer:
         for index, (mesh, faces) in enumerate(zip(meshes, self._face_tensors, strict=True)):
             if faces is None:
                 continue
-            vertices = o3d.core.Tensor(np.ascontiguousarray(mesh.vertices, dtype=np.float32))
+            vertices = o3d.core.Tensor(np.ascontiguousarray(mesh.vertices, dtype=np.float32))  # type: ignore[call-overload]  # open3d stub incomplete
             mesh_of_geometry[int(scene.add_triangles(vertices, faces))] = index
         return scene, mesh_of_geometry
 

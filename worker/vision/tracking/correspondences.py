@@ -159,6 +159,7 @@ class Correspondences:
 
     def select(self, rows: np.ndarray) -> Correspondences:
         """The rows given by a boolean mask (N,) or an index array."""
+        assert self.normal is not None  # __post_init__ fills it
         return Correspondences(
             self.vertex[rows],
             self.camera[rows],
@@ -257,7 +258,7 @@ def _grid_coordinates(pixels: np.ndarray, roi: tuple[int, int, int, int], shape)
 def _fill_pinholes(mask: np.ndarray) -> np.ndarray:
     """mask (H, W) bool with enclosed background components of at most
     CONTOUR_PINHOLE_AREA_PX pixels filled (cv2.connectedComponentsWithStats)."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats((~mask).astype(np.uint8), 4)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats((~mask).astype(np.uint8), 4)  # type: ignore[call-overload]  # bug: 4 ignored
     small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] <= CONTOUR_PINHOLE_AREA_PX)
     small = small[small > 0]  # label 0 is the mask itself
     if small.size == 0:
@@ -293,8 +294,8 @@ def outline_vertices(
     out: list[np.ndarray] = [np.zeros(0, dtype=np.int64) for _ in cameras]
     visible = [i for i, r in enumerate(rois) if r is not None]
     # one scale for all views, from the largest box
-    scale = min((_render_scale(rois[i], render_side_px) for i in visible), default=1.0)
-    grids = [RasterGrid.of(cameras[i], scale, rois[i]) for i in visible]
+    scale = min((_render_scale(r, render_side_px) for r in rois if r is not None), default=1.0)
+    grids = [RasterGrid.of(cameras[i], scale, r) for i, r in enumerate(rois) if r is not None]
     layers = [
         (face >= 0, depth, rois[i], grid.shape)
         for i, grid, (face, depth) in zip(
@@ -306,6 +307,7 @@ def outline_vertices(
     ]
     planes = generator.face_planes(vertices)
     for i, (mask, depth_map, roi, shape) in zip(visible, layers, strict=True):
+        assert roi is not None  # i is visible
         camera = cameras[i]
         candidates = generator.candidate_vertices(vertices, camera.center, planes)
         if candidates.size == 0:
@@ -531,7 +533,7 @@ def detect_features(
     else:
         raise CorrespondenceError(f"image: expected (H, W, 3) or (H, W), got {image.shape}")
     x0, y0 = 0, 0
-    m8 = None
+    m8: np.ndarray | None = None
     inside = None
     if mask is not None:
         mask = np.asarray(mask, dtype=bool)
@@ -555,7 +557,7 @@ def detect_features(
         if min_inside_sizes > 0:
             crop = np.ascontiguousarray(mask[y0:y1, x0:x1], dtype=np.uint8)
             inside = cv2.distanceTransform(crop, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    sift = cv2.SIFT_create()
+    sift = cv2.SIFT_create()  # type: ignore[attr-defined]  # cv2 stub lacks
     keypoints = sift.detect(grey, m8)
     if inside is not None and keypoints:
         # A keypoint whose blob reaches the silhouette describes the occluding contour (a

@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -214,7 +215,7 @@ def evaluate(
     persons = {}
     all_errors = []
     vertex_errors = []
-    lost = set()
+    lost: set[int] = set()
     for pid, info in doc.persons.items():
         gid = pairing.get(pid)
         if gid not in gt["persons"]:
@@ -234,7 +235,7 @@ def evaluate(
         per_frame = err.mean(axis=1)
         lost.update(int(i) for i in np.flatnonzero(per_frame > LOST_FRAME_MM))
         all_errors.append(err)
-        entry = {
+        entry: dict[str, Any] = {
             "joint_error_mm": _stats(err),
             "per_joint_mm": {nm: float(err[:, j].mean()) for j, nm in enumerate(names)},
             "per_frame_mm": [float(x) for x in per_frame],

@@ -58,10 +58,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
 from worker.vision.body.skeleton import ROOT_DOF, Skeleton
+from worker.vision.body.skinning import SkinningMethod
 from worker.vision.body.template import BodyTemplate
 from worker.vision.body.twists import exp_twist, log_twist
 from worker.vision.cameras import Camera
@@ -216,6 +218,7 @@ def _bone_point_jacobian(
     J[:, 2, 3], J[:, 2, 4] = points[:, 1], -points[:, 0]
     if len(cols) > ROOT_DOF:
         k = cols[ROOT_DOF:] - ROOT_DOF
+        assert lines is not None  # given for a bone with chain DoF
         axes, anchors = lines[0][k], lines[1][k]
         J[:, :, ROOT_DOF:] = np.cross(
             axes[None, :, :], points[:, None, :] - anchors[None, :, :]
@@ -292,6 +295,7 @@ class _Problem:
         D = np.zeros((len(corr), 3))
         M = np.zeros((len(corr), 3))
         U = np.zeros((len(corr), 3))
+        assert corr.normal is not None  # __post_init__ fills it
         for c in np.unique(corr.camera):
             rows = np.flatnonzero(corr.camera == c)
             camera = self.observations[c].camera
@@ -304,7 +308,7 @@ class _Problem:
         return D, M, U
 
     def pose(self, theta: np.ndarray) -> np.ndarray:
-        return self.template.pose(theta, method=self.settings.skinning, vertices=self.surface)
+        return self.template.pose(theta, method=cast(SkinningMethod, self.settings.skinning), vertices=self.surface)
 
     def outline_of(self, vertices: np.ndarray) -> list[np.ndarray]:
         """Per view the model outline vertices of ``vertices`` (cached for the last pose)."""
@@ -532,8 +536,8 @@ def local_optimisation(
         new_state = None
         for _ in range(MAX_STEP_HALVINGS + 1):
             trial = _state(problem, compose_update(state.theta, step * delta, skeleton))
-            value = _objective(problem, trial, inliers, alpha, beta)
-            if _not_worse(value, current) and _not_worse(
+            trial_value = _objective(problem, trial, inliers, alpha, beta)
+            if _not_worse(trial_value, current) and _not_worse(
                 trial.contour_energy_mm2, state.contour_energy_mm2
             ):
                 new_state = trial

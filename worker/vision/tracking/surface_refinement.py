@@ -599,7 +599,7 @@ class LaplacianSystem:
                     f"normals: expected shape ({n}, 3), got {normals.shape}"
                 )
             self.normals = normals
-            self.Qn = sum(
+            self.Qn = sum(  # type: ignore[union-attr]  # sum starts at 0
                 sp.diags(normals[:, k]) @ self.Q @ sp.diags(normals[:, k]) for k in range(3)
             ).tocsc()
             self._previous_h = np.zeros(n)
@@ -640,6 +640,7 @@ class LaplacianSystem:
     def _solve_normal(self, blocks: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         """D = h n for the V x V system of the class docstring (``normals`` given)."""
         n_ = self.normals
+        assert n_ is not None  # only called with normals
         stiffness = np.einsum("va,vab,vb->v", n_, blocks, n_)
         matrix = (self.Qn + sp.diags(stiffness)).tocsc()
         b = np.einsum("va,va->v", n_, rhs)
