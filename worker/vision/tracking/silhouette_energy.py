@@ -44,6 +44,7 @@ from __future__ import annotations
 import weakref
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -53,7 +54,7 @@ from scipy.spatial import cKDTree
 from worker.vision.body.dual_quaternion import matrices_to_dual_quaternions
 from worker.vision.body.skeleton import ROOT_DOF, Skeleton
 from worker.vision.body.template import BodyTemplate
-from worker.vision.cameras import distort_normalized
+from worker.vision.cameras import Camera, distort_normalized
 from worker.vision.render import (
     RayCache,
     RenderLayers,
@@ -451,7 +452,7 @@ def _grow_box(box, other):
 class _View:
     """Per-view grid data, flattened row-major; ``offset`` into the concatenated arrays."""
 
-    camera: object
+    camera: Camera
     roi: tuple[int, int, int, int]
     shape: tuple[int, int]
     offset: int
@@ -495,7 +496,7 @@ class SilhouetteEnergy:
         visible_parts: Sequence[Collection[int]] | None = None,
         *,
         theta_reference: np.ndarray,
-        moving_dofs: np.ndarray | None = None,
+        moving_dofs: np.ndarray | Sequence[int] | None = None,
         theta_prediction: np.ndarray | None = None,
         lambda_f: float = DEFAULT_LAMBDA_F,
         render_scale: float = DEFAULT_RENDER_SCALE,
@@ -568,7 +569,7 @@ class SilhouetteEnergy:
         static_parts = mesh.face_parts[~face_moves]
 
         posed_reference = self._pose(theta_reference[None], np.arange(mesh.n_vertices))[0]
-        boxes = [None] * n_views
+        boxes = cast(list[tuple[int, int, int, int]], [None] * n_views)  # all set below
         extra = [posed_reference]
         if theta_prediction is not None:
             theta_prediction = self._check_theta(theta_prediction, "theta_prediction")
@@ -730,7 +731,7 @@ class SilhouetteEnergy:
         return self._mesh
 
     # ------------------------------------------------------------------ evaluation
-    def __call__(self, thetas: np.ndarray) -> np.ndarray:
+    def __call__(self, thetas: np.ndarray) -> Any:  # (N,) array, or a float for (D,)
         """E_S (eq. (7)) of every pose: thetas (N, D) or (D,) -> (N,) float64 (or a float)."""
         thetas = self._check_theta(thetas, "thetas")
         single = thetas.ndim == 1
@@ -790,7 +791,7 @@ class SilhouetteEnergy:
             self._moving_faces[None]
             + (np.arange(n, dtype=np.uint32) * n_moving_vertices)[:, None, None]
         ).reshape(-1, 3)
-        scene.add_triangles(o3d.core.Tensor(copies), o3d.core.Tensor(faces))
+        scene.add_triangles(o3d.core.Tensor(copies), o3d.core.Tensor(faces))  # type: ignore[call-overload]  # open3d stub incomplete
         # Ray origin of every (pose, view) owner: that view's camera centre in the pose's cell.
         origins = (
             ((offsets - centre)[:, None, :] + self._centers[None, :, :])
@@ -980,7 +981,7 @@ class SilhouetteEnergy:
             a0, a1 = i0[live] - oi[pose_of], i1[live] - oi[pose_of]
             b0, b1 = j0[live] - oj[pose_of], j1[live] - oj[pose_of]
             base = pose_of * (ch * cw)
-            canvas = np.zeros(n * ch * cw, dtype=np.int16)
+            canvas: np.ndarray = np.zeros(n * ch * cw, dtype=np.int16)
             for rows, cols, sign in zip(
                 (a0, a0, a1, a1), (b0, b1, b0, b1), corner_sign, strict=True
             ):

@@ -33,9 +33,11 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
+from worker.vision.body.skinning import SkinningMethod
 from worker.vision.body.template import BodyTemplate
 from worker.vision.cameras import Camera
 from worker.vision.tracking.observations import ViewObservation, observe
@@ -98,16 +100,16 @@ class PersonTracker:
         self.history: list[np.ndarray] = [theta0.copy()]
         self.surface_ref = template.vertices.copy()  # carried surface, reference pose
         self.vertices = template.pose(theta0, method=self._skinning)  # V^t, posed
-        self.features = None  # SIFT features of frame t per view
-        self.visible_parts = None  # parts visible at frame t per view (None: all)
+        self.features: list | None = None  # SIFT features of frame t per view
+        self.visible_parts: list[frozenset[int]] | None = None  # parts visible at frame t per view (None: all)
         self.others: list = []  # other persons' RenderMeshes at frame t (set by the caller)
         self.rng = np.random.default_rng(self.settings.seed)
         self.topology = MeshTopology.of(template.faces)
         self._dominant = template.dominant_bone
 
     @property
-    def _skinning(self) -> str:
-        return self.settings.skinning
+    def _skinning(self) -> SkinningMethod:
+        return cast(SkinningMethod, self.settings.skinning)
 
     @property
     def theta(self) -> np.ndarray:
@@ -195,7 +197,7 @@ class PersonTracker:
         texture = None
         if run_local and self.features is not None and all(f is not None for f in self.features):
             features_t1 = [
-                detect_features(img, sil, s.local.sift_min_inside_sizes)
+                detect_features(img, sil, s.local.sift_min_inside_sizes)  # type: ignore[arg-type]  # None image unhandled
                 for img, sil in zip(images, silhouettes, strict=True)
             ]
             texture = texture_correspondences(
@@ -296,9 +298,12 @@ class PersonTracker:
             stage_seconds=times,
         )
 
+    _pending: tuple | None  # set by step(..., remember=False)
+
     def remember_pending(self) -> None:
         """Finish a ``step(..., remember=False)``: features and visible parts of the frame just
         tracked, with ``self.others`` set to the other persons at that same frame."""
+        assert self._pending is not None  # set by step(..., remember=False)
         images, silhouettes, vertices, features = self._pending
         self._remember(images, silhouettes, vertices, features=features)
         self._pending = None
