@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import redis
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
@@ -44,7 +46,7 @@ def error_responses(*codes: int) -> dict[int | str, dict]:
     }
 
 
-UNAVAILABLE_RESPONSE = {
+UNAVAILABLE_RESPONSE: dict[int | str, dict[str, Any]] = {
     503: {
         "model": ErrorDetail,
         "description": "Redis (the job queue and job state) does not answer; retry later.",

@@ -135,7 +135,7 @@ class PersonsRequest:
 
 def _save_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]  # numpy stub: kwargs as bool
     write_atomic(path, buf.getvalue())
 
 

@@ -79,7 +79,9 @@ def write_raw_label_maps(
         ok, png = cv2.imencode(".png", person)
         if not ok:
             raise LabelMapError(f"{cam}: cannot encode the person map of frame {frame}")
-        written.append(write_atomic(Path(results_dir) / LABELS_DIR / cam / f"{frame}.png", png))
+        written.append(
+            write_atomic(Path(results_dir) / LABELS_DIR / cam / f"{frame}.png", png.tobytes())
+        )
     return written
 
 

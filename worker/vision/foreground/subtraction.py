@@ -155,7 +155,8 @@ def open_by_reconstruction(mask: np.ndarray, radius_px: int) -> np.ndarray:
     """
     m = mask.astype(np.uint8)
     core = cv2.erode(m, _disc(radius_px)) > 0
-    n, labels = cv2.connectedComponents(m, connectivity=8)
+    n, labels_mat = cv2.connectedComponents(m, connectivity=8)
+    labels = np.asarray(labels_mat, dtype=np.int64)
     keep = np.zeros(n, dtype=bool)
     keep[np.unique(labels[core])] = True
     keep[0] = False

@@ -206,7 +206,7 @@ def evaluate(
     lost: set[int] = set()
     for pid, info in doc.persons.items():
         gid = pairing.get(pid)
-        if gid not in gt["persons"]:
+        if gid is None or gid not in gt["persons"]:
             raise EvaluationError(
                 f"person {pid!r} has no ground truth (has {sorted(gt['persons'])})"
             )

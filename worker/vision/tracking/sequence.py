@@ -12,10 +12,12 @@ arrays and ``resume(i, arrays)`` takes it back.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import Any, cast
 
 import numpy as np
 
 from api.tracks import FrameTracks, PersonFrame, PersonInfo, TracksDocument
+from worker.vision.body.skinning import SkinningMethod
 from worker.vision.bundle import Bundle
 from worker.vision.foreground import Foreground
 from worker.vision.segmentation.settings import SegmentationSettings
@@ -82,7 +84,7 @@ class SequenceTracker:
                 self.settings,
                 processes,
             )
-            self.trackers = self._persons.trackers
+            self.trackers: dict[str, Any] = dict(self._persons.trackers)  # the remote proxies
         else:
             self.trackers = {
                 pid: PersonTracker(t, self.cameras, self.settings, person_id=k + 1)
@@ -293,7 +295,7 @@ class SequenceTracker:
                 k + 1,
                 t,
                 t.skeleton.zero_pose(),
-                t.pose(t.skeleton.zero_pose(), method=self.settings.skinning),
+                t.pose(t.skeleton.zero_pose(), method=cast(SkinningMethod, self.settings.skinning)),
             )
             for k, t in enumerate(self.templates[pid] for pid in self.ids)
         ]

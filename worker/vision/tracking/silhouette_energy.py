@@ -470,7 +470,7 @@ def _regions_of_interest(
     silhouette and the projected bodies (the reference pose, and the prediction when given;
     each (V', 3) metres, world) grown by ``roi_margin_fraction`` of its larger side (at least
     ROI_MIN_MARGIN_PX) and clipped to the image; None: the whole image, as the paper."""
-    boxes = [None] * len(observations)
+    boxes: list[tuple[int, int, int, int]] = [(0, 0, 0, 0)] * len(observations)  # all set below
     for c, obs in enumerate(observations):
         cam = obs.camera
         if obs.silhouette.shape != (cam.height, cam.width):
@@ -728,7 +728,7 @@ class SilhouetteEnergy:
         ]
 
     # ------------------------------------------------------------------ set-up steps
-    def _set_moving_dofs(self, moving_dofs: np.ndarray | None) -> None:
+    def _set_moving_dofs(self, moving_dofs: np.ndarray | Sequence[int] | None) -> None:
         """The DoF that vary between evaluated poses (``moving_dofs``, (h,) sorted indices into
         Theta; None: all D) and the fixed rest (``_fixed``), which every pose shares with
         theta_reference."""

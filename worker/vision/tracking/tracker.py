@@ -33,6 +33,7 @@ import numpy as np
 from worker.vision.body.skinning import SkinningMethod
 from worker.vision.body.template import BodyTemplate
 from worker.vision.cameras import Camera
+from worker.vision.tracking.correspondences import Correspondences, Features
 from worker.vision.tracking.observations import ViewObservation, observe
 from worker.vision.tracking.settings import TrackingSettings
 
@@ -240,7 +241,7 @@ class PersonTracker:
         images: Sequence[np.ndarray | None],
         silhouettes: Sequence[np.ndarray],
         run_local: bool,
-    ) -> tuple[list | None, list | None]:
+    ) -> tuple[Correspondences | None, list[Features] | None]:
         """SIFT matches between frame t and t+1 lifted onto the surface V^t (the texture
         correspondences of eq. (3), Sec. 4.1.1). Returns (texture correspondences or None,
         frame t+1's SIFT features per view or None) (None: no local optimisation, or a view
