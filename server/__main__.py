@@ -16,7 +16,10 @@ def main() -> None:
     args = parser.parse_args()
     settings = Settings()
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
-    serve(settings.model_copy(update=overrides), workers=args.workers)
+    try:
+        serve(settings.model_copy(update=overrides), workers=args.workers)
+    except KeyboardInterrupt:  # Ctrl-C / SIGINT: uvicorn has shut down cleanly by now
+        pass
 
 
 if __name__ == "__main__":

@@ -385,7 +385,8 @@ def test_demo_serves_a_working_viewer(tmp_path: Path, artifacts: Path) -> None:
             lines.put(line)
         lines.put(None)
 
-    threading.Thread(target=read, daemon=True).start()
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
     output: list[str] = []
     url = None
     deadline = time.monotonic() + DEMO_READY_TIMEOUT_S
@@ -431,9 +432,15 @@ def test_demo_serves_a_working_viewer(tmp_path: Path, artifacts: Path) -> None:
         if demo.poll() is None:
             os.killpg(demo.pid, signal.SIGKILL)
             demo.wait()
+        reader.join(timeout=10.0)
+        demo.stdout.close()  # type: ignore[union-attr]
+    while (line := lines.get_nowait() if not lines.empty() else None) is not None:
+        output.append(line)
     rest = []
     grace = time.monotonic() + ORPHAN_GRACE_S
     while time.monotonic() < grace and (rest := _demo_processes(out / "data", port)):
         time.sleep(0.1)
     assert code == 0, "".join(output)
+    assert "stopping the service" in "".join(output)
+    assert "Traceback" not in (out / "service.log").read_text()
     assert rest == [], rest
