@@ -1,8 +1,13 @@
 """The app factory: ``create_app(settings)``.
 
 Startup (lifespan) creates the data dir's folders, connects to Redis (``redis_url``) or
-starts / joins the data dir's embedded Redis, and stores the services on ``app.state``;
+starts / joins the data dir's embedded Redis, starts the Redis watch (every /v1 route
+answers 503 with ``Retry-After`` while Redis does not answer; an embedded Redis this process
+started is restarted from its AOF when it dies) and stores the services on ``app.state``;
 shutdown closes them (stopping the embedded Redis if this process started it).
+
+Middleware: security headers on every response (``server.headers``) and the request-body
+cap of the non-upload routes (``server.body_limit``).
 """
 
 from __future__ import annotations
