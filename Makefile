@@ -108,5 +108,5 @@ bench: setup
 	$(VENV_PY) benchmarks/suite.py $(BENCH_ARGS)
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache build dist *.egg-info
+	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache build dist *.egg-info
 	find . -name node_modules -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +
