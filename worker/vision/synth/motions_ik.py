@@ -166,6 +166,33 @@ class PointIK:
         lam = lam[ROOT_DOF:][self.free_dofs]
         prior_free = prior[ROOT_DOF:][self.free_dofs]
 
+        x0, lower, upper = self._start(theta0)
+        if x0.size == 0:
+            errors = np.linalg.norm(self.posed_points(theta0) - targets, axis=1)
+            return IkResult(theta0.copy(), errors, 0)
+
+        problem = _IkProblem(self, targets, theta0, w, lam, prior_free)
+        sol = least_squares(
+            problem.fun,
+            x0,
+            jac=problem.jac,
+            bounds=(lower, upper),
+            method="trf",
+            x_scale=1.0,
+            ftol=SOLVER_TOLERANCE,
+            xtol=SOLVER_TOLERANCE,
+            gtol=SOLVER_TOLERANCE,
+            max_nfev=max_evaluations,
+        )
+        theta, _ = self._unpack(sol.x, theta0)
+        errors = np.linalg.norm(self.posed_points(theta) - targets, axis=1)
+        return IkResult(theta, errors, int(sol.nfev))
+
+    def _start(self, theta0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The unknowns x at theta0 (D,) and their bounds: root position (metres) and rotation
+        vector (radians) when the root is free, then the free joint angles (radians), kept
+        LIMIT_MARGIN_RAD inside their limits. Returns (x0, lower, upper), (n,) each."""
+        sk = self.skeleton
         x0_parts = []
         lower, upper = [], []
         if self.root_free:
@@ -179,65 +206,82 @@ class PointIK:
         x0 = np.concatenate(x0_parts + [angles0])
         lower = np.concatenate([lower, self.lower])
         upper = np.concatenate([upper, self.upper])
-        if x0.size == 0:
-            errors = np.linalg.norm(self.posed_points(theta0) - targets, axis=1)
-            return IkResult(theta0.copy(), errors, 0)
+        return x0, lower, upper
 
-        n_root = 6 if self.root_free else 0
-        cache: dict = {}
 
-        def evaluate(x: np.ndarray):
-            key = x.tobytes()
-            if cache.get("key") != key:
-                theta, r = self._unpack(x, theta0)
-                T, axes, origins = self.kinematics(theta)
-                Tj = T[self.joints]
-                X = np.einsum("pab,pb->pa", Tj[:, :3, :3], self.points) + Tj[:, :3, 3]
-                cache.update(key=key, theta=theta, r=r, X=X, axes=axes, origins=origins)
-            return cache
+class _IkProblem:
+    """Residuals and Jacobian of one ``PointIK.solve``: the weighted point offsets
+    w_i (X_i(x) - target_i) (metres) and the prior lam (angles - prior) on the free angles.
 
-        def fun(x: np.ndarray) -> np.ndarray:
-            c = evaluate(x)
-            res_points = (w[:, None] * (c["X"] - targets)).ravel()
-            return np.concatenate([res_points, lam * (x[n_root:] - prior_free)])
+    ik: the PointIK; targets: (P, 3) metres; theta0: (D,) the pose the unknowns complete;
+    w: (P,) point weights; lam: (K',) prior weights, metres per radian; prior_free: (K',)
+    radians. The kinematics of the last x are cached (least_squares asks fun and jac at the
+    same x).
+    """
 
-        def jac(x: np.ndarray) -> np.ndarray:
-            c = evaluate(x)
-            X = c["X"]
-            J = np.zeros((3 * P + len(lam), x.size))
-            if self.root_free:
-                p, r = x[:3], c["r"]
-                Jl = left_jacobian_so3(r)
-                for i in range(P):
-                    d = X[i] - p
-                    J[3 * i : 3 * i + 3, 0:3] = np.eye(3) * w[i]
-                    # d(omega x d) = -[d]x omega, with omega = J_l(r) dr
-                    dx = np.array([[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]])
-                    J[3 * i : 3 * i + 3, 3:6] = -dx @ Jl * w[i]
-            axes = c["axes"][self.free_dofs]  # (K', 3)
-            origins = c["origins"][self.free_dofs]
-            infl = self.influence[:, self.free_dofs]  # (P, K')
-            cols = np.cross(axes[None, :, :], X[:, None, :] - origins[None, :, :])  # (P, K', 3)
-            cols *= (infl * w[:, None])[:, :, None]
-            J[: 3 * P, n_root:] = cols.transpose(0, 2, 1).reshape(3 * P, -1)
-            J[3 * P :, n_root:] = np.diag(lam)
-            return J
+    def __init__(
+        self,
+        ik: PointIK,
+        targets: np.ndarray,
+        theta0: np.ndarray,
+        w: np.ndarray,
+        lam: np.ndarray,
+        prior_free: np.ndarray,
+    ):
+        self.ik = ik
+        self.targets = targets
+        self.theta0 = theta0
+        self.w = w
+        self.lam = lam
+        self.prior_free = prior_free
+        self.n_root = 6 if ik.root_free else 0
+        self.cache: dict = {}
 
-        sol = least_squares(
-            fun,
-            x0,
-            jac=jac,
-            bounds=(lower, upper),
-            method="trf",
-            x_scale=1.0,
-            ftol=SOLVER_TOLERANCE,
-            xtol=SOLVER_TOLERANCE,
-            gtol=SOLVER_TOLERANCE,
-            max_nfev=max_evaluations,
-        )
-        theta, _ = self._unpack(sol.x, theta0)
-        errors = np.linalg.norm(self.posed_points(theta) - targets, axis=1)
-        return IkResult(theta, errors, int(sol.nfev))
+    def evaluate(self, x: np.ndarray) -> dict:
+        """Pose, root rotation vector, points X (P, 3) metres and posed DoF axes and origins
+        at x, computed once per x."""
+        ik, cache = self.ik, self.cache
+        key = x.tobytes()
+        if cache.get("key") != key:
+            theta, r = ik._unpack(x, self.theta0)
+            T, axes, origins = ik.kinematics(theta)
+            Tj = T[ik.joints]
+            X = np.einsum("pab,pb->pa", Tj[:, :3, :3], ik.points) + Tj[:, :3, 3]
+            cache.update(key=key, theta=theta, r=r, X=X, axes=axes, origins=origins)
+        return cache
+
+    def fun(self, x: np.ndarray) -> np.ndarray:
+        """Residuals (3 P + K',)."""
+        c = self.evaluate(x)
+        w, lam = self.w, self.lam
+        res_points = (w[:, None] * (c["X"] - self.targets)).ravel()
+        return np.concatenate([res_points, lam * (x[self.n_root :] - self.prior_free)])
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        """Jacobian (3 P + K', n) of ``fun``: root translation and rotation (left Jacobian of
+        SO(3)) columns, then axis x (X - origin) for every free angle that moves the point."""
+        ik, w, lam, n_root = self.ik, self.w, self.lam, self.n_root
+        P = len(ik.joints)
+        c = self.evaluate(x)
+        X = c["X"]
+        J = np.zeros((3 * P + len(lam), x.size))
+        if ik.root_free:
+            p, r = x[:3], c["r"]
+            Jl = left_jacobian_so3(r)
+            for i in range(P):
+                d = X[i] - p
+                J[3 * i : 3 * i + 3, 0:3] = np.eye(3) * w[i]
+                # d(omega x d) = -[d]x omega, with omega = J_l(r) dr
+                dx = np.array([[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]])
+                J[3 * i : 3 * i + 3, 3:6] = -dx @ Jl * w[i]
+        axes = c["axes"][ik.free_dofs]  # (K', 3)
+        origins = c["origins"][ik.free_dofs]
+        infl = ik.influence[:, ik.free_dofs]  # (P, K')
+        cols = np.cross(axes[None, :, :], X[:, None, :] - origins[None, :, :])  # (P, K', 3)
+        cols *= (infl * w[:, None])[:, :, None]
+        J[: 3 * P, n_root:] = cols.transpose(0, 2, 1).reshape(3 * P, -1)
+        J[3 * P :, n_root:] = np.diag(lam)
+        return J
 
 
 def joint_point_specs(skeleton: Skeleton, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
