@@ -371,20 +371,58 @@ def fit_retarget(
     pos, root, rots = src.sample(times)
     _, root0, _ = src.sample(np.array([ping_pong_times(np.array([start_s]), motion.duration_s)[0]]))
     pivot = root0[0] if pivot is None else np.asarray(pivot, dtype=np.float64)
+    world = _scaled_positions(pos, root, pivot, world_offset, scale, placement_scale)
+    Y, targets, R_pelvis = _bone_targets(src, world, rots, ref, names)
+    theta, errors = _solve_frames(skeleton, joints, refs, Y, R_pelvis[0], targets["pelvis"][0])
+
+    col = src.columns
+    raw_names = [n for n in names if n in col and n in skeleton.index]
+    P = skeleton.joint_positions(theta)
+    raw = np.stack(
+        [np.linalg.norm(P[:, skeleton.index[n]] - world[:, col[n]], axis=1) for n in raw_names], 1
+    )
+    return RetargetResult(theta, times, names, Y, errors, raw_names, raw, scale)
+
+
+def _scaled_positions(
+    pos: np.ndarray,
+    root: np.ndarray,
+    pivot: np.ndarray,
+    world_offset: np.ndarray | None,
+    scale: float,
+    placement_scale: float,
+) -> np.ndarray:
+    """Step 3: the source positions pos (N, P', 3) file units scaled to metres about the root
+    (N, 3), the root's horizontal path scaled by placement_scale about pivot and moved to
+    world_offset (3,) metres. Returns (N, P', 3) metres."""
     pivot_h = np.array([pivot[0], pivot[1], 0.0])
     offset = np.zeros(3) if world_offset is None else np.asarray(world_offset, dtype=np.float64)
-
-    # Step 3: scaled source positions, (N, P, 3) metres.
     root_h = root * [1.0, 1.0, 0.0]
     world = (
         scale * (pos - root_h[:, None]) + (placement_scale * (root_h - pivot_h) + offset)[:, None]
     )
+    return world
+
+
+def _bone_targets(
+    src: _Source,
+    world: np.ndarray,
+    rots: dict[str, np.ndarray],
+    ref: dict[str, np.ndarray],
+    names: list[str],
+) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+    """Step 4: IK targets along the performer's bone directions with our bone lengths; the
+    pelvis and head groups follow the performer's pelvis and head rotations.
+
+    world: (N, P', 3) scaled source positions, metres; ref: our reference points, metres.
+    Returns (Y (N, P, 3) metres in the order of names, the targets by name, the pelvis body
+    axes (N, 3, 3) in the world).
+    """
     col = src.columns
 
     def w(key: str) -> np.ndarray:
         return world[:, col[key]]
 
-    # Step 4: targets along the performer's bone directions, with our bone lengths.
     rest_frame = src.rest_body_frame()
     R_pelvis = rots["pelvis"] @ rest_frame  # (N, 3, 3) body axes in the world
     R_head = rots["head"] @ rest_frame
@@ -403,13 +441,26 @@ def fit_retarget(
             d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
             targets[name] = targets[parent] + np.linalg.norm(ref[name] - ref[parent]) * d
     Y = np.stack([targets[n] for n in names], axis=1)  # (N, P, 3)
+    return Y, targets, R_pelvis
 
-    # Step 5: per-frame IK, warm-started.
+
+def _solve_frames(
+    skeleton: Skeleton,
+    joints: np.ndarray,
+    refs: np.ndarray,
+    Y: np.ndarray,
+    R_pelvis0: np.ndarray,
+    pelvis0: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Step 5: per-frame IK of the targets Y (N, P, 3) metres, each frame warm-started from
+    the previous one (frame 0 from the pelvis rotation R_pelvis0 (3, 3) and position pelvis0
+    (3,) metres). Returns (theta (N, D), errors (N, P) metres)."""
+    n_frames = Y.shape[0]
     ik = PointIK(skeleton, joints, refs)
     theta = np.zeros((n_frames, skeleton.n_dof))
-    errors = np.zeros((n_frames, len(names)))
+    errors = np.zeros((n_frames, Y.shape[1]))
     prev = skeleton.zero_pose()
-    prev[:6] = root_twist(skeleton, R_pelvis[0], targets["pelvis"][0])
+    prev[:6] = root_twist(skeleton, R_pelvis0, pelvis0)
     for i in range(n_frames):
         res = ik.solve(
             Y[i],
@@ -420,11 +471,7 @@ def fit_retarget(
         )
         theta[i], errors[i] = res.theta, res.errors
         prev = res.theta
-
-    raw_names = [n for n in names if n in col and n in skeleton.index]
-    P = skeleton.joint_positions(theta)
-    raw = np.stack([np.linalg.norm(P[:, skeleton.index[n]] - w(n), axis=1) for n in raw_names], 1)
-    return RetargetResult(theta, times, names, Y, errors, raw_names, raw, scale)
+    return theta, errors
 
 
 def retarget_bvh(
