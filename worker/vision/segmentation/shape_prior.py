@@ -390,11 +390,7 @@ def _compute_shape_prior(
     timings = {}
     if not active:
         raise SegmentationError("no view has foreground pixels or a visible person")
-    # The scale follows the models' boxes: stray foreground far away widens the grid, not its
-    # resolution.
-    sized = [box for box in model_rois if box is not None] or [rois[c] for c in active]
-    longest = max(max(x1 - x0, y1 - y0) for x0, y0, x1, y1 in sized)
-    scale = min(1.0, settings.grid_px / longest)
+    scale = _grid_scale(model_rois, rois, active, settings)
 
     n = settings.n_samples
     t0 = time.perf_counter()
@@ -404,12 +400,7 @@ def _compute_shape_prior(
     t0 = time.perf_counter()
     active_cams = [cameras[c] for c in active]
     active_rois = [rois[c] for c in active]
-    fractions = []
-    for cam, c in zip(active_cams, active, strict=True):
-        x0, y0, x1, y1 = rois[c]
-        crop = foregrounds[c][y0:y1, x0:x1].astype(np.float32)
-        h, w = cam.pixel_grid(scale, rois[c]).shape[:2]
-        fractions.append(cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA))
+    fractions = _foreground_fractions(active_cams, active, foregrounds, rois, scale)
     job = _SampleRenders(
         previous,
         proxies,
@@ -422,18 +413,7 @@ def _compute_shape_prior(
         labels.n_persons,
         settings,
     )
-    # The rasteriser shares the samples between threads in-process (its kernel releases the
-    # GIL): cheaper than sending them to the pool's processes. The ray caster uses the pool.
-    pooled = executor is not None and settings.renderer == "raycast"
-    chunks = _chunks(n, executor_size(executor) if pooled else 1)
-    parts = [[v[a:b] for v in samples] for a, b in chunks]
-    if not pooled or len(chunks) == 1:
-        done = [job(p) for p in parts]
-    else:
-        job.nthreads = 1  # one process per core already
-        done = list(executor.map(job, parts))
-    maps = [np.concatenate([d[0][v] for d in done]) for v in range(len(active))]
-    energies = np.concatenate([d[1] for d in done])
+    maps, energies = _render_samples(job, samples, n, len(active), settings, executor)
     energies /= scale**2  # grid pixels -> full-resolution pixels
     timings["render"] = time.perf_counter() - t0
 
@@ -454,6 +434,62 @@ def _compute_shape_prior(
     timings["depth"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     return ShapePrior(labels, views, energies, weights, beta, timings)
+
+
+def _grid_scale(
+    model_rois: list, rois: list, active: list[int], settings: ShapePriorSettings
+) -> float:
+    """Render scale of the prior's grids (fraction of full resolution, at most 1): the
+    longest side of the models' boxes (the active regions without any) over ``grid_px``."""
+    # The scale follows the models' boxes: stray foreground far away widens the grid, not its
+    # resolution.
+    sized = [box for box in model_rois if box is not None] or [rois[c] for c in active]
+    longest = max(max(x1 - x0, y1 - y0) for x0, y0, x1, y1 in sized)
+    return min(1.0, settings.grid_px / longest)
+
+
+def _foreground_fractions(
+    active_cams: list[Camera],
+    active: list[int],
+    foregrounds: Sequence[np.ndarray],
+    rois: list,
+    scale: float,
+) -> list[np.ndarray]:
+    """Per active view, the fraction of every grid pixel (area average of the region of
+    interest at ``scale``) that the foreground F_c covers: (H', W') float32 in [0, 1]."""
+    fractions = []
+    for cam, c in zip(active_cams, active, strict=True):
+        x0, y0, x1, y1 = rois[c]
+        crop = foregrounds[c][y0:y1, x0:x1].astype(np.float32)
+        h, w = cam.pixel_grid(scale, rois[c]).shape[:2]
+        fractions.append(cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA))
+    return fractions
+
+
+def _render_samples(
+    job: _SampleRenders,
+    samples: list[np.ndarray],
+    n: int,
+    n_active: int,
+    settings: ShapePriorSettings,
+    executor: Executor | None,
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """Render and score the n pose samples in every active view (eq. (19)-(20)), in one run
+    or, when ray casting with a pool, in one contiguous run per worker. Returns (per view
+    the label maps of the samples, the energies (n,) in grid pixels)."""
+    # The rasteriser shares the samples between threads in-process (its kernel releases the
+    # GIL): cheaper than sending them to the pool's processes. The ray caster uses the pool.
+    pooled = executor is not None and settings.renderer == "raycast"
+    chunks = _chunks(n, executor_size(executor) if pooled else 1)
+    parts = [[v[a:b] for v in samples] for a, b in chunks]
+    if not pooled or len(chunks) == 1:
+        done = [job(p) for p in parts]
+    else:
+        job.nthreads = 1  # one process per core already
+        done = list(executor.map(job, parts))
+    maps = [np.concatenate([d[0][v] for d in done]) for v in range(n_active)]
+    energies = np.concatenate([d[1] for d in done])
+    return maps, energies
 
 
 def executor_size(executor: Executor) -> int:
