@@ -92,17 +92,16 @@ def _lim(*pairs_deg: tuple[float, float]) -> np.ndarray:
     return np.deg2rad(np.array(pairs_deg, dtype=np.float64))
 
 
-def human_skeleton(height: float = DEFAULT_HEIGHT_M) -> Skeleton:
-    """Skeleton of the parametric human, reference pose, sized by stature ``height`` (metres).
+class _JointList:
+    """Joints in the order they are added (parents first), each parent named."""
 
-    Joint order (parents first): pelvis (root, 6 DoF), spine (3), chest (1), neck (3),
-    clavicle_l/r (1 each), shoulder_l/r (3), elbow_l/r (1), wrist_l/r (2), hip_l/r (3),
-    knee_l/r (1), ankle_l/r (2): 6 + 33 = 39 DoF.
-    """
-    H = float(height)
-    joints: list[Joint] = []
+    def __init__(self) -> None:
+        self.joints: list[Joint] = []
 
-    def add(name, parent, pos, axes=(), limits=None, tip=None) -> int:
+    def add(self, name, parent, pos, axes=(), limits=None, tip=None) -> int:
+        """Append joint ``name`` under joint ``parent`` (None: the root) at ``pos`` (3,)
+        metres, with DoF axes (K, 3), limits (K, 2) radians and bone tip (3,) metres."""
+        joints = self.joints
         parent_index = -1 if parent is None else [j.name for j in joints].index(parent)
         joints.append(
             Joint(
@@ -116,6 +115,28 @@ def human_skeleton(height: float = DEFAULT_HEIGHT_M) -> Skeleton:
         )
         return len(joints) - 1
 
+
+def human_skeleton(height: float = DEFAULT_HEIGHT_M) -> Skeleton:
+    """Skeleton of the parametric human, reference pose, sized by stature ``height`` (metres).
+
+    Joint order (parents first): pelvis (root, 6 DoF), spine (3), chest (1), neck (3),
+    clavicle_l/r (1 each), shoulder_l/r (3), elbow_l/r (1), wrist_l/r (2), hip_l/r (3),
+    knee_l/r (1), ankle_l/r (2): 6 + 33 = 39 DoF.
+    """
+    H = float(height)
+    joints = _JointList()
+    _add_trunk(joints, H)
+    for side, sx in (("l", -1.0), ("r", 1.0)):
+        _add_arm(joints, side, sx, H)
+    for side, sx in (("l", -1.0), ("r", 1.0)):
+        _add_leg(joints, side, sx, H)
+    # Reorder so that parents precede children is already true by construction.
+    return Skeleton(joints.joints)
+
+
+def _add_trunk(joints: _JointList, H: float) -> None:
+    """Pelvis (the root), spine, chest and neck with the head's tip, for stature H metres."""
+    add = joints.add
     xyz = (_X, _Y, _Z_AXIS)
     # Rotation about +x tips the trunk and head backwards: forward bending is negative.
     add("pelvis", None, [0, 0, _Z["pelvis"] * H])
@@ -129,56 +150,63 @@ def human_skeleton(height: float = DEFAULT_HEIGHT_M) -> Skeleton:
         _lim((-70, 50), (-40, 40), (-70, 70)),
         tip=[0, 0, _Z["head_top"] * H],
     )
-    for side, sx in (("l", -1.0), ("r", 1.0)):
-        arm = _unit(
-            np.array([sx * np.cos(A_POSE_ARM_ANGLE_RAD), 0.0, -np.sin(A_POSE_ARM_ANGLE_RAD)])
-        )
-        # Elbow flexion turns the forearm towards +y (forward): axis = arm x forward.
-        flex = _unit(np.cross(arm, _Y))
-        shoulder = np.array([sx * _HALF_SHOULDER * H, 0.0, _Z["shoulder"] * H])
-        elbow = shoulder + _UPPER_ARM * H * arm
-        wrist = elbow + _FOREARM * H * arm
-        # Clavicle elevation: rotation about the forward axis, sign so that + lifts the shoulder.
-        add(
-            f"clavicle_{side}",
-            "chest",
-            [sx * _HALF_CLAVICLE * H, 0.0, _Z["shoulder"] * H],
-            [-sx * _Y],
-            _lim((-15, 30)),
-        )
-        add(
-            f"shoulder_{side}",
-            f"clavicle_{side}",
-            shoulder,
-            xyz,
-            _lim((-90, 180), (-120, 120), (-90, 90)),
-        )
-        add(f"elbow_{side}", f"shoulder_{side}", elbow, [flex], _lim((0, 150)))
-        add(
-            f"wrist_{side}",
-            f"elbow_{side}",
-            wrist,
-            [flex, _Y],
-            _lim((-70, 80), (-30, 30)),
-            tip=wrist + _HAND * H * arm,
-        )
-    for side, sx in (("l", -1.0), ("r", 1.0)):
-        hip = np.array([sx * _HALF_HIP * H, 0.0, _Z["hip"] * H])
-        knee = np.array([sx * _HALF_HIP * H, 0.0, _Z["knee"] * H])
-        ankle = np.array([sx * _HALF_HIP * H, 0.0, _Z["ankle"] * H])
-        add(f"hip_{side}", "pelvis", hip, xyz, _lim((-30, 120), (-45, 45), (-45, 45)))
-        # Knee flexion moves the shank backwards (-y): axis -x, positive angle = flexion.
-        add(f"knee_{side}", f"hip_{side}", knee, [-_X], _lim((0, 150)))
-        add(
-            f"ankle_{side}",
-            f"knee_{side}",
-            ankle,
-            [_X, _Y],
-            _lim((-45, 30), (-25, 25)),
-            tip=ankle + np.array([0.0, _FOOT_FORWARD * H, -_Z["ankle"] * H]),
-        )
-    # Reorder so that parents precede children is already true by construction.
-    return Skeleton(joints)
+
+
+def _add_arm(joints: _JointList, side: str, sx: float, H: float) -> None:
+    """Clavicle, shoulder, elbow and wrist of one side (sx: -1 left, +1 right), the arm
+    hanging in the A pose at A_POSE_ARM_ANGLE_RAD below the horizontal."""
+    add = joints.add
+    xyz = (_X, _Y, _Z_AXIS)
+    arm = _unit(np.array([sx * np.cos(A_POSE_ARM_ANGLE_RAD), 0.0, -np.sin(A_POSE_ARM_ANGLE_RAD)]))
+    # Elbow flexion turns the forearm towards +y (forward): axis = arm x forward.
+    flex = _unit(np.cross(arm, _Y))
+    shoulder = np.array([sx * _HALF_SHOULDER * H, 0.0, _Z["shoulder"] * H])
+    elbow = shoulder + _UPPER_ARM * H * arm
+    wrist = elbow + _FOREARM * H * arm
+    # Clavicle elevation: rotation about the forward axis, sign so that + lifts the shoulder.
+    add(
+        f"clavicle_{side}",
+        "chest",
+        [sx * _HALF_CLAVICLE * H, 0.0, _Z["shoulder"] * H],
+        [-sx * _Y],
+        _lim((-15, 30)),
+    )
+    add(
+        f"shoulder_{side}",
+        f"clavicle_{side}",
+        shoulder,
+        xyz,
+        _lim((-90, 180), (-120, 120), (-90, 90)),
+    )
+    add(f"elbow_{side}", f"shoulder_{side}", elbow, [flex], _lim((0, 150)))
+    add(
+        f"wrist_{side}",
+        f"elbow_{side}",
+        wrist,
+        [flex, _Y],
+        _lim((-70, 80), (-30, 30)),
+        tip=wrist + _HAND * H * arm,
+    )
+
+
+def _add_leg(joints: _JointList, side: str, sx: float, H: float) -> None:
+    """Hip, knee and ankle of one side (sx: -1 left, +1 right), with the foot's tip."""
+    add = joints.add
+    xyz = (_X, _Y, _Z_AXIS)
+    hip = np.array([sx * _HALF_HIP * H, 0.0, _Z["hip"] * H])
+    knee = np.array([sx * _HALF_HIP * H, 0.0, _Z["knee"] * H])
+    ankle = np.array([sx * _HALF_HIP * H, 0.0, _Z["ankle"] * H])
+    add(f"hip_{side}", "pelvis", hip, xyz, _lim((-30, 120), (-45, 45), (-45, 45)))
+    # Knee flexion moves the shank backwards (-y): axis -x, positive angle = flexion.
+    add(f"knee_{side}", f"hip_{side}", knee, [-_X], _lim((0, 150)))
+    add(
+        f"ankle_{side}",
+        f"knee_{side}",
+        ankle,
+        [_X, _Y],
+        _lim((-45, 30), (-25, 25)),
+        tip=ankle + np.array([0.0, _FOOT_FORWARD * H, -_Z["ankle"] * H]),
+    )
 
 
 def part_of_joint_indices(skeleton: Skeleton) -> np.ndarray:
