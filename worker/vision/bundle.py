@@ -693,20 +693,7 @@ def load_bundle(
     that differ per camera, unreadable images, image or mask size != calibration size, a path
     that is not a bundle folder.
     """
-    if check_images not in CHECK_MODES:
-        raise ValueError(f"check_images must be one of {CHECK_MODES}, got {check_images!r}")
-    if size_mismatch not in SIZE_MISMATCH_MODES:
-        raise ValueError(
-            f"size_mismatch must be one of {SIZE_MISMATCH_MODES}, got {size_mismatch!r}"
-        )
-    root = Path(path).expanduser()
-    if not root.exists():
-        raise BundleError([f"{root}: no such folder"], root)
-    if not root.is_dir():
-        hint = " (a zip: unpack it first)" if root.suffix.lower() == ".zip" else ""
-        raise BundleError([f"{root}: not a bundle folder{hint}"], root)
-    root = root.resolve()
-
+    root = _bundle_root(path, check_images, size_mismatch)
     loader = _Loader(root, check_images, size_mismatch)
     cal = loader.calibration(calibration)
     if not (root / "cameras").is_dir():
@@ -727,16 +714,7 @@ def load_bundle(
     loader.check_masks(cal, cameras, frames)
     loader.check_backgrounds(cal, cameras)
     if loader.problems:
-        for source in sources.values():
-            if source.video is not None:
-                source.video.close()
-        hint = (
-            f"hint: frames at most {MAX_CROP_PX} px larger than calibrated can be used with "
-            "load_bundle(..., size_mismatch='crop'), which crops them to the calibrated size"
-            if loader.croppable
-            else None
-        )
-        raise BundleError(loader.problems, root, hint, croppable=loader.croppable)
+        _refuse(loader, sources, root)
 
     initial = root / INITIAL_POSES_FILE
     return Bundle(
@@ -751,3 +729,36 @@ def load_bundle(
         warnings=list(loader.warnings),
         _sources={c: sources[c] for c in cameras},
     )
+
+
+def _bundle_root(path: Path | str, check_images: str, size_mismatch: str) -> Path:
+    """The bundle folder ``path``, resolved, after checking the load options and that it is
+    a folder (a zip is refused with a hint)."""
+    if check_images not in CHECK_MODES:
+        raise ValueError(f"check_images must be one of {CHECK_MODES}, got {check_images!r}")
+    if size_mismatch not in SIZE_MISMATCH_MODES:
+        raise ValueError(
+            f"size_mismatch must be one of {SIZE_MISMATCH_MODES}, got {size_mismatch!r}"
+        )
+    root = Path(path).expanduser()
+    if not root.exists():
+        raise BundleError([f"{root}: no such folder"], root)
+    if not root.is_dir():
+        hint = " (a zip: unpack it first)" if root.suffix.lower() == ".zip" else ""
+        raise BundleError([f"{root}: not a bundle folder{hint}"], root)
+    return root.resolve()
+
+
+def _refuse(loader: _Loader, sources: dict[str, _CameraFrames], root: Path) -> None:
+    """Close the opened videos and raise BundleError with every problem the loader found,
+    with a hint when size_mismatch="crop" would accept the frames."""
+    for source in sources.values():
+        if source.video is not None:
+            source.video.close()
+    hint = (
+        f"hint: frames at most {MAX_CROP_PX} px larger than calibrated can be used with "
+        "load_bundle(..., size_mismatch='crop'), which crops them to the calibrated size"
+        if loader.croppable
+        else None
+    )
+    raise BundleError(loader.problems, root, hint, croppable=loader.croppable)
