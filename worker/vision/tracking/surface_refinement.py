@@ -812,13 +812,36 @@ def refine_surface(
     RefinementResult.
     """
     vertices_p, faces = check_mesh(vertices_p, faces)
-    n = vertices_p.shape[0]
     observations = _check_observations(observations)
     if not settings.enabled or settings.iterations == 0:
         empty = np.zeros(0)
         return RefinementResult(
             vertices_p.copy(), vertices_p.copy(), empty, np.zeros(0, dtype=np.int64)
         )
+    laplacian, topology = _checked_operators(vertices_p, faces, laplacian, topology)
+    views = _contour_views(observations)
+    normals = None
+    if settings.displacement == "normal":
+        normals = vertex_normals(vertices_p, faces)
+    system = LaplacianSystem(laplacian, unit_m=laplacian_unit_m, solver=solver, normals=normals)
+    refined, residuals, counts = _deform(vertices_p, system, views, topology, settings)
+
+    lam = settings.blend_lambda
+    blended = lam * refined + (1.0 - lam) * vertices_p
+    return RefinementResult(
+        blended, refined, np.asarray(residuals), np.asarray(counts, dtype=np.int64)
+    )
+
+
+def _checked_operators(
+    vertices_p: np.ndarray,
+    faces: np.ndarray,
+    laplacian: sp.spmatrix | None,
+    topology: MeshTopology | None,
+) -> tuple[sp.spmatrix, MeshTopology]:
+    """The (V, V) cotangent Laplacian of V^p (unless given) and the mesh topology of faces
+    (unless given), checked against the mesh."""
+    n = vertices_p.shape[0]
     if laplacian is None:
         laplacian = cotangent_laplacian(vertices_p, faces)
     elif laplacian.shape != (n, n):
@@ -827,18 +850,36 @@ def refine_surface(
         topology = MeshTopology.of(faces)
     elif topology.faces.shape != faces.shape or not np.array_equal(topology.faces, faces):
         raise SurfaceRefinementError("topology: built for other faces")
+    return laplacian, topology
 
+
+def _contour_views(
+    observations: list[ViewObservation],
+) -> list[tuple[ViewObservation, np.ndarray, cKDTree]]:
+    """The views whose silhouette has a contour: (observation, sub-pixel contour points
+    (M, 2) pixels, their k-d tree)."""
     views = []
     for obs in observations:
         points = subpixel_contour(obs.silhouette, obs.occluded)
         if points.shape[0]:
             views.append((obs, points, cKDTree(points)))
-    normals = None
-    if settings.displacement == "normal":
-        normals = vertex_normals(vertices_p, faces)
-    system = LaplacianSystem(laplacian, unit_m=laplacian_unit_m, solver=solver, normals=normals)
-    renderer = SceneRenderer([])
+    return views
 
+
+def _deform(
+    vertices_p: np.ndarray,
+    system: LaplacianSystem,
+    views: list[tuple[ViewObservation, np.ndarray, cKDTree]],
+    topology: MeshTopology,
+    settings: SurfaceRefinementSettings,
+) -> tuple[np.ndarray, list[float], list[int]]:
+    """The ``settings.iterations`` deformations of eq. (10): contour correspondences on the
+    current surface, their image constraints (eq. (11)) and one Laplacian solve each.
+
+    vertices_p: (V, 3) metres. Returns (V^r (V, 3) metres, the mean contour distance in
+    pixels before every deformation and after the last, the constraints of every solve).
+    """
+    renderer = SceneRenderer([])
     refined = vertices_p.copy()
     residuals = []
     counts = []
@@ -857,9 +898,4 @@ def refine_surface(
         refined = base + system.solve(blocks, rhs)
         matches = _correspondences(refined, topology, renderer, views, settings.contour_search_px)
     residuals.append(_mean_distance(matches))
-
-    lam = settings.blend_lambda
-    blended = lam * refined + (1.0 - lam) * vertices_p
-    return RefinementResult(
-        blended, refined, np.asarray(residuals), np.asarray(counts, dtype=np.int64)
-    )
+    return refined, residuals, counts
