@@ -591,44 +591,13 @@ def load_rig(path: str | Path, *, skin: int | None = None) -> GltfRig:
         for i, n in enumerate(gltf.nodes)
         if n.mesh is not None and n.skin is not None and i in in_scene
     ]
-    if not gltf.skins:
-        raise GltfTemplateError(f"{path}: the file has no skin (not a rigged model)")
-    if skin is None:
-        if not skinned:
-            raise GltfTemplateError(f"{path}: no node of the scene has a skinned mesh")
-        skin = int(gltf.nodes[skinned[0]].skin)
-    if not 0 <= skin < len(gltf.skins):
-        raise GltfTemplateError(f"{path}: skin {skin} out of range ({len(gltf.skins)} skins)")
-    sk = gltf.skins[skin]
-    joint_nodes = [int(j) for j in sk.joints]
-    if not joint_nodes or len(set(joint_nodes)) != len(joint_nodes):
-        raise GltfTemplateError(f"{path}: skin {skin} has no joints or repeats a joint")
+    skin, joint_nodes = _select_skin(path, gltf, skinned, skin)
     J = len(joint_nodes)
 
     node_trs, node_locals = _node_transforms(gltf)
     parents = _skin_parents(parents_all, joint_nodes)
-    if sk.inverseBindMatrices is None:
-        ibm = np.repeat(np.eye(4)[None], J, axis=0)  # glTF: identity when absent
-    else:
-        ibm = data.accessor(sk.inverseBindMatrices)
-        if ibm.shape != (J, 4, 4):
-            raise GltfTemplateError(f"inverseBindMatrices: expected ({J}, 4, 4), got {ibm.shape}")
-
-    prims, seen = [], set()
-    for n in skinned:
-        if gltf.nodes[n].skin != skin:
-            continue
-        for prim in gltf.meshes[gltf.nodes[n].mesh].primitives:
-            mode = prim.mode if prim.mode is not None else _TRIANGLES
-            if mode not in (_TRIANGLES, _TRIANGLE_STRIP, _TRIANGLE_FAN):
-                continue  # points and lines have no surface
-            key = (prim.indices, mode, tuple(sorted(prim.attributes.__dict__.items(), key=str)))
-            if key in seen:
-                continue
-            seen.add(key)
-            prims.append(_read_primitive(data, prim, J))
-    if not prims:
-        raise GltfTemplateError(f"{path}: skin {skin} drives no triangle mesh")
+    ibm = _inverse_bind_matrices(data, gltf.skins[skin], J)
+    prims = _skinned_primitives(path, data, skinned, skin, J)
 
     bind_vertices, faces, weights, colors = _merge_primitives(prims, int(np.argmin(parents)))
     vertex_parts, part_names = _read_parts(gltf, skinned, skin, prims)
@@ -659,6 +628,61 @@ def load_rig(path: str | Path, *, skin: int | None = None) -> GltfRig:
         rig.weights = _bone_heat_bind_weights(rig)
         rig.weights_source = "bone_heat"
     return rig
+
+
+def _select_skin(
+    path: Path, gltf: pygltflib.GLTF2, skinned: list[int], skin: int | None
+) -> tuple[int, list[int]]:
+    """The skin to read (by default that of the first skinned mesh node of the scene) and
+    its joint nodes, checked: at least one, none repeated."""
+    if not gltf.skins:
+        raise GltfTemplateError(f"{path}: the file has no skin (not a rigged model)")
+    if skin is None:
+        if not skinned:
+            raise GltfTemplateError(f"{path}: no node of the scene has a skinned mesh")
+        skin = int(gltf.nodes[skinned[0]].skin)
+    if not 0 <= skin < len(gltf.skins):
+        raise GltfTemplateError(f"{path}: skin {skin} out of range ({len(gltf.skins)} skins)")
+    sk = gltf.skins[skin]
+    joint_nodes = [int(j) for j in sk.joints]
+    if not joint_nodes or len(set(joint_nodes)) != len(joint_nodes):
+        raise GltfTemplateError(f"{path}: skin {skin} has no joints or repeats a joint")
+    return skin, joint_nodes
+
+
+def _inverse_bind_matrices(data: _GltfData, sk: pygltflib.Skin, J: int) -> np.ndarray:
+    """The skin's inverse bind matrices (J, 4, 4) (identity when absent, as glTF says)."""
+    if sk.inverseBindMatrices is None:
+        ibm = np.repeat(np.eye(4)[None], J, axis=0)  # glTF: identity when absent
+    else:
+        ibm = data.accessor(sk.inverseBindMatrices)
+        if ibm.shape != (J, 4, 4):
+            raise GltfTemplateError(f"inverseBindMatrices: expected ({J}, 4, 4), got {ibm.shape}")
+    return ibm
+
+
+def _skinned_primitives(
+    path: Path, data: _GltfData, skinned: list[int], skin: int, J: int
+) -> list[dict]:
+    """The triangle primitives (``_read_primitive``) of the mesh nodes that the skin drives,
+    each distinct primitive once; points and lines are skipped."""
+    gltf = data.gltf
+    prims, seen = [], set()
+    for n in skinned:
+        if gltf.nodes[n].skin != skin:
+            continue
+        for prim in gltf.meshes[gltf.nodes[n].mesh].primitives:
+            mode = prim.mode if prim.mode is not None else _TRIANGLES
+            if mode not in (_TRIANGLES, _TRIANGLE_STRIP, _TRIANGLE_FAN):
+                continue  # points and lines have no surface
+            key = (prim.indices, mode, tuple(sorted(prim.attributes.__dict__.items(), key=str)))
+            if key in seen:
+                continue
+            seen.add(key)
+            prims.append(_read_primitive(data, prim, J))
+    if not prims:
+        raise GltfTemplateError(f"{path}: skin {skin} drives no triangle mesh")
+    return prims
 
 
 def _node_transforms(gltf: pygltflib.GLTF2) -> tuple[tuple, np.ndarray]:
@@ -814,44 +838,9 @@ def template_from_rig(
             continue
         G_ref[i] = G_rig[r]
         parent = -1 if rig.parents[r] < 0 and not virtual else slot.get(int(rig.parents[r]), 0)
-        extras = rig.joint_extras[r] if r < len(rig.joint_extras) else {}
-        if "dof" in extras:  # written by worker.vision.body.gltf_writer (empty lists are dropped)
-            axes = np.asarray(extras.get("axes") or [], dtype=np.float64).reshape(-1, 3)
-            if len(axes) != int(extras["dof"]):
-                raise GltfTemplateError(f"joint {rig.joint_names[r]!r}: extras axes != dof")
-        else:
-            axes = np.zeros((0, 3)) if parent < 0 else np.eye(3)[:dof_per_joint]
-        limits = extras.get("limits")
-        if limits is not None:
-            limits = np.array(
-                [[-np.inf if a is None else a, np.inf if b is None else b] for a, b in limits],
-                dtype=np.float64,
-            ).reshape(-1, 2)
-        tip = extras.get("tip")
-        reference_angles = extras.get("reference_angles")
-        joints.append(
-            Joint(
-                name=rig.joint_names[r],
-                parent=parent,
-                position=G_rig[r, :3, 3].copy(),
-                orientation=rotation_part(G_rig[r, :3, :3]),
-                axes=axes,
-                limits=limits,
-                tip=None if tip is None else np.asarray(tip, dtype=np.float64),
-                reference_angles=None
-                if reference_angles is None
-                else np.asarray(reference_angles, dtype=np.float64).reshape(-1),
-            )
-        )
+        joints.append(_template_joint(rig, r, parent, G_rig, dof_per_joint))
     skeleton = Skeleton(joints)
-    J = skeleton.n_joints
-    V = len(rig.bind_vertices)
-    weights = np.zeros((V, J))
-    bind_transforms = np.repeat(np.eye(4)[None], J, axis=0)
-    for i, r in enumerate(rig_of):
-        if r >= 0:
-            weights[:, i] = rig.weights[:, r]
-            bind_transforms[i] = G_rig[r] @ rig.inverse_bind[r]
+    weights, bind_transforms = _template_weights(rig, skeleton.n_joints, rig_of, G_rig)
     vertices = rig.skin_lbs(G_rig)
     part_names, vertex_parts = _template_parts(rig, skeleton, weights, rig_of)
     metadata = {
@@ -877,6 +866,57 @@ def template_from_rig(
         bind_transforms=bind_transforms,
         metadata=metadata,
     )
+
+
+def _template_joint(
+    rig: GltfRig, r: int, parent: int, G_rig: np.ndarray, dof_per_joint: int
+) -> Joint:
+    """The template joint of rig joint r under template joint ``parent``, at its reference
+    global G_rig[r] (4, 4) (metres): DoF axes, limits (radians), tip and reference angles
+    from the joint's extras when our writer wrote them, else ``dof_per_joint`` axes of the
+    world (none for a root)."""
+    extras = rig.joint_extras[r] if r < len(rig.joint_extras) else {}
+    if "dof" in extras:  # written by worker.vision.body.gltf_writer (empty lists are dropped)
+        axes = np.asarray(extras.get("axes") or [], dtype=np.float64).reshape(-1, 3)
+        if len(axes) != int(extras["dof"]):
+            raise GltfTemplateError(f"joint {rig.joint_names[r]!r}: extras axes != dof")
+    else:
+        axes = np.zeros((0, 3)) if parent < 0 else np.eye(3)[:dof_per_joint]
+    limits = extras.get("limits")
+    if limits is not None:
+        limits = np.array(
+            [[-np.inf if a is None else a, np.inf if b is None else b] for a, b in limits],
+            dtype=np.float64,
+        ).reshape(-1, 2)
+    tip = extras.get("tip")
+    reference_angles = extras.get("reference_angles")
+    return Joint(
+        name=rig.joint_names[r],
+        parent=parent,
+        position=G_rig[r, :3, 3].copy(),
+        orientation=rotation_part(G_rig[r, :3, :3]),
+        axes=axes,
+        limits=limits,
+        tip=None if tip is None else np.asarray(tip, dtype=np.float64),
+        reference_angles=None
+        if reference_angles is None
+        else np.asarray(reference_angles, dtype=np.float64).reshape(-1),
+    )
+
+
+def _template_weights(
+    rig: GltfRig, J: int, rig_of: list[int], G_rig: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Skinning weights (V, J) in template joint order (rig_of: the rig joint of every
+    template joint, -1 for a virtual root) and the bind transforms (J, 4, 4) G_rig @ IBM."""
+    V = len(rig.bind_vertices)
+    weights = np.zeros((V, J))
+    bind_transforms = np.repeat(np.eye(4)[None], J, axis=0)
+    for i, r in enumerate(rig_of):
+        if r >= 0:
+            weights[:, i] = rig.weights[:, r]
+            bind_transforms[i] = G_rig[r] @ rig.inverse_bind[r]
+    return weights, bind_transforms
 
 
 def _template_parts(
