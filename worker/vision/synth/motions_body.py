@@ -341,8 +341,16 @@ def realise(skeleton: Skeleton, plan: BodyPlan) -> np.ndarray:
     """Poses (N, D) for ``plan``: root from the stance centre, heading, lean and pelvis height;
     legs by IK onto the planned feet; trunk, head and arm angles from ``plan.angles``."""
     sk = skeleton
-    n = plan.n_frames
     feet = plan_feet(sk, plan)
+    theta = _root_and_angles(sk, plan, feet)
+    return _fit_legs(sk, theta, feet)
+
+
+def _root_and_angles(sk: Skeleton, plan: BodyPlan, feet: FeetTrack) -> np.ndarray:
+    """Poses (N, D), clamped to the joint limits: the root twist from the stance centre,
+    heading, lean about the ankles and the pelvis height over the feet (metres, radians),
+    and the scripted angles of ``plan.angles``; the legs are still at zero."""
+    n = plan.n_frames
     R = _pelvis_rotation(plan)
     pelvis_ref = sk.positions[0]
     ankle_z = sk.positions[sk.index["ankle_l"], 2]
@@ -364,8 +372,15 @@ def realise(skeleton: Skeleton, plan: BodyPlan) -> np.ndarray:
     for i in range(n):
         prev_w = continuous_rotvec(R[i], prev_w)
         theta[i, :ROOT_DOF] = root_twist(sk, R[i], np.array([*pelvis_xy[i], z[i]]), prev_w)
-    theta = sk.clamp(theta)
+    return sk.clamp(theta)
 
+
+def _fit_legs(sk: Skeleton, theta: np.ndarray, feet: FeetTrack) -> np.ndarray:
+    """Hip, knee and ankle angles of every frame of theta (N, D) by IK of the ankle, heel
+    and toe onto the planned feet (planted heels weighted HEEL_WEIGHT), warm-started from
+    the previous frame's legs, with a retry from mid-range legs when the fit stays over
+    LEG_RETRY_ERROR_M. Returns theta with the legs filled in."""
+    n = theta.shape[0]
     heel, toe = foot_local_points(sk)
     joints, refs = [], []
     for side in ("l", "r"):
@@ -388,14 +403,7 @@ def realise(skeleton: Skeleton, plan: BodyPlan) -> np.ndarray:
     Rf = _foot_rotation(feet.yaw, feet.pitch)  # (N, 2, 3, 3)
     leg = np.zeros(sk.n_dof)
     for i in range(n):
-        targets = np.empty((6, 3))
-        for s in (0, 1):
-            a = feet.ankle[i, s]
-            targets[3 * s : 3 * s + 3] = [a, a + Rf[i, s] @ heel, a + Rf[i, s] @ toe]
-        weights = np.ones(6)
-        for s in (0, 1):
-            if feet.planted[i, s]:
-                weights[3 * s : 3 * s + 2] = HEEL_WEIGHT
+        targets, weights = _foot_targets(feet, Rf, heel, toe, i)
         prior = theta[i].copy()
         prior[free] = leg[free]
         start = prior.copy()
@@ -420,6 +428,22 @@ def realise(skeleton: Skeleton, plan: BodyPlan) -> np.ndarray:
         theta[i, free] = res.theta[free]
         leg = res.theta
     return theta
+
+
+def _foot_targets(
+    feet: FeetTrack, Rf: np.ndarray, heel: np.ndarray, toe: np.ndarray, i: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """IK targets of frame i: ankle, heel and toe of both feet (6, 3) metres (Rf: (N, 2, 3,
+    3) foot rotations; heel, toe: (3,) offsets from the ankle), and their weights (6,)."""
+    targets = np.empty((6, 3))
+    for s in (0, 1):
+        a = feet.ankle[i, s]
+        targets[3 * s : 3 * s + 3] = [a, a + Rf[i, s] @ heel, a + Rf[i, s] @ toe]
+    weights = np.ones(6)
+    for s in (0, 1):
+        if feet.planted[i, s]:
+            weights[3 * s : 3 * s + 2] = HEEL_WEIGHT
+    return targets, weights
 
 
 # --------------------------------------------------------------------------- arms
