@@ -433,6 +433,47 @@ def _fit_appearance(
     start: AppearanceModel | None = None,
 ) -> AppearanceModel:
     rng = np.random.default_rng(seed)
+    body_samples, part_samples = _labelled_colours(views, labels, settings)
+    # Draw every pool first (in the order of the generator), then fit (possibly elsewhere).
+    body_pools = []
+    for k in range(labels.n_persons):
+        pool = _draw(body_samples[k], settings.max_samples, rng)
+        if pool.shape[0] < settings.min_samples:
+            raise SegmentationError(
+                f"person {int(labels.person_ids[k])}: {pool.shape[0]} labelled pixels, "
+                f"need at least {settings.min_samples} to fit an appearance model"
+            )
+        body_pools.append(pool)
+    part_pools = [_draw(part_samples[b], settings.max_samples, rng) for b in range(labels.n_labels)]
+    fallback = np.array([p.shape[0] < settings.min_samples for p in part_pools], dtype=bool)
+    body_starts = [None] * labels.n_persons if start is None else list(start.bodies)
+    part_starts = [
+        None if start is None or start.part_fallback[b] else start.parts[b]
+        for b in range(labels.n_labels)
+    ]
+    jobs = [
+        (pool, settings.body_components, seed + 1000 + k, body_starts[k])
+        for k, pool in enumerate(body_pools)
+    ] + [
+        (pool, settings.components, seed + b, part_starts[b])
+        for b, pool in enumerate(part_pools)
+        if not fallback[b]
+    ]
+    fitted = _fit_jobs(jobs, settings, executor)
+    bodies = fitted[: labels.n_persons]
+    rest = iter(fitted[labels.n_persons :])
+    person_of = labels.label_person_index
+    parts = [bodies[person_of[b]] if fallback[b] else next(rest) for b in range(labels.n_labels)]
+    return AppearanceModel(labels, tuple(parts), tuple(bodies), fallback)
+
+
+def _labelled_colours(
+    views: Sequence[LabelledView], labels: LabelSpace, settings: AppearanceSettings
+) -> tuple[list[list[np.ndarray]], list[list[np.ndarray]]]:
+    """Colour samples of the labelled pixels, eroded by ``fit_erosion_px``: per person
+    (whole body; a region that erosion empties is used whole) and per body-part label
+    (regions with fewer than ``min_samples`` pixels left out). Returns (body samples, part
+    samples), each a list per person / label of (M, 3) colour arrays, one per view."""
     part_samples: list[list[np.ndarray]] = [[] for _ in range(labels.n_labels)]
     body_samples: list[list[np.ndarray]] = [[] for _ in range(labels.n_persons)]
     radius = settings.fit_erosion_px
@@ -462,31 +503,14 @@ def _fit_appearance(
         for b, colors in enumerate(found):
             if colors is not None:
                 part_samples[b].append(colors)
-    # Draw every pool first (in the order of the generator), then fit (possibly elsewhere).
-    body_pools = []
-    for k in range(labels.n_persons):
-        pool = _draw(body_samples[k], settings.max_samples, rng)
-        if pool.shape[0] < settings.min_samples:
-            raise SegmentationError(
-                f"person {int(labels.person_ids[k])}: {pool.shape[0]} labelled pixels, "
-                f"need at least {settings.min_samples} to fit an appearance model"
-            )
-        body_pools.append(pool)
-    part_pools = [_draw(part_samples[b], settings.max_samples, rng) for b in range(labels.n_labels)]
-    fallback = np.array([p.shape[0] < settings.min_samples for p in part_pools], dtype=bool)
-    body_starts = [None] * labels.n_persons if start is None else list(start.bodies)
-    part_starts = [
-        None if start is None or start.part_fallback[b] else start.parts[b]
-        for b in range(labels.n_labels)
-    ]
-    jobs = [
-        (pool, settings.body_components, seed + 1000 + k, body_starts[k])
-        for k, pool in enumerate(body_pools)
-    ] + [
-        (pool, settings.components, seed + b, part_starts[b])
-        for b, pool in enumerate(part_pools)
-        if not fallback[b]
-    ]
+    return body_samples, part_samples
+
+
+def _fit_jobs(
+    jobs: list, settings: AppearanceSettings, executor: Executor | None
+) -> list[GaussianMixture]:
+    """Fit the mixtures of ``jobs`` (pool, components, seed, start) in-process, or in the
+    pool in the same batches (EM_BATCH mixtures of one size). Returns them in job order."""
     if executor is None:
         fitted = fit_mixtures(jobs, settings)
     else:  # the same batches as in-process (EM_BATCH mixtures of one size), in the pool
@@ -502,11 +526,7 @@ def _fit_appearance(
         for batch, done in zip(batches, results, strict=True):
             for j, gmm in zip(batch, done, strict=True):
                 fitted[j] = gmm
-    bodies = fitted[: labels.n_persons]
-    rest = iter(fitted[labels.n_persons :])
-    person_of = labels.label_person_index
-    parts = [bodies[person_of[b]] if fallback[b] else next(rest) for b in range(labels.n_labels)]
-    return AppearanceModel(labels, tuple(parts), tuple(bodies), fallback)
+    return fitted
 
 
 def _fit_star(jobs: list, settings: AppearanceSettings) -> list[GaussianMixture]:
