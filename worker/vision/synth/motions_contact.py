@@ -448,6 +448,21 @@ def wrestle(
     :data:`GRIP_PERIOD_S` a hand changes grip, often crossing over to the partner's far arm."""
     A, B = skeletons[:2]
     t = np.arange(n) / fps
+    ph, engage, (ca, ya, cb, yb) = _wrestle_paths(t, n, rng)
+    plans = [
+        _wrestle_plan(sk, k, c, y, t, n, fps, ph, engage)
+        for k, (sk, c, y) in enumerate(((A, ca, ya), (B, cb, yb)))
+    ]
+    bodies = [realise(sk, p) for sk, p in zip((A, B), plans, strict=True)]
+    schedules = _grip_schedules(rng)
+    contacts = _wrestle_contacts(A, B, schedules, t, n, engage)
+    return _solve_contacts((A, B), bodies, contacts, iterations=1)
+
+
+def _wrestle_paths(t: np.ndarray, n: int, rng: np.random.Generator):
+    """Random phases (4,), the engagement (N,) in [0, 1] (from a stand unless the clip is
+    short), and the pair's stance centres (N, 2) metres and headings (N,) radians: facing at
+    a varying distance, shoving along the pair axis, which turns about the origin."""
     ph = rng.uniform(0, 2 * np.pi, size=4)
     turn = rng.choice([-1.0, 1.0]) * rng.uniform(0.25, 0.45)  # rad/s of the pair axis
     d = 0.98 + 0.06 * np.sin(2 * np.pi * 0.35 * t + ph[0])
@@ -465,37 +480,60 @@ def wrestle(
     )
     ca, cb = np.einsum("nab,nb->na", Rz, ca), np.einsum("nab,nb->na", Rz, cb)
     ya, yb = ya + alpha, yb + alpha
-    plans = []
-    for k, (sk, c, y) in enumerate(((A, ca, ya), (B, cb, yb))):
-        angles: Angles = {}
-        add(angles, "spine.0", -0.32 * engage, n)
-        add(angles, "spine.2", 0.12 * np.sin(2 * np.pi * 0.5 * t + ph[2] + k) * engage, n)
-        add(angles, "neck.0", 0.3 * engage, n)  # look up at the partner
-        add(angles, "neck.1", -0.2 * engage, n)  # head to the own left
-        for side in ("l", "r"):
-            arm(angles, side, n, raise_=0.1, flex=1.1 * engage, elbow=0.9 * engage)
-        plans.append(
-            BodyPlan(
-                fps,
-                c,
-                y,
-                lean=0.12 * engage,
-                squat=0.06 * engage,
-                tilt=0.05 * np.sin(2 * np.pi * 0.3 * t + ph[3] + np.pi * k) * engage,
-                angles=angles,
-                stance_width=0.2 * stature(sk),
-                step_period_s=0.8,
-                step_offset_s=0.4 * k,
-            )
-        )
-    bodies = [realise(sk, p) for sk, p in zip((A, B), plans, strict=True)]
+    return ph, engage, (ca, ya, cb, yb)
 
-    # Grip schedules: slot j of hand (k, side) starts at (j + offset) * period.
+
+def _wrestle_plan(
+    sk: Skeleton,
+    k: int,
+    c: np.ndarray,
+    y: np.ndarray,
+    t: np.ndarray,
+    n: int,
+    fps: float,
+    ph: np.ndarray,
+    engage: np.ndarray,
+) -> BodyPlan:
+    """Wrestler k's plan on the centres c (N, 2) metres and headings y (N,) radians: bent
+    forward, knees bent, looking up at the partner, arms raised to grip."""
+    angles: Angles = {}
+    add(angles, "spine.0", -0.32 * engage, n)
+    add(angles, "spine.2", 0.12 * np.sin(2 * np.pi * 0.5 * t + ph[2] + k) * engage, n)
+    add(angles, "neck.0", 0.3 * engage, n)  # look up at the partner
+    add(angles, "neck.1", -0.2 * engage, n)  # head to the own left
+    for side in ("l", "r"):
+        arm(angles, side, n, raise_=0.1, flex=1.1 * engage, elbow=0.9 * engage)
+    return BodyPlan(
+        fps,
+        c,
+        y,
+        lean=0.12 * engage,
+        squat=0.06 * engage,
+        tilt=0.05 * np.sin(2 * np.pi * 0.3 * t + ph[3] + np.pi * k) * engage,
+        angles=angles,
+        stance_width=0.2 * stature(sk),
+        step_period_s=0.8,
+        step_offset_s=0.4 * k,
+    )
+
+
+def _grip_schedules(rng: np.random.Generator) -> dict:
+    """Grip schedules: slot j of hand (k, side) starts at (j + offset) * period. Returns
+    {(person, side): (grip indices into WRESTLE_GRIPS, offset in periods)}."""
     schedules = {}
     for k in (0, 1):
         for side, choices in (("r", (0, 1, 3, 0, 2, 3)), ("l", (2, 0, 2, 3, 0, 2))):
             start = int(rng.integers(len(choices)))
             schedules[(k, side)] = (np.roll(choices, -start), 0.5 * (side == "l") + 0.25 * k)
+    return schedules
+
+
+def _wrestle_contacts(
+    A: Skeleton, B: Skeleton, schedules: dict, t: np.ndarray, n: int, engage: np.ndarray
+):
+    """The hand targets of ``_solve_contacts``: every hand on its scheduled grip on the
+    partner at the partner's current pose, moving to the next grip over GRIP_CHANGE_S with
+    a lift of GRIP_LIFT_M (metres) along the own up axis."""
 
     def contacts(thetas: list[np.ndarray]):
         spec: dict[int, dict] = {}
@@ -521,7 +559,7 @@ def wrestle(
                 spec[k][side] = (targets, engage, [0.0, 1.0, 1.0])
         return spec
 
-    return _solve_contacts((A, B), bodies, contacts, iterations=1)
+    return contacts
 
 
 # --------------------------------------------------------------------------- arms crossing
