@@ -1,6 +1,7 @@
 # Troupe: the targets that README.md and .ci/run use.
 #
-#   make setup   install what is missing (apt packages, .venv, the project, npm packages); idempotent
+#   make setup   install what is missing (apt packages, .venv, the project, npm packages, models); idempotent
+#   make models  fetch the learned-evidence models (into TROUPE_MODEL_DIR or ~/.cache/troupe/models); idempotent
 #   make test    setup, ruff check, pytest (no tests collected is a failure)
 #   make run     setup, then the demo (`troupe demo`)
 #   make bench   setup, then the benchmark suite (benchmarks/suite.py: docs/BENCHMARKS.md)
@@ -36,12 +37,12 @@ RUFF ?= $(VENV)/bin/ruff
 
 SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
 
-.PHONY: help setup apt npm test run bench clean
+.PHONY: help setup apt npm models test run bench clean
 
 help:
 	@sed -n 's/^#   //p' Makefile
 
-setup: apt $(STAMP) npm
+setup: apt $(STAMP) npm models
 
 # (a) apt packages: ask dpkg first; update and install only what is missing.
 apt:
@@ -86,6 +87,11 @@ npm:
 	    touch "$$stamp"
 	  fi
 	fi
+
+# (e) the learned-evidence models (BlazePose, from the mediapipe wheel, sha256-checked; see
+# worker/vision/learned/models.py): nothing happens when they are there and match.
+models: $(STAMP)
+	$(VENV_PY) -m worker.vision.learned
 
 test: setup
 	@echo "+ ruff check $(LINT_PATHS)"

@@ -19,6 +19,9 @@ RUN apt-get update \
     && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /app
+# The learned-evidence models (`make models`, part of `make setup`) go into the image, readable
+# by the troupe user; nothing is downloaded at run time.
+ENV TROUPE_MODEL_DIR=/app/models
 # The whole source first: the project is installed editable, so its packages must be present.
 COPY . .
 RUN make setup \
