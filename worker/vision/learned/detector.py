@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 from scipy.special import expit
 
+from worker.vision.learned.imaging import compose, integer_shrink, resize_map
 from worker.vision.learned.roi import DEFAULT_SCALE, Roi
 from worker.vision.learned.runtime import TfliteModel
 
@@ -161,17 +162,19 @@ def letterbox(image: np.ndarray, size: int = INPUT_SIZE) -> tuple[np.ndarray, np
     """The image scaled into ``size``^2 with its aspect ratio kept, centred, black border.
 
     Returns the letterboxed uint8 image (size, size, 3) and the affine map (2, 3) from image
-    px to letterbox px (pixel centres at integers on both sides).
+    px to letterbox px (pixel centres at integers on both sides). The image is first shrunk
+    by an integer factor with box averaging, then resized bilinearly (factor < 2).
     """
     h, w = image.shape[:2]
     scale = min(size / w, size / h)
     rw, rh = max(1, round(w * scale)), max(1, round(h * scale))
-    sx, sy = rw / w, rh / h
+    small, to_small = integer_shrink(image, 1.0 / scale)
+    sh, sw = small.shape[:2]
     px, py = (size - rw) // 2, (size - rh) // 2
     out = np.zeros((size, size, 3), dtype=np.uint8)
-    out[py : py + rh, px : px + rw] = cv2.resize(image, (rw, rh), interpolation=cv2.INTER_AREA)
-    # cv2.resize maps pixel centres as u' = s (u + 0.5) - 0.5
-    to_box = np.array([[sx, 0, 0.5 * sx - 0.5 + px], [0, sy, 0.5 * sy - 0.5 + py]])
+    out[py : py + rh, px : px + rw] = cv2.resize(small, (rw, rh), interpolation=cv2.INTER_LINEAR)
+    to_box = compose(resize_map(sw, sh, rw, rh), to_small)
+    to_box[:, 2] += (px, py)
     return out, to_box
 
 

@@ -5,7 +5,7 @@ The conventions are those of MediaPipe's published landmark graphs
 
 * **Input**: the ROI (:class:`~worker.vision.learned.roi.Roi`, rotated square) cropped by an
   affine warp to 256x256, RGB mapped to [0, 1], the image's border replicated. When the ROI is
-  more than twice the crop's size the region is first shrunk with area averaging, so the warp
+  more than twice the crop's size the region is first shrunk by box averaging, so the warp
   does not alias.
 * **Landmarks**: 195 values = 39 x (x, y, z, visibility, presence); x, y in crop px of the
   256^2 input (0 at the left/top edge), z on the same scale (relative depth, the hips near 0,
@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from worker.vision.learned.detector import sigmoid
+from worker.vision.learned.imaging import compose, integer_shrink
 from worker.vision.learned.roi import DEFAULT_SCALE, Roi
 from worker.vision.learned.runtime import TfliteModel
 
@@ -42,6 +43,8 @@ NUM_LANDMARKS = 33
 ALIGNMENT_LANDMARKS = (33, 34)
 HEATMAP_KERNEL = 7
 HEATMAP_MIN_CONFIDENCE = 0.5
+#: The pasted mask is 0 outside the box of the crop's pixels with at least this value.
+MASK_FLOOR = 1e-3
 #: Shrink the ROI region before the warp when it is more than this many times the crop.
 MAX_WARP_SHRINK = 2.0
 
@@ -83,19 +86,32 @@ class PersonEvidence:
 
     def mask_region(self) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
         """The soft mask where it can be non-zero: ``((x0, y0, x1, y1), values)`` with values
-        float32 of shape (y1 - y0, x1 - x0); None when the ROI lies outside the image."""
-        width, height = self.image_size
-        bounds = self.roi.bounds(width, height)
-        if bounds is None:
+        float32 of shape (y1 - y0, x1 - x0); None when the mask is empty in the image.
+
+        Only the part of the ROI where the crop's mask reaches :data:`MASK_FLOOR` is pasted
+        (its bounding box, one crop pixel wider); the rest of the image is 0.
+        """
+        rows = np.flatnonzero((self.mask_crop >= MASK_FLOOR).any(axis=1))
+        cols = np.flatnonzero((self.mask_crop >= MASK_FLOOR).any(axis=0))
+        if rows.size == 0:
             return None
-        x0, y0, x1, y1 = bounds
         to_image = self.roi.crop_to_image(INPUT_SIZE)
+        corners = np.array(
+            [[cols[0], rows[0]], [cols[-1], rows[0]], [cols[-1], rows[-1]], [cols[0], rows[-1]]],
+            dtype=np.float64,
+        ) + np.array([[-1.5, -1.5], [1.5, -1.5], [1.5, 1.5], [-1.5, 1.5]])
+        image_corners = corners @ to_image[:, :2].T + to_image[:, 2]
+        width, height = self.image_size
+        x0, y0 = np.maximum(np.floor(image_corners.min(axis=0)), 0).astype(int)
+        x1, y1 = np.minimum(np.ceil(image_corners.max(axis=0)) + 1, (width, height)).astype(int)
+        if x0 >= x1 or y0 >= y1:
+            return None
         to_image[:, 2] -= (x0, y0)
         region = cv2.warpAffine(
-            self.mask_crop, to_image, (x1 - x0, y1 - y0),
+            self.mask_crop, to_image, (int(x1 - x0), int(y1 - y0)),
             flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0,
         )
-        return bounds, region
+        return (int(x0), int(y0), int(x1), int(y1)), region
 
     @cached_property
     def mask(self) -> np.ndarray:
@@ -114,22 +130,20 @@ class PersonEvidence:
 
 
 def crop(image: np.ndarray, roi: Roi, size: int = INPUT_SIZE) -> np.ndarray:
-    """The ROI warped to a ``size``^2 crop (uint8, RGB as the image), border replicated."""
+    """The ROI warped to a ``size``^2 crop (uint8, RGB as the image), border replicated.
+
+    When the ROI is more than twice the crop's size, its region is first shrunk by an integer
+    factor with box averaging: ``cv2.warpAffine`` samples bilinearly and would alias.
+    """
     to_image = roi.crop_to_image(size)
     shrink = roi.size / size
     height, width = image.shape[:2]
     bounds = roi.bounds(width, height) if shrink > MAX_WARP_SHRINK else None
     if bounds is not None:
-        # cv2.warpAffine samples bilinearly and would alias; shrink the region first
         x0, y0, x1, y1 = bounds
-        f = 1.0 / shrink
-        rw, rh = max(1, round((x1 - x0) * f)), max(1, round((y1 - y0) * f))
-        small = cv2.resize(image[y0:y1, x0:x1], (rw, rh), interpolation=cv2.INTER_AREA)
-        sx, sy = rw / (x1 - x0), rh / (y1 - y0)
-        # image px -> small px: u' = s (u - x0 + 0.5) - 0.5
-        to_small = np.array([[sx, 0, sx * (0.5 - x0) - 0.5], [0, sy, sy * (0.5 - y0) - 0.5]])
-        to_image = to_small[:, :2] @ to_image + np.hstack([np.zeros((2, 2)), to_small[:, 2:]])
-        image = small
+        image, to_small = integer_shrink(image[y0:y1, x0:x1], shrink)
+        to_small[:, 2] -= to_small[:, :2] @ (x0, y0)
+        to_image = compose(to_small, to_image)
     return cv2.warpAffine(
         image, to_image, (size, size),
         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE,
@@ -142,13 +156,12 @@ def refine_with_heatmap(xy: np.ndarray, heatmap: np.ndarray) -> np.ndarray:
     h, w, n = heatmap.shape
     r = HEATMAP_KERNEL // 2
     out = xy.copy()
-    confidence = sigmoid(heatmap.astype(np.float64))
     for k in range(n):
         col, row = int(xy[k, 0] * w), int(xy[k, 1] * h)
         r0, r1, c0, c1 = max(row - r, 0), min(row + r + 1, h), max(col - r, 0), min(col + r + 1, w)
         if r0 >= r1 or c0 >= c1:
             continue
-        window = confidence[r0:r1, c0:c1, k]
+        window = sigmoid(heatmap[r0:r1, c0:c1, k].astype(np.float64))
         if window.max() < HEATMAP_MIN_CONFIDENCE:
             continue
         rows, cols = np.mgrid[r0:r1, c0:c1]
