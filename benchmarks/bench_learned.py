@@ -34,7 +34,9 @@ sys.path.insert(0, str(REPO_ROOT))
 
 from worker.vision.learned import LearnedEvidence, LearnedSettings, rois_from  # noqa: E402
 
-VIDEOS = REPO_ROOT.parent / "shared/testdata/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson/videos"
+VIDEOS = (
+    REPO_ROOT.parent / "shared/testdata/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson/videos"
+)
 VIEWS = ("cam01", "cam02", "cam03", "cam04")
 REPEAT_VIEWS = 2
 
@@ -88,17 +90,25 @@ def main() -> None:
             track_cpu.append(time.process_time() - cpu)
         tracked = sum(len(p) for p in evidence.persons.values())
 
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"load average {os.getloadavg()[0]:.1f} at the end (shared machines vary)")
-    print(f"cameras: {len(frames[0])} ({len(VIEWS)} Pose2Sim views x {REPEAT_VIEWS}), "
-          f"pool threads: {args.workers}")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"load average {os.getloadavg()[0]:.1f} at the end (shared machines vary)"
+    )
+    print(
+        f"cameras: {len(frames[0])} ({len(VIEWS)} Pose2Sim views x {REPEAT_VIEWS}), "
+        f"pool threads: {args.workers}"
+    )
     print(f"{'row':<8} {'persons':>8} {'frames':>7} {'s/frame':>9} {'cpu s/frame':>12}")
-    print(f"{'detect':<8} {persons:>8} {1:>7} {detect_s:>9.3f} {detect_cpu:>12.3f}"
-          f"   ({masks} masks pasted)")
+    print(
+        f"{'detect':<8} {persons:>8} {1:>7} {detect_s:>9.3f} {detect_cpu:>12.3f}"
+        f"   ({masks} masks pasted)"
+    )
     if track_s:
-        print(f"{'track':<8} {tracked:>8} {len(track_s):>7} {statistics.median(track_s):>9.3f}"
-              f" {statistics.median(track_cpu):>12.3f}"
-              f"   (median; wall min {min(track_s):.3f}, max {max(track_s):.3f})")
+        print(
+            f"{'track':<8} {tracked:>8} {len(track_s):>7} {statistics.median(track_s):>9.3f}"
+            f" {statistics.median(track_cpu):>12.3f}"
+            f"   (median; wall min {min(track_s):.3f}, max {max(track_s):.3f})"
+        )
     print("cpu s/frame: CPU seconds of this process (all threads); on an idle machine the wall")
     print("time is about cpu / min(cores, pool threads)")
 

@@ -90,6 +90,8 @@ def test_the_tiles_overlap_and_cover_the_image() -> None:
         assert tile.x1 - tile.x0 == tile.y1 - tile.y0 in (1088, 544)
     assert covered.all()
     assert [(t.y0, t.y1) for t in layout if t.x1 - t.x0 == 1088] == [
-        (0, 1088), (416, 1504), (832, 1920)
+        (0, 1088),
+        (416, 1504),
+        (832, 1920),
     ]
     assert tiles(500, 500, (1.0,), 0.5) == []  # one tile would be the whole frame

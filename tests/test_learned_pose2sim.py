@@ -3,6 +3,7 @@ Demo_MultiPerson, 4 views of 1088x1920, two performers (frames 0 and 1)."""
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -10,14 +11,28 @@ import numpy as np
 import pytest
 from learned_frames import box_iou, inside, pose2sim_frames, shared_stage
 
-from worker.vision.learned import LANDMARK_INDEX, FrameEvidence, rois_from
+from worker.vision.learned import LANDMARK_INDEX, FrameEvidence, Roi, rois_from
 
 pytestmark = pytest.mark.slow
 
 VISIBLE = 0.5
 SKELETON = (
-    (11, 12), (11, 13), (13, 15), (12, 14), (14, 16), (11, 23), (12, 24), (23, 24),
-    (23, 25), (25, 27), (24, 26), (26, 28), (27, 31), (28, 32), (0, 11), (0, 12),
+    (11, 12),
+    (11, 13),
+    (13, 15),
+    (12, 14),
+    (14, 16),
+    (11, 23),
+    (12, 24),
+    (23, 24),
+    (23, 25),
+    (25, 27),
+    (24, 26),
+    (26, 28),
+    (27, 31),
+    (28, 32),
+    (0, 11),
+    (0, 12),
 )
 
 
@@ -105,8 +120,13 @@ def test_the_soft_masks_cover_the_persons_and_little_of_the_room(frame0: FrameEv
             assert e.mask.shape == (height, width) and e.mask.dtype == np.float32
             assert 0.0 <= e.mask.min() and e.mask.max() <= 1.0
             # the torso's centre (between shoulders and hips) is the person's
-            torso = np.mean([_point(e, n) for n in (
-                "left_shoulder", "right_shoulder", "left_hip", "right_hip")], axis=0)
+            torso = np.mean(
+                [
+                    _point(e, n)
+                    for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")
+                ],
+                axis=0,
+            )
             x, y = torso.astype(int)
             assert (e.mask[y - 15 : y + 16, x - 15 : x + 16] > 0.5).mean() >= 0.95, (cam, key)
             x0, y0, x1, y1 = _landmark_box(e, 0.1)
@@ -164,11 +184,21 @@ def test_an_overlay_of_landmarks_and_masks_is_written(
         for (key, e), colour in zip(sorted(persons.items()), colours, strict=False):
             cv2.polylines(image, [e.roi.corners().astype(np.int32)], True, colour, 3)
             box = frame0.detections[cam][key].body_box
-            cv2.rectangle(image, tuple(int(v) for v in box[:2]), tuple(int(v) for v in box[2:]),
-                          (255, 255, 255), 2)
+            cv2.rectangle(
+                image,
+                tuple(int(v) for v in box[:2]),
+                tuple(int(v) for v in box[2:]),
+                (255, 255, 255),
+                2,
+            )
             for i, j in SKELETON:
-                cv2.line(image, tuple(e.landmarks[i].astype(int)),
-                         tuple(e.landmarks[j].astype(int)), (255, 255, 255), 3)
+                cv2.line(
+                    image,
+                    tuple(e.landmarks[i].astype(int)),
+                    tuple(e.landmarks[j].astype(int)),
+                    (255, 255, 255),
+                    3,
+                )
             for index, ((x, y), v) in enumerate(zip(e.landmarks, e.visibility, strict=True)):
                 left = index in (1, 2, 3, 7, 9) or (index >= 11 and index % 2 == 1)
                 dot = (0, 255, 0) if left else (0, 0, 255)
@@ -178,3 +208,29 @@ def test_an_overlay_of_landmarks_and_masks_is_written(
     path = artifacts / "learned_overlay_pose2sim_f000.png"
     assert cv2.imwrite(str(path), np.hstack(views))
     assert path.stat().st_size > 0
+
+
+def test_an_roi_from_a_person_box_gives_the_same_landmarks(
+    frames: tuple[dict[str, np.ndarray], ...], frame0: FrameEvidence
+) -> None:
+    # what a projected 3D pose gives: an upright box around the person
+    stage = shared_stage()
+    for cam, persons in frame0.persons.items():
+        for key, e in persons.items():
+            x0, y0, x1, y1 = _landmark_box(e, 0.1)
+            boxed = stage.person(frames[0][cam], Roi.from_box((x0, y0, x1, y1)))
+            assert boxed.score >= 0.99, (cam, key)
+            error = np.linalg.norm(boxed.landmarks - e.landmarks, axis=1)
+            assert np.median(error) <= 15.0, (cam, key, np.median(error))
+
+
+def test_concurrent_calls_give_the_same_result(
+    frames: tuple[dict[str, np.ndarray], ...], frame0: FrameEvidence
+) -> None:
+    stage = shared_stage()
+    e = frame0.persons["cam02"][0]
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        results = list(pool.map(lambda _: stage.person(frames[0]["cam02"], e.roi), range(8)))
+    for r in results:
+        np.testing.assert_array_equal(r.landmarks, e.landmarks)
+        np.testing.assert_array_equal(r.mask_crop, e.mask_crop)

@@ -196,7 +196,9 @@ class PoseDetector:
         tensor = boxed.astype(np.float32)[None] * (2.0 / 255.0) - 1.0
         out = self.model(tensor)
         regressors = out[self._regressors][0].astype(np.float64)
-        scores = sigmoid(np.clip(out[self._scores][0, :, 0].astype(np.float64), -SCORE_CLIP, SCORE_CLIP))
+        scores = sigmoid(
+            np.clip(out[self._scores][0, :, 0].astype(np.float64), -SCORE_CLIP, SCORE_CLIP)
+        )
         keep = np.flatnonzero(scores >= self.min_score)
         if keep.size == 0:
             return []

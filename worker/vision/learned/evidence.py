@@ -60,8 +60,10 @@ def _rois_key(rois: FrameRois | None) -> tuple:
     if rois is None:
         return ()
     return tuple(
-        sorted((cam, tuple(sorted(by_person.items(), key=lambda kv: repr(kv[0]))))
-               for cam, by_person in rois.items())
+        sorted(
+            (cam, tuple(sorted(by_person.items(), key=lambda kv: repr(kv[0]))))
+            for cam, by_person in rois.items()
+        )
     )
 
 
@@ -170,7 +172,9 @@ class LearnedEvidence:
         detections = {cam: merge_passes(d, self.settings.nms_iou) for cam, d in by_cam.items()}
 
         requests: list[tuple[str, Hashable, Roi]] = [
-            (cam, person, roi) for cam, by_person in rois.items() if cam in images
+            (cam, person, roi)
+            for cam, by_person in rois.items()
+            if cam in images
             for person, roi in by_person.items()
         ]
         scale = self.settings.roi_scale

@@ -56,7 +56,7 @@ class TfliteModel:
 
     def output_named_by_shape(self, shape_tail: tuple[int, ...]) -> str:
         """The name of the one output whose shape ends with ``shape_tail``."""
-        names = [n for n, s in self.output_shapes.items() if s[-len(shape_tail):] == shape_tail]
+        names = [n for n, s in self.output_shapes.items() if s[-len(shape_tail) :] == shape_tail]
         if len(names) != 1:
             raise ValueError(f"{self.path.name}: no single output of shape ...{shape_tail}")
         return names[0]
