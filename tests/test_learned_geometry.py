@@ -95,3 +95,13 @@ def test_the_tiles_overlap_and_cover_the_image() -> None:
         (832, 1920),
     ]
     assert tiles(500, 500, (1.0,), 0.5) == []  # one tile would be the whole frame
+
+
+def test_a_tile_keeps_only_detections_whose_body_circle_it_holds() -> None:
+    (top, middle, bottom) = tiles(1088, 1920, (1.0,), 0.5)
+    # hip centre (500, 600), radius 300, 3/4 of it counted (CIRCLE_TOLERANCE): y 375..825
+    person = _detection(0.9, 500, 500)
+    assert top.holds(person)  # the top, left and right sides are the image's edges
+    assert not middle.holds(person)  # its top edge (416) cuts the circle
+    low = _detection(0.9, 500, 1400)  # hip (500, 1500): the circle reaches the image's bottom
+    assert bottom.holds(low) and not middle.holds(low)

@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 from learned_frames import box_iou, inside, pose2sim_frames, shared_stage
 
-from worker.vision.learned import LANDMARK_INDEX, FrameEvidence, Roi, rois_from
+from worker.vision.learned import (
+    LANDMARK_INDEX,
+    FrameEvidence,
+    LearnedEvidence,
+    LearnedSettings,
+    Roi,
+    rois_from,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -234,3 +241,15 @@ def test_concurrent_calls_give_the_same_result(
     for r in results:
         np.testing.assert_array_equal(r.landmarks, e.landmarks)
         np.testing.assert_array_equal(r.mask_crop, e.mask_crop)
+
+
+def test_the_tiles_find_a_person_the_whole_frame_misses(
+    frames: tuple[dict[str, np.ndarray], ...], frame0: FrameEvidence
+) -> None:
+    whole = LearnedEvidence(LearnedSettings(tile_fractions=(), max_workers=1))
+    try:
+        counts = {cam: len(whole.detect(image)) for cam, image in frames[0].items()}
+    finally:
+        whole.close()
+    assert counts["cam03"] == 1  # the woman, far from the camera, is found by the tiles only
+    assert len(frame0.detections["cam03"]) == 2
