@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cache
+from itertools import takewhile
 
 import cv2
 import numpy as np
@@ -98,8 +99,8 @@ def ssd_anchor_centres() -> np.ndarray:
     layer = 0
     while layer < len(ANCHOR_STRIDES):
         stride = ANCHOR_STRIDES[layer]
-        same = sum(1 for s in ANCHOR_STRIDES[layer:] if s == stride)
-        # consecutive layers only: the strides are sorted, so equal ones are neighbours
+        # consecutive layers of one stride share a feature map
+        same = len(list(takewhile(lambda s, stride=stride: s == stride, ANCHOR_STRIDES[layer:])))
         n = math.ceil(INPUT_SIZE / stride)
         cell = (np.arange(n) + ANCHOR_OFFSET) / n
         ys, xs = np.meshgrid(cell, cell, indexing="ij")

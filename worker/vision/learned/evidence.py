@@ -135,6 +135,12 @@ class LearnedEvidence:
         """Landmarks and soft mask of the person in ``roi`` (one model call)."""
         return self.landmarker(image, roi)
 
+    def _person(self, image: np.ndarray, roi: Roi) -> PersonEvidence:
+        evidence = self.landmarker(image, roi)
+        if self.settings.paste_masks:
+            _ = evidence.mask  # pasted here, in the pool, rather than by the first reader
+        return evidence
+
     # -- one frame --------------------------------------------------------------------------
 
     def frame(
@@ -143,7 +149,8 @@ class LearnedEvidence:
         """The evidence of every view of a frame (cached by ``frame`` and ``rois``).
 
         ``images``: camera -> RGB uint8 image. ``rois``: camera -> person key -> ROI; cameras
-        not in it (all when None) run the tiled detector and give each detection's ROI.
+        not in it (all when None) run the tiled detector and give each detection's ROI; a
+        camera given with no ROIs gets no persons and no detector.
         The cache trusts ``frame`` to name the images: pass another key for other images.
         """
         key = (frame, tuple(sorted(images)), _rois_key(rois))
@@ -181,7 +188,7 @@ class LearnedEvidence:
         requests += [
             (cam, i, d.roi(scale)) for cam, ds in detections.items() for i, d in enumerate(ds)
         ]
-        results = self._pool.map(lambda r: self.landmarker(images[r[0]], r[2]), requests)
+        results = self._pool.map(lambda r: self._person(images[r[0]], r[2]), requests)
         persons: dict[str, dict[Hashable, PersonEvidence]] = {cam: {} for cam in images}
         for (cam, person, _), evidence in zip(requests, results, strict=True):
             persons[cam][person] = evidence

@@ -38,6 +38,9 @@ class LearnedSettings(BaseModel):
         0.5, ge=0, lt=1, description="overlap of neighbouring tiles, fraction of the tile side"
     )
     full_frame: bool = Field(True, description="also run the detector on the whole image")
+    paste_masks: bool = Field(
+        True, description="paste every full-image mask in the pool (else on first access)"
+    )
     max_workers: int = Field(2, ge=1, description="threads of the stage's pool")
     threads_per_call: int = Field(1, ge=1, description="LiteRT threads per model call")
     cache_frames: int = Field(2, ge=1, description="frames whose evidence the stage keeps")
