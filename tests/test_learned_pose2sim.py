@@ -177,44 +177,45 @@ def test_rois_from_the_previous_landmarks_track_without_the_detector(
             assert np.median(error) <= 15.0, (cam, key, np.median(error))
 
 
-def test_an_overlay_of_landmarks_and_masks_is_written(
-    frames: tuple[dict[str, np.ndarray], ...], frame0: FrameEvidence, artifacts: Path
-) -> None:
+def _overlay(images: dict[str, np.ndarray], evidence: FrameEvidence) -> np.ndarray:
+    """The views side by side (BGR, half size): each person's mask tinted, ROI, body box
+    (detected views), skeleton, left landmarks green and right red (small: not visible)."""
     colours = ((255, 80, 0), (0, 160, 255))
     views = []
-    for cam, persons in frame0.persons.items():
-        image = cv2.cvtColor(frames[0][cam], cv2.COLOR_RGB2BGR).astype(np.float32)
+    for cam, persons in evidence.persons.items():
+        image = cv2.cvtColor(images[cam], cv2.COLOR_RGB2BGR).astype(np.float32)
         for (_key, e), colour in zip(sorted(persons.items()), colours, strict=False):
             alpha = 0.5 * e.mask[..., None]
             image = image * (1 - alpha) + alpha * np.array(colour, np.float32)
         image = image.astype(np.uint8)
         for (key, e), colour in zip(sorted(persons.items()), colours, strict=False):
             cv2.polylines(image, [e.roi.corners().astype(np.int32)], True, colour, 3)
-            box = frame0.detections[cam][key].body_box
-            cv2.rectangle(
-                image,
-                tuple(int(v) for v in box[:2]),
-                tuple(int(v) for v in box[2:]),
-                (255, 255, 255),
-                2,
-            )
+            if cam in evidence.detections:
+                box = [int(v) for v in evidence.detections[cam][key].body_box]
+                cv2.rectangle(image, box[:2], box[2:], (255, 255, 255), 2)
             for i, j in SKELETON:
-                cv2.line(
-                    image,
-                    tuple(e.landmarks[i].astype(int)),
-                    tuple(e.landmarks[j].astype(int)),
-                    (255, 255, 255),
-                    3,
-                )
+                p, q = e.landmarks[i].astype(int), e.landmarks[j].astype(int)
+                cv2.line(image, (int(p[0]), int(p[1])), (int(q[0]), int(q[1])), (255, 255, 255), 3)
             for index, ((x, y), v) in enumerate(zip(e.landmarks, e.visibility, strict=True)):
                 left = index in (1, 2, 3, 7, 9) or (index >= 11 and index % 2 == 1)
                 dot = (0, 255, 0) if left else (0, 0, 255)
                 cv2.circle(image, (int(x), int(y)), 9 if v > VISIBLE else 4, dot, -1)
         cv2.putText(image, cam, (20, 60), cv2.FONT_HERSHEY_SIMPLEX, 2, (255, 255, 255), 4)
         views.append(cv2.resize(image, (544, 960), interpolation=cv2.INTER_AREA))
-    path = artifacts / "learned_overlay_pose2sim_f000.png"
-    assert cv2.imwrite(str(path), np.hstack(views))
-    assert path.stat().st_size > 0
+    return np.hstack(views)
+
+
+def test_overlays_of_landmarks_and_masks_are_written(
+    frames: tuple[dict[str, np.ndarray], ...], frame0: FrameEvidence, artifacts: Path
+) -> None:
+    tracked = shared_stage().frame(("pose2sim", 1), frames[1], rois_from(frame0))
+    for name, images, evidence in (
+        ("f000_detected", frames[0], frame0),
+        ("f001_tracked", frames[1], tracked),
+    ):
+        path = artifacts / f"learned_overlay_pose2sim_{name}.png"
+        assert cv2.imwrite(str(path), _overlay(images, evidence))
+        assert path.stat().st_size > 0
 
 
 def test_an_roi_from_a_person_box_gives_the_same_landmarks(

@@ -153,6 +153,12 @@ class LearnedEvidence:
         camera given with no ROIs gets no persons and no detector.
         The cache trusts ``frame`` to name the images: pass another key for other images.
         """
+        for cam, image in images.items():
+            if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+                raise ValueError(
+                    f"{cam}: an RGB uint8 image (h, w, 3) is needed, not "
+                    f"{image.dtype} {image.shape}"
+                )
         key = (frame, tuple(sorted(images)), _rois_key(rois))
         with self._lock:
             cached = self._cache.get(key)

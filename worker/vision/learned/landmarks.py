@@ -27,7 +27,6 @@ The conventions are those of MediaPipe's published landmark graphs
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import cv2
 import numpy as np
@@ -144,9 +143,20 @@ class PersonEvidence:
         )
         return (int(x0), int(y0), int(x1), int(y1)), region
 
-    @cached_property
+    @property
     def mask(self) -> np.ndarray:
-        """The soft mask pasted into the full image, float32 (height, width) in [0, 1]."""
+        """The soft mask pasted into the full image, float32 (height, width) in [0, 1].
+
+        Pasted on first access and kept; every access returns the same array.
+        """
+        # functools.cached_property (3.11) holds one lock for all instances, which would
+        # serialise the pool's pastes; dict.setdefault keeps the first paste instead
+        found = self.__dict__.get("_mask")
+        if found is None:
+            found = self.__dict__.setdefault("_mask", self._paste())
+        return found
+
+    def _paste(self) -> np.ndarray:
         width, height = self.image_size
         full = np.zeros((height, width), dtype=np.float32)
         found = self.mask_region()
