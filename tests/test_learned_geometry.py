@@ -105,3 +105,13 @@ def test_a_tile_keeps_only_detections_whose_body_circle_it_holds() -> None:
     assert not middle.holds(person)  # its top edge (416) cuts the circle
     low = _detection(0.9, 500, 1400)  # hip (500, 1500): the circle reaches the image's bottom
     assert bottom.holds(low) and not middle.holds(low)
+
+
+def test_a_landscape_letterbox_pads_top_and_bottom() -> None:
+    image = np.full((1080, 1920, 3), 200, np.uint8)
+    boxed, to_box = letterbox(image)
+    assert boxed[:40].max() == 0 and boxed[-40:].max() == 0
+    assert boxed[112, :].min() > 150
+    np.testing.assert_allclose(
+        to_box[:, :2] @ [959.5, 539.5] + to_box[:, 2], [111.5, 111.5], atol=0.6
+    )
