@@ -1,6 +1,6 @@
 """Benchmark of the learned-evidence stage (worker.vision.learned): prints seconds per frame.
 
-Scene: Pose2Sim's Demo_MultiPerson (``../shared/testdata``, read in place), 4 real views of
+Scene: Pose2Sim's Demo_MultiPerson (``tests/data``, read in place), 4 real views of
 1088 x 1920 with 2 performers, each view used twice: 8 cameras x 2 persons per frame.
 
 Rows:
@@ -35,7 +35,7 @@ sys.path.insert(0, str(REPO_ROOT))
 from worker.vision.learned import LearnedEvidence, LearnedSettings, rois_from  # noqa: E402
 
 VIDEOS = (
-    REPO_ROOT.parent / "shared/testdata/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson/videos"
+    REPO_ROOT / "tests/data/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson/videos"
 )
 VIEWS = ("cam01", "cam02", "cam03", "cam04")
 REPEAT_VIEWS = 2

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from testdata_files import find_testdata
 
 from worker.vision.learned import LearnedEvidence
 
@@ -18,16 +19,16 @@ CAMERAS = ("cam01", "cam02", "cam03", "cam04")
 POSE2SIM_VIDEOS = Path("perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson/videos")
 
 
-def pose2sim_videos(testdata: Path) -> dict[str, Path]:
-    """Camera -> video file of Pose2Sim's Demo_MultiPerson under the test-data root."""
-    return {cam: testdata / POSE2SIM_VIDEOS / f"{cam}.mp4" for cam in CAMERAS}
+def pose2sim_videos() -> dict[str, Path]:
+    """Camera -> video file of Pose2Sim's Demo_MultiPerson (tests/data)."""
+    return {cam: find_testdata(POSE2SIM_VIDEOS / f"{cam}.mp4") for cam in CAMERAS}
 
 
 @cache
-def pose2sim_frames(testdata: Path, count: int = 2) -> tuple[dict[str, np.ndarray], ...]:
+def pose2sim_frames(count: int = 2) -> tuple[dict[str, np.ndarray], ...]:
     """The first ``count`` frames of every view: a tuple of camera -> RGB uint8 image."""
     frames: list[dict[str, np.ndarray]] = [{} for _ in range(count)]
-    for cam, path in pose2sim_videos(testdata).items():
+    for cam, path in pose2sim_videos().items():
         capture = cv2.VideoCapture(str(path))
         try:
             for i in range(count):

@@ -44,8 +44,8 @@ SKELETON = (
 
 
 @pytest.fixture(scope="module")
-def frames(testdata: Path) -> tuple[dict[str, np.ndarray], ...]:
-    return pose2sim_frames(testdata)
+def frames() -> tuple[dict[str, np.ndarray], ...]:
+    return pose2sim_frames()
 
 
 @pytest.fixture(scope="module")

@@ -100,7 +100,7 @@ def ssd_anchor_centres() -> np.ndarray:
     while layer < len(ANCHOR_STRIDES):
         stride = ANCHOR_STRIDES[layer]
         # consecutive layers of one stride share a feature map
-        same = len(list(takewhile(lambda s, stride=stride: s == stride, ANCHOR_STRIDES[layer:])))
+        same = sum(1 for _ in takewhile(stride.__eq__, ANCHOR_STRIDES[layer:]))
         n = math.ceil(INPUT_SIZE / stride)
         cell = (np.arange(n) + ANCHOR_OFFSET) / n
         ys, xs = np.meshgrid(cell, cell, indexing="ij")
@@ -153,7 +153,8 @@ def weighted_nms(
         members = np.flatnonzero(~taken & ((overlap[i] > iou) | (np.arange(len(taken)) == i)))
         taken[members] = True
         w = scores[members] / scores[members].sum()
-        box = tuple(float(v) for v in w @ boxes[members])
+        x0, y0, x1, y1 = (float(v) for v in w @ boxes[members])
+        box = (x0, y0, x1, y1)
         keypoints = np.einsum("n,nkd->kd", w, np.stack([detections[m].keypoints for m in members]))
         merged.append(Detection(float(scores[i]), box, keypoints))
     return merged
@@ -217,7 +218,11 @@ class PoseDetector:
         lo, hi = to_image(centre - half), to_image(centre + half)
         kps = to_image(keypoints.reshape(-1, 2)).reshape(-1, NUM_KEYPOINTS, 2)
         return [
-            Detection(float(scores[i]), (*map(float, lo[j]), *map(float, hi[j])), kps[j])
+            Detection(
+                float(scores[i]),
+                (float(lo[j][0]), float(lo[j][1]), float(hi[j][0]), float(hi[j][1])),
+                kps[j],
+            )
             for j, i in enumerate(keep)
         ]
 

@@ -182,7 +182,7 @@ class LearnedEvidence:
         by_cam: dict[str, list[Detection]] = {cam: [] for cam in to_detect}
         for (cam, _), detections in zip(jobs, found, strict=True):
             by_cam[cam] += detections
-        detections = {cam: merge_passes(d, self.settings.nms_iou) for cam, d in by_cam.items()}
+        merged = {cam: merge_passes(d, self.settings.nms_iou) for cam, d in by_cam.items()}
 
         requests: list[tuple[str, Hashable, Roi]] = [
             (cam, person, roi)
@@ -192,13 +192,13 @@ class LearnedEvidence:
         ]
         scale = self.settings.roi_scale
         requests += [
-            (cam, i, d.roi(scale)) for cam, ds in detections.items() for i, d in enumerate(ds)
+            (cam, i, d.roi(scale)) for cam, ds in merged.items() for i, d in enumerate(ds)
         ]
         results = self._pool.map(lambda r: self._person(images[r[0]], r[2]), requests)
         persons: dict[str, dict[Hashable, PersonEvidence]] = {cam: {} for cam in images}
         for (cam, person, _), evidence in zip(requests, results, strict=True):
             persons[cam][person] = evidence
-        return FrameEvidence(frame=frame, persons=persons, detections=detections)
+        return FrameEvidence(frame=frame, persons=persons, detections=merged)
 
 
 def rois_from(evidence: FrameEvidence, scale: float = 1.25, min_presence: float = 0.5) -> dict:
