@@ -16,12 +16,12 @@ from worker.jobs.checkpoints import (
     last_finished_frame,
     resume_frame,
     save_checkpoint,
-    write_atomic,
 )
 from worker.jobs.connection import connect, job_queue
 from worker.jobs.progress import ProgressTracker, as_frame_progress
 from worker.jobs.store import JobRecord, JobStore, new_job_id, rq_job_id, utcnow
 from worker.queue.reaper import reap
+from worker.vision.files import write_atomic
 
 pytest_plugins = ["conftest_service"]
 
