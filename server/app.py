@@ -13,8 +13,8 @@ cap of the non-upload routes (``server.body_limit``).
 from __future__ import annotations
 
 import logging
-from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
+from collections.abc import AsyncIterator, Callable
+from contextlib import AbstractAsyncContextManager, asynccontextmanager
 from importlib.metadata import PackageNotFoundError, version
 
 import redis
@@ -67,6 +67,34 @@ class Health(BaseModel):
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The Troupe API for ``settings`` (default: from TROUPE_* variables)."""
     settings = settings or Settings()
+    app = FastAPI(
+        title="Troupe",
+        summary="Markerless motion capture of several people at once, as a service.",
+        version=_version(),
+        lifespan=_lifespan(settings),
+    )
+    install_error_handlers(app)
+    app.add_middleware(
+        BodyLimit,
+        max_bytes=settings.max_json_bytes,
+        upload_paths=[f"{API_PREFIX}/{m.KIND}" for m in (calibrations, sequences, templates)],
+    )
+    app.add_middleware(SecurityHeaders)  # outermost: also on the 413s of BodyLimit
+    for module in (calibrations, sequences, templates, jobs, results):
+        app.include_router(
+            module.router,
+            prefix=API_PREFIX,
+            dependencies=[Depends(require_redis)],
+            responses=UNAVAILABLE_RESPONSE,
+        )
+    app.include_router(viewer.router)
+    _add_health(app)
+    return app
+
+
+def _lifespan(settings: Settings) -> Callable[[FastAPI], AbstractAsyncContextManager[None]]:
+    """The app's life: the data dir, Redis (embedded when no URL is set), its watch and the
+    services the routes use; closed in reverse order at shutdown."""
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -112,27 +140,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if shared is not None:
                 shared.close()
 
-    app = FastAPI(
-        title="Troupe",
-        summary="Markerless motion capture of several people at once, as a service.",
-        version=_version(),
-        lifespan=lifespan,
-    )
-    install_error_handlers(app)
-    app.add_middleware(
-        BodyLimit,
-        max_bytes=settings.max_json_bytes,
-        upload_paths=[f"{API_PREFIX}/{m.KIND}" for m in (calibrations, sequences, templates)],
-    )
-    app.add_middleware(SecurityHeaders)  # outermost: also on the 413s of BodyLimit
-    for module in (calibrations, sequences, templates, jobs, results):
-        app.include_router(
-            module.router,
-            prefix=API_PREFIX,
-            dependencies=[Depends(require_redis)],
-            responses=UNAVAILABLE_RESPONSE,
-        )
-    app.include_router(viewer.router)
+    return lifespan
+
+
+def _add_health(app: FastAPI) -> None:
+    """``GET /healthz``: liveness and Redis reachability, without an API key."""
 
     @app.get(
         "/healthz",
@@ -150,8 +162,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         body = Health(status="ok" if code == 200 else "degraded", redis=state, version=_version())
         headers = {"Retry-After": str(RETRY_AFTER_S)} if code == 503 else None
         return JSONResponse(body.model_dump(), status_code=code, headers=headers)
-
-    return app
 
 
 def app_from_env() -> FastAPI:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
@@ -89,15 +90,7 @@ async def create_sequence(
     with resources.staging() as staging:
         body = staging / "upload.body"
         size = await receive_body(request, body, settings.max_upload_bytes)
-        try:
-            if is_multipart(content_type):
-                unpacked = await run_in_threadpool(
-                    unpack_multipart, body, content_type or "", staging / "unpacked", limits
-                )
-            else:
-                unpacked = await run_in_threadpool(safe_extract, body, staging / "unpacked", limits)
-        except ArchiveError as exc:
-            raise ApiProblem(exc.status, exc.detail, exc.problems) from None
+        unpacked = await _unpack(body, content_type, staging / "unpacked", limits)
         body.unlink()
         root = bundle_root(staging / "unpacked")
         bundle = await run_in_threadpool(
@@ -112,27 +105,54 @@ async def create_sequence(
             root.rename(staging / "bundle")
             seq_id = new_id(KIND)
             folder = staging / "bundle"
-            public = SequencePublic(
-                id=seq_id,
-                name=name,
-                created_at=utcnow(),
-                cameras=bundle.cameras,
-                n_frames=bundle.n_frames,
-                frames=bundle.frames,
-                image_sizes={c: bundle.calibration.camera(c).size for c in bundle.cameras},
-                has_calibration=(folder / "calibration.json").is_file(),
-                calibration_id=calibration_id,
-                has_backgrounds=(folder / "backgrounds").is_dir(),
-                has_masks=(folder / "masks").is_dir(),
-                templates=sorted(bundle.templates),
-                size_bytes=size,
-                unpacked_bytes=unpacked.bytes,
-                size_mismatch=size_mismatch,
-                warnings=bundle.warnings,
+            public = _sequence_record(
+                seq_id, name, folder, bundle, calibration_id, size, unpacked.bytes, size_mismatch
             )
         shutil.rmtree(staging / "unpacked", ignore_errors=True)  # wrapper folder, __MACOSX
         resources.commit(staging, KIND, seq_id, owner, public)
     return public
+
+
+async def _unpack(body: Path, content_type: str | None, out: Path, limits: ZipLimits):
+    """The uploaded body unpacked into ``out``: a multipart form of bare files or a zip;
+    ApiProblem with the archive's problems when it is refused."""
+    try:
+        if is_multipart(content_type):
+            return await run_in_threadpool(unpack_multipart, body, content_type or "", out, limits)
+        return await run_in_threadpool(safe_extract, body, out, limits)
+    except ArchiveError as exc:
+        raise ApiProblem(exc.status, exc.detail, exc.problems) from None
+
+
+def _sequence_record(
+    seq_id: str,
+    name: str,
+    folder: Path,
+    bundle,
+    calibration_id: str | None,
+    size: int,
+    unpacked_bytes: int,
+    size_mismatch: SizeMismatch,
+) -> SequencePublic:
+    """What the API says of a validated bundle stored in ``folder``."""
+    return SequencePublic(
+        id=seq_id,
+        name=name,
+        created_at=utcnow(),
+        cameras=bundle.cameras,
+        n_frames=bundle.n_frames,
+        frames=bundle.frames,
+        image_sizes={c: bundle.calibration.camera(c).size for c in bundle.cameras},
+        has_calibration=(folder / "calibration.json").is_file(),
+        calibration_id=calibration_id,
+        has_backgrounds=(folder / "backgrounds").is_dir(),
+        has_masks=(folder / "masks").is_dir(),
+        templates=sorted(bundle.templates),
+        size_bytes=size,
+        unpacked_bytes=unpacked_bytes,
+        size_mismatch=size_mismatch,
+        warnings=bundle.warnings,
+    )
 
 
 @router.get("", response_model=SequencesPublic, responses=error_responses(401))

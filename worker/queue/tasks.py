@@ -24,6 +24,7 @@ import socket
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -139,7 +140,33 @@ def _ours(record: JobRecord, generation: int) -> bool:
 def _run_leased(
     ctx: WorkerContext, job_id: str, generation: int, heartbeat: LeaseHeartbeat
 ) -> dict[str, Any]:
+    """Steps 3 and 4 of the module docstring, with the lease held."""
     store = ctx.store
+    record = store.update(job_id, _starter(ctx, generation))
+    if not _ours(record, generation):
+        return {"outcome": f"not started ({record.state.value})"}
+    if store.cancel_requested(job_id):
+        _finish(store, job_id, generation, JobState.cancelled)
+        return {"outcome": "cancelled"}
+    stop = StopCheck(store, job_id, ctx.shutdown, heartbeat)
+    try:
+        produced = _run_pipeline(ctx, job_id, generation, stop)
+    except (redis.ConnectionError, redis.TimeoutError):
+        # Redis went away mid-job: nothing can be recorded now. The job stays running
+        # until its lease expires; then the reaper resumes it from its checkpoint.
+        log.warning("job %s: Redis lost; it resumes from its checkpoint", job_id)
+        raise
+    except Exception as exc:
+        if heartbeat.lost.is_set():
+            return {"outcome": "lease lost"}
+        _record_failure(ctx, job_id, generation, exc)
+        raise
+    _merge_warnings(store, job_id, generation, ctx.layout.job_dir(job_id))
+    return _end(ctx, job_id, generation, stop.reason, produced)
+
+
+def _starter(ctx: WorkerContext, generation: int) -> Callable[[JobRecord, Any], JobRecord | None]:
+    """The store update that moves this generation of the job from queued to running."""
 
     def start(rec: JobRecord, _pipe: Any) -> JobRecord | None:
         if rec.generation != generation or rec.state != JobState.queued:
@@ -150,81 +177,80 @@ def _run_leased(
         rec.worker = ctx.name
         return rec
 
-    record = store.update(job_id, start)
-    if not _ours(record, generation):
-        return {"outcome": f"not started ({record.state.value})"}
-    if store.cancel_requested(job_id):
-        _finish(store, job_id, generation, JobState.cancelled)
-        return {"outcome": "cancelled"}
+    return start
 
-    layout = ctx.layout
+
+def _run_pipeline(ctx: WorkerContext, job_id: str, generation: int, stop: StopCheck) -> dict:
+    """Run the job's pipeline from its checkpoint, reporting progress and warnings after every
+    frame (paced to the ``min_frame_s`` option). Returns the pipeline's result names."""
+    store, layout = ctx.store, ctx.layout
     job_dir = layout.job_dir(job_id)
     checkpoint_dir = layout.checkpoint_dir(job_id)
-    stop = StopCheck(store, job_id, ctx.shutdown, heartbeat)
-    try:
-        spec = JobSpec.read(job_dir)
-        run = resolve_pipeline(spec.options.get(OPTION_PIPELINE))
-        previous = store.progress(job_id)
-        tracker = ProgressTracker(
-            store, job_id, elapsed_before_s=previous.elapsed_s if previous else 0.0
-        )
-        min_frame_s = float(spec.options.get(OPTION_MIN_FRAME_S, 0.0))
-        frame_started = [time.monotonic()]
+    spec = JobSpec.read(job_dir)
+    run = resolve_pipeline(spec.options.get(OPTION_PIPELINE))
+    previous = store.progress(job_id)
+    tracker = ProgressTracker(
+        store, job_id, elapsed_before_s=previous.elapsed_s if previous else 0.0
+    )
+    min_frame_s = float(spec.options.get(OPTION_MIN_FRAME_S, 0.0))
+    frame_started = [time.monotonic()]
 
-        def on_frame(report: Any) -> None:
-            tracker.report(report)
-            _merge_warnings(store, job_id, generation, job_dir)
-            if min_frame_s > 0.0:
-                _pace(frame_started[0], min_frame_s, stop)
-            frame_started[0] = time.monotonic()
-
-        start_frame = resume_frame(checkpoint_dir)
-        log.info("job %s: generation %d from frame %d", job_id, generation, start_frame)
-
-        def note_start(rec: JobRecord, _pipe: Any) -> JobRecord | None:
-            if not _ours(rec, generation):
-                return None
-            rec.start_frames.append(start_frame)
-            return rec
-
-        store.update(job_id, note_start)
-        produced = run(
-            job_dir,
-            layout.bundle_dir(spec.sequence_id),
-            persons=spec.person_args(job_dir),
-            options=spec.options,
-            start_frame=start_frame,
-            checkpoint_dir=checkpoint_dir,
-            on_frame=on_frame,
-            should_stop=stop,
-            size_mismatch=spec.size_mismatch,
-        )
-    except (redis.ConnectionError, redis.TimeoutError):
-        # Redis went away mid-job: nothing can be recorded now. The job stays running
-        # until its lease expires; then the reaper resumes it from its checkpoint.
-        log.warning("job %s: Redis lost; it resumes from its checkpoint", job_id)
-        raise
-    except Exception as exc:
-        if heartbeat.lost.is_set():
-            return {"outcome": "lease lost"}
+    def on_frame(report: Any) -> None:
+        tracker.report(report)
         _merge_warnings(store, job_id, generation, job_dir)
-        text = traceback.format_exc()
-        write_atomic(job_dir / ERROR_FILE, text.encode("utf-8"))
-        message = error_message(exc, layout)
-        _finish(store, job_id, generation, JobState.failed, error=message, tb=text)
-        log.error("job %s failed: %s", job_id, message)
-        raise
+        if min_frame_s > 0.0:
+            _pace(frame_started[0], min_frame_s, stop)
+        frame_started[0] = time.monotonic()
 
-    _merge_warnings(store, job_id, generation, job_dir)
-    if stop.reason is None:
+    start_frame = resume_frame(checkpoint_dir)
+    log.info("job %s: generation %d from frame %d", job_id, generation, start_frame)
+
+    def note_start(rec: JobRecord, _pipe: Any) -> JobRecord | None:
+        if not _ours(rec, generation):
+            return None
+        rec.start_frames.append(start_frame)
+        return rec
+
+    store.update(job_id, note_start)
+    return run(
+        job_dir,
+        layout.bundle_dir(spec.sequence_id),
+        persons=spec.person_args(job_dir),
+        options=spec.options,
+        start_frame=start_frame,
+        checkpoint_dir=checkpoint_dir,
+        on_frame=on_frame,
+        should_stop=stop,
+        size_mismatch=spec.size_mismatch,
+    )
+
+
+def _record_failure(ctx: WorkerContext, job_id: str, generation: int, exc: Exception) -> None:
+    """The job failed: its warnings, the traceback (record and ``error.txt``), the message."""
+    job_dir = ctx.layout.job_dir(job_id)
+    _merge_warnings(ctx.store, job_id, generation, job_dir)
+    text = traceback.format_exc()
+    write_atomic(job_dir / ERROR_FILE, text.encode("utf-8"))
+    message = error_message(exc, ctx.layout)
+    _finish(ctx.store, job_id, generation, JobState.failed, error=message, tb=text)
+    log.error("job %s failed: %s", job_id, message)
+
+
+def _end(
+    ctx: WorkerContext, job_id: str, generation: int, reason: str | None, produced: dict
+) -> dict[str, Any]:
+    """The job's end after the pipeline returned: succeeded, cancelled, handed back to the
+    queue (worker shutting down) or left alone (lease lost)."""
+    store = ctx.store
+    if reason is None:
         _finish(
             store, job_id, generation, JobState.succeeded, results=sorted(set(produced.values()))
         )
         return {"outcome": "succeeded"}
-    if stop.reason == "cancelled":
+    if reason == "cancelled":
         _finish(store, job_id, generation, JobState.cancelled)
         return {"outcome": "cancelled"}
-    if stop.reason == "shutdown":
+    if reason == "shutdown":
 
         def back(rec: JobRecord, pipe: Any) -> JobRecord | None:
             if not _ours(rec, generation):
