@@ -79,8 +79,8 @@ SALSA_FILES = (
     "beemsoft__webxr-handtracking-playground/public/shared/bvh/61/61_10_scaled.bvh",
 )
 SALSA_START_S = 3.8
-#: Environment variable naming the shared test-data folder (default: ../shared/testdata
-#: next to the repository).
+#: Environment variable naming the test-data folder that holds SALSA_FILES (default: the
+#: repository's tests/data, which ships them, else ../shared/testdata beside the repository).
 TESTDATA_ENV = "TROUPE_TESTDATA"
 
 
@@ -89,11 +89,15 @@ class MotionError(ValueError):
 
 
 def testdata_dir() -> Path:
-    """Folder of the shared third-party test data."""
+    """Folder of the third-party test data that holds the salsa take (see TESTDATA_ENV)."""
     env = os.environ.get(TESTDATA_ENV)
     if env:
         return Path(env)
-    return Path(__file__).resolve().parents[3] / "shared" / "testdata"
+    repo = Path(__file__).resolve().parents[3]  # worker/vision/synth/motions.py
+    shipped = repo / "tests" / "data"
+    if all((shipped / name).is_file() for name in SALSA_FILES):
+        return shipped
+    return repo.parent / "shared" / "testdata"
 
 
 def _rng(name: str, seed: int, person: int) -> np.random.Generator:
