@@ -97,6 +97,16 @@ def synth(
     wobble: Annotated[
         float, typer.Option(min=0.0, help="Non-rigid surface wobble amplitude, metres.")
     ] = 0.0,
+    rig: Annotated[
+        str,
+        typer.Option(
+            help="human (Troupe's 39-DoF template) or bvh (the salsa take's own 43-joint "
+            "skeleton on a body built from its bones; motion salsa)"
+        ),
+    ] = "human",
+    distortion_k1: Annotated[
+        float, typer.Option(help="Radial lens distortion k1 of every camera (OpenCV).")
+    ] = 0.0,
 ) -> None:
     """Synthesise a multi-camera bundle with exact ground truth (layout: docs/ARCHITECTURE.md)."""
     from worker.cli.library import SynthOptions, synthesize
@@ -118,6 +128,8 @@ def synth(
         silhouette_noise=silhouette_noise,
         calib_jitter_px=calib_jitter,
         wobble_m=wobble,
+        rig=rig,
+        distortion_k1=distortion_k1,
     )
     try:
         summary = synthesize(out, options, progress=True)

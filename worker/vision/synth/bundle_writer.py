@@ -53,6 +53,10 @@ RING_RADIUS_M = 4.2
 RING_HEIGHTS_M = (1.0, 2.2)
 RING_LOOK_AT_M = (0.0, 0.0, 0.95)
 RING_FOV_DEG = 45.0
+#: Skeletons and bodies of the persons: "human" = Troupe's parametric human (39 DoF);
+#: "bvh" = the salsa take's own 43-joint skeleton with a body built from its bones
+#: (worker.vision.synth.bvh_rig), templates/<p>.glb with that skeleton.
+RIGS = ("human", "bvh")
 #: Zero-padded width of frame file names.
 FRAME_DIGITS = 6
 
@@ -76,6 +80,8 @@ class SynthOptions:
     calib_jitter_px: float = 0.0  # pixels
     wobble_m: float = 0.0  # metres
     person_heights_m: tuple[float, ...] = field(default=())  # overrides PERSON_HEIGHTS_M
+    rig: str = "human"  # RIGS: the persons' skeleton and body
+    distortion_k1: float = 0.0  # radial distortion k1 of every camera (OpenCV), unit-less
 
     def validate(self) -> None:
         problems = []
@@ -89,6 +95,10 @@ class SynthOptions:
             problems.append(f"image size must be at least 16x16, got {self.width}x{self.height}")
         if self.identical_clothes and self.persons < 2:
             problems.append("identical_clothes needs at least 2 persons")
+        if self.rig not in RIGS:
+            problems.append(f"rig must be one of {', '.join(RIGS)}, got {self.rig!r}")
+        if self.rig == "bvh" and (self.motion != "salsa" or self.persons > 2):
+            problems.append("rig bvh plays the salsa take: motion salsa, 1 or 2 persons")
         if problems:
             raise ValueError("; ".join(problems))
 
@@ -119,6 +129,8 @@ def _templates(
         identical=options.identical_clothes,
     )
     out, looks = [], []
+    if options.rig == "bvh":
+        return _bvh_rig_templates(options, palettes, rng)
     for k, pid in enumerate(person_ids(options.persons)):
         h = (
             options.person_heights_m[k]
@@ -139,7 +151,41 @@ def _templates(
     return out, looks
 
 
+def _bvh_rig_templates(
+    options: SynthOptions, palettes: list, rng: np.random.Generator
+) -> tuple[list[BodyTemplate], list[PersonLook]]:
+    """Templates and looks of ``rig == "bvh"``; their motion is set aside in metadata
+    ("thetas", (F, D)) since it comes with the skeleton (worker.vision.synth.bvh_rig)."""
+    from worker.vision.synth.bvh_rig import salsa_rig_persons
+
+    pids = person_ids(options.persons)
+    templates, thetas = salsa_rig_persons(
+        pids, options.frames, options.fps, [PERSON_GIRTHS[k] for k in range(len(pids))]
+    )
+    looks = []
+    for k, (t, th) in enumerate(zip(templates, thetas, strict=True)):
+        phase = rng.uniform(0, 2 * np.pi, size=3)
+        base = np.array([palettes[k][BODY_PARTS[p]] for p in range(len(BODY_PARTS))])[
+            t.vertex_parts
+        ]
+        look = PersonLook.of(t, base, phase, k)
+        t.colors = look.vertex_colours(t.vertices)
+        t.metadata["thetas"] = th
+        looks.append(look)
+    return templates, looks
+
+
 def _ring(options: SynthOptions) -> Calibration:
+    from dataclasses import replace
+
+    ring = _plain_ring(options)
+    if options.distortion_k1 == 0.0:
+        return ring
+    dist = np.array([options.distortion_k1, 0.0, 0.0, 0.0, 0.0])
+    return Calibration(tuple(replace(c, dist=dist) for c in ring.cameras), up=ring.up)
+
+
+def _plain_ring(options: SynthOptions) -> Calibration:
     from worker.vision.calibration.ring import synthetic_ring
 
     return synthetic_ring(
@@ -182,9 +228,16 @@ def synthesize(out: str | Path, options: SynthOptions, *, progress: bool = False
     t_start = time.perf_counter()
     rng = np.random.default_rng(options.seed)
     templates, looks = _templates(options, rng)
-    thetas = make_motion(
-        options.motion, [t.skeleton for t in templates], options.frames, options.fps, options.seed
-    )
+    if options.rig == "bvh":
+        thetas = [t.metadata.pop("thetas") for t in templates]
+    else:
+        thetas = make_motion(
+            options.motion,
+            [t.skeleton for t in templates],
+            options.frames,
+            options.fps,
+            options.seed,
+        )
     truth = _write_calibrations(out, options)
     plates = _write_backgrounds(out, options, truth, rng)
     pids = person_ids(options.persons)
