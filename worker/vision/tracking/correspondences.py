@@ -510,7 +510,10 @@ class Features:
 
 
 def detect_features(
-    image: np.ndarray, mask: np.ndarray | None = None, min_inside_sizes: float = 0.0
+    image: np.ndarray,
+    mask: np.ndarray | None = None,
+    min_inside_sizes: float = 0.0,
+    min_inside_relative: float = 0.0,
 ) -> Features:
     """SIFT keypoints and descriptors (cv2.SIFT_create, default parameters).
 
@@ -520,6 +523,11 @@ def detect_features(
     min_inside_sizes: with a mask, keep only keypoints at least this many keypoint sizes
     (``cv2.KeyPoint.size``, the blob's diameter) inside the undilated mask
     (``LocalOptimisationSettings.sift_min_inside_sizes``); 0 keeps all.
+    min_inside_relative: with min_inside_sizes, a keypoint is also kept when it lies at least
+    this fraction of the silhouette's local half-width inside (the largest distance to the
+    mask's edge within one keypoint size of it): body-relative, so that a limb only a few
+    keypoint sizes wide keeps the keypoints along its middle at any resolution
+    (``LocalOptimisationSettings.sift_min_inside_relative``); 0: the absolute test alone.
     """
     image = np.asarray(image)
     if image.ndim == 3 and image.shape[2] == 3:
@@ -559,12 +567,8 @@ def detect_features(
         # A keypoint whose blob reaches the silhouette describes the occluding contour (a
         # head's whole dark disc, a limb's edge), which does not move with the surface: on
         # a turning head such matches pull the pose back towards the previous frame.
-        h, w = inside.shape
         keypoints = [
-            k
-            for k in keypoints
-            if inside[min(int(k.pt[1]), h - 1), min(int(k.pt[0]), w - 1)]
-            >= min_inside_sizes * k.size
+            k for k in keypoints if _inside_enough(inside, k, min_inside_sizes, min_inside_relative)
         ]
     descriptors = None
     if keypoints:
@@ -574,6 +578,22 @@ def detect_features(
     points = np.array([k.pt for k in keypoints], dtype=np.float64) + [x0, y0]
     sizes = np.array([k.size for k in keypoints], dtype=np.float64)
     return Features(points, np.asarray(descriptors, dtype=np.float32), sizes)
+
+
+def _inside_enough(inside: np.ndarray, k, min_sizes: float, relative: float) -> bool:
+    """Whether keypoint k (cv2.KeyPoint, crop pixels) is deep enough in the silhouette whose
+    distance-to-edge map (pixels) is ``inside``: min_sizes keypoint sizes, or (relative > 0)
+    ``relative`` times the map's largest value within one keypoint size of k."""
+    h, w = inside.shape
+    y, x = min(int(k.pt[1]), h - 1), min(int(k.pt[0]), w - 1)
+    depth = inside[y, x]
+    if depth >= min_sizes * k.size:
+        return True
+    if relative <= 0 or depth <= 0:
+        return False
+    r = max(int(np.ceil(k.size)), 1)
+    local = inside[max(y - r, 0) : y + r + 1, max(x - r, 0) : x + r + 1].max()
+    return bool(depth >= relative * local)
 
 
 def match_features(a: Features, b: Features, ratio: float) -> np.ndarray:

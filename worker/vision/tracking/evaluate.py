@@ -1,7 +1,9 @@
 """`troupe eval BUNDLE DIR`: compare tracks.json (+ surfaces.npz, + the label maps) with a
 synthetic bundle's ground truth and write report.json and PNG plots.
 
-report.json has ``joint_error_mm`` (mean, std, p95, max over all persons, frames, joints),
+report.json has ``joint_error_mm`` (mean, std, p95, max over all persons, frames, joints;
+a rig's fingers and eyes, worker.vision.body.rig_joints.UNSCORED_KINDS, are left out of it and
+of the lost frames, and kept in ``per_joint_mm``),
 ``vertex_error_mm`` (mean), ``lost_frames`` (frames where a person's mean joint error exceeds
 LOST_FRAME_MM), ``frames``, and ``persons.<id>.joint_error_mm`` / ``per_joint_mm`` /
 ``per_frame_mm``.
@@ -33,6 +35,7 @@ import cv2
 import numpy as np
 
 from api.tracks import TracksDocument
+from worker.vision.body.rig_joints import is_scored
 from worker.vision.export.label_maps import LABELS_DIR
 from worker.vision.segmentation.evaluate import (
     SWAP_MIN_PIXELS,
@@ -210,13 +213,15 @@ def evaluate(
             raise EvaluationError(
                 f"person {pid!r} has no ground truth (has {sorted(gt['persons'])})"
             )
-        names, err = _joint_errors(doc, pid, info.joint_names, gt["persons"][gid], n)
+        names, all_err = _joint_errors(doc, pid, info.joint_names, gt["persons"][gid], n)
+        scored = [j for j, nm in enumerate(names) if is_scored(nm)] or list(range(len(names)))
+        err = all_err[:, scored]
         per_frame = err.mean(axis=1)
         lost.update(int(i) for i in np.flatnonzero(per_frame > LOST_FRAME_MM))
         all_errors.append(err)
         entry: dict[str, Any] = {
             "joint_error_mm": _stats(err),
-            "per_joint_mm": {nm: float(err[:, j].mean()) for j, nm in enumerate(names)},
+            "per_joint_mm": {nm: float(all_err[:, j].mean()) for j, nm in enumerate(names)},
             "per_frame_mm": [float(x) for x in per_frame],
             "global_optimisation_frames": [
                 f.index for f in doc.frames if f.persons[pid].global_optimisation

@@ -68,8 +68,8 @@ def _worker_main(
     closes, or process ``parent`` is gone."""
     from threadpoolctl import threadpool_limits
 
-    from worker.vision.body.gltf_template import load_template
     from worker.vision.child_processes import exit_with
+    from worker.vision.tracking.rig_dof import tracking_template
     from worker.vision.tracking.tracker import PersonTracker
 
     exit_with(parent)
@@ -78,7 +78,7 @@ def _worker_main(
         trackers = {}
         try:
             for pid, (path, person_id) in persons.items():
-                template = load_template(path, name=pid)
+                template = tracking_template(path, pid, settings.rig)
                 trackers[pid] = PersonTracker(template, cameras, settings, person_id=person_id)
             conn.send(("ok", {pid: (t.theta, t.vertices) for pid, t in trackers.items()}))
         except Exception:

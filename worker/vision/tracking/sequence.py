@@ -68,9 +68,12 @@ class SequenceTracker:
             self._set_up(bundle, segmentation)
 
     def _set_up(self, bundle: Bundle, segmentation: SegmentationSettings | None) -> None:
-        from worker.vision.body.gltf_template import load_template
+        from worker.vision.tracking.rig_dof import tracking_template
 
-        self.templates = {pid: load_template(bundle.templates[pid], name=pid) for pid in self.ids}
+        self.templates = {
+            pid: tracking_template(bundle.templates[pid], pid, self.settings.rig)
+            for pid in self.ids
+        }
         # Algorithm 2: with several persons and processes > 1, every person's Algorithm 1 runs
         # in a worker process (person_process.py) and the views are segmented in a pool.
         processes = self.settings.worker_processes(len(self.ids))

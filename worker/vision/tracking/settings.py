@@ -52,6 +52,15 @@ class LocalOptimisationSettings(BaseModel):
         "occluding contour, not the surface (a head's whole disc turns with the body, not "
         "with the face); 0 keeps all (the paper)",
     )
+    sift_min_inside_relative: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="a SIFT keypoint failing sift_min_inside_sizes is kept when it is at least "
+        "this fraction of the silhouette's local half-width inside (the largest distance to "
+        "the edge within one keypoint size): body-relative, so thin limbs in small images keep "
+        "the keypoints along their middle; 0: the absolute test alone",
+    )
     occlusion_margin_px: int = Field(
         2,
         ge=0,
@@ -174,6 +183,19 @@ class SurfaceRefinementSettings(BaseModel):
     )
 
 
+class RigSettings(BaseModel):
+    """Which rig joints the pose leaves out (worker.vision.tracking.rig_dof)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    frozen: tuple[Literal["fingers", "eyes", "toes", "collars", "buttocks"], ...] = Field(
+        ("fingers", "eyes", "toes", "collars", "buttocks"),
+        description="kinds of rig joints (worker.vision.body.rig_joints.JOINT_KINDS, matched "
+        "by name) kept at the template's pose relative to their parent, without DoF; () "
+        "optimises every joint of the rig. Troupe's built-in human has none of them",
+    )
+
+
 class TrackingSettings(BaseModel):
     """All tracker settings of one run."""
 
@@ -183,6 +205,7 @@ class TrackingSettings(BaseModel):
     global_: GlobalOptimisationSettings = Field(GlobalOptimisationSettings(), alias="global")
     refinement: SurfaceRefinementSettings = SurfaceRefinementSettings()
     silhouettes: SilhouetteSettings = SilhouetteSettings()
+    rig: RigSettings = RigSettings()
     skinning: str = Field("dqs", pattern="^(dqs|lbs)$", description="eq. (1) blending")
     pipeline: str = Field(
         "local+global",

@@ -95,7 +95,9 @@ class PersonTracker:
         self.surface_ref = template.vertices.copy()  # carried surface, reference pose
         self.vertices = template.pose(theta0, method=self._skinning)  # V^t, posed
         self.features: list | None = None  # SIFT features of frame t per view
-        self.visible_parts: list[frozenset[int]] | None = None  # parts visible at frame t per view (None: all)
+        self.visible_parts: list[frozenset[int]] | None = (
+            None  # parts visible at frame t per view (None: all)
+        )
         self.others: list = []  # other persons' RenderMeshes at frame t (set by the caller)
         self.rng = np.random.default_rng(self.settings.seed)
         self.topology = MeshTopology.of(template.faces)
@@ -129,7 +131,12 @@ class PersonTracker:
             features = [
                 None
                 if img is None
-                else detect_features(img, sil, self.settings.local.sift_min_inside_sizes)
+                else detect_features(
+                    img,
+                    sil,
+                    self.settings.local.sift_min_inside_sizes,
+                    self.settings.local.sift_min_inside_relative,
+                )
                 for img, sil in zip(images, silhouettes, strict=True)
             ]
         self.features = list(features)
@@ -252,7 +259,9 @@ class PersonTracker:
         texture = None
         if run_local and self.features is not None and all(f is not None for f in self.features):
             features_t1 = [
-                detect_features(img, sil, s.local.sift_min_inside_sizes)  # type: ignore[arg-type]  # None image unhandled
+                detect_features(
+                    img, sil, s.local.sift_min_inside_sizes, s.local.sift_min_inside_relative
+                )  # type: ignore[arg-type]  # None image unhandled
                 for img, sil in zip(images, silhouettes, strict=True)
             ]
             texture = texture_correspondences(
