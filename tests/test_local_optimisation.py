@@ -502,3 +502,28 @@ def test_autoregression_fit_recovers_coefficients():
         x[t, 6:] = a[0] * x[t - 1, 6:] + a[1] * x[t - 2, 6:] + a[2] * x[t - 3, 6:]
     fitted = fit_autoregression(x, order=3, ridge=0.0)
     assert np.max(np.abs(fitted - a)) < AR_FIT_TOL
+
+
+ARM_WIDTH_PX = 14  # a forearm at 640 x 640 and 4 m: about 14 px across
+EDGE_DEPTH_PX = 2.0  # keypoints this close to the edge describe the contour
+
+
+def test_body_relative_filter_keeps_thin_limbs_middle():
+    """On a coarse print on a strip a few keypoint sizes wide the absolute test
+    (min_inside_sizes = 1) keeps about a quarter of the keypoints; the body-relative one
+    (min_inside_relative = 0.5) also keeps those along the middle (measured 19 of 70 against
+    45), still none at the edge."""
+    rng = np.random.default_rng(1)
+    h, w = 120, 400
+    strip = np.zeros((h, w), bool)
+    strip[60 - ARM_WIDTH_PX // 2 : 60 + ARM_WIDTH_PX // 2, 20:380] = True
+    texture = cv2.GaussianBlur(rng.normal(0.0, 1.0, (h, w)), (0, 0), 3.0)
+    image = np.full((h, w), 220.0)
+    image[strip] = 120.0 + PRINT_STD * (texture / texture.std())[strip]
+    image = np.clip(image, 0, 255).astype(np.uint8)
+    absolute = detect_features(image, strip, min_inside_sizes=1.0)
+    relative = detect_features(image, strip, min_inside_sizes=1.0, min_inside_relative=0.5)
+    assert len(relative) >= 2 * len(absolute) > 0
+    edge = cv2.distanceTransform(strip.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    depth = edge[relative.points[:, 1].astype(int), relative.points[:, 0].astype(int)]
+    assert depth.min() >= EDGE_DEPTH_PX
