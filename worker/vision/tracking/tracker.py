@@ -260,8 +260,11 @@ class PersonTracker:
         if run_local and self.features is not None and all(f is not None for f in self.features):
             features_t1 = [
                 detect_features(
-                    img, sil, s.local.sift_min_inside_sizes, s.local.sift_min_inside_relative
-                )  # type: ignore[arg-type]  # None image unhandled
+                    img,  # type: ignore[arg-type]  # None image unhandled
+                    sil,
+                    s.local.sift_min_inside_sizes,
+                    s.local.sift_min_inside_relative,
+                )
                 for img, sil in zip(images, silhouettes, strict=True)
             ]
             texture = texture_correspondences(
