@@ -23,7 +23,8 @@ BVH_DIR = Path("beemsoft__webxr-handtracking-playground/public/shared/bvh")
 BVH_JOINTS = 43
 WEIGHT_SUM_TOL = 1e-5  # the glb stores float32 weights
 JOINT_TOL_M = 1e-6  # ground-truth joints against the template's skeleton at frame 0
-FILE_TOL_M = 1e-9  # posed skeleton against the file's own joint positions
+FILE_TOL_M = 1e-9
+MIN_BODY_VOLUME_M3 = 0.03  # an adult body is about 0.06 m^3  # posed skeleton against the file's own joint positions
 # SecondLife skeleton: 10 finger joints per hand, 2 eyes, 2 collars, 2 buttocks frozen.
 BODY_JOINTS_WITH_DOF = BVH_JOINTS - 1 - 20 - 2 - 2 - 2
 
@@ -78,6 +79,10 @@ def test_rig_bundle_templates(rig_bundle):
         assert names == t.skeleton.names
         frame0 = np.asarray(gt["persons"][pid]["positions"][0])
         assert np.abs(frame0 - t.skeleton.positions).max() < JOINT_TOL_M
+        # Faces counter-clockwise from outside: a positive signed volume (m^3).
+        v, f = t.vertices, t.faces
+        volume = np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum() / 6
+        assert volume > MIN_BODY_VOLUME_M3
         # Not the built-in human: its own mesh, its own joint names.
         assert "lForeArm" in names and "elbow_l" not in names
 

@@ -258,7 +258,7 @@ def bone_body_mesh(skeleton: Skeleton, girth: float = 1.0) -> tuple[np.ndarray, 
     volume = field.reshape(*(len(a) for a in axes))
     verts, faces, _, _ = marching_cubes(volume, 0.0, spacing=(MESH_CELL_M,) * 3)
     verts = verts + lo
-    faces = faces[:, ::-1].astype(np.int64)  # skimage winds inward for a negative inside
+    faces = faces.astype(np.int64)  # counter-clockwise from outside: the field is < 0 inside
     # Keep the largest connected component (a finger tip may come off as an island).
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
