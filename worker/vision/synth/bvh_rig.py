@@ -228,7 +228,7 @@ def _primitives(skeleton: Skeleton, girth: float) -> list:
         out.append(("ellipsoid", chest_c, np.array([0.175, 0.115, 0.16]) * girth))
     if head is not None:
         eyes = [c for c in skeleton.children[head] if "Eye" in skeleton.names[c]]
-        centre = P[eyes].mean(axis=0) - [0.0, 0.0, 0.0] if eyes else P[head] + [0.0, 0.0, 0.08]
+        centre = P[eyes].mean(axis=0) if eyes else P[head] + [0.0, 0.0, 0.08]
         centre = np.array([P[head, 0], 0.5 * (P[head, 1] + centre[1]), centre[2]])
         out.append(("ellipsoid", centre, np.array([0.078, 0.095, 0.11])))
     return out
