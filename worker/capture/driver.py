@@ -172,18 +172,16 @@ def choose_templates(
 ) -> None:
     """Set ``bundle.templates`` as ``request`` asks (step 1 of the module docstring). Persons
     found in frame 0 go to ``work_dir/initialisation`` (a rerun reuses them)."""
-    if request.templates:
-        bundle.templates = dict(request.templates)
     if request.initialise is None:
+        if request.templates:
+            bundle.templates = dict(request.templates)
         return
-    fixed = dict(request.templates) or None
-    bundle.templates = dict(request.templates)
-    bundle.templates |= initialise_bundle(
+    bundle.templates = dict(request.templates) | initialise_bundle(
         bundle.root,
         persons=request.initialise,
         out_dir=work_dir / INITIALISATION_DIR,
         calibration=bundle.calibration,
-        fixed=fixed,
+        fixed=dict(request.templates) or None,
         settings=initialisation or FirstPoseSettings(),
         seed=seed,
         size_mismatch=size_mismatch,

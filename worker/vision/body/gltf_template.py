@@ -967,7 +967,9 @@ def load_template(
 
 
 # --------------------------------------------------------------------------- rig pose -> Theta
-def _reference_globals(template: BodyTemplate) -> np.ndarray:
+def reference_globals(template: BodyTemplate) -> np.ndarray:
+    """The template's joint transforms in the reference pose, (J, 4, 4): the rig's own when it
+    recorded them, else those of the skeleton's orientations and positions."""
     G = template.metadata.get("reference_globals")
     if G is None:
         sk = template.skeleton
@@ -990,7 +992,7 @@ def joint_transforms_from_rig(template: BodyTemplate, joint_globals: np.ndarray)
         raise GltfTemplateError(
             f"joint_globals: expected ({n_rig}, 4, 4), got {joint_globals.shape}"
         )
-    G_ref = _reference_globals(template)
+    G_ref = reference_globals(template)
     T = np.empty((sk.n_joints, 4, 4))
     for i, r in enumerate(rig_of):
         if r >= 0:

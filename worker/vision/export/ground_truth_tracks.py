@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from api.tracks import FrameTracks, PersonFrame, PersonInfo, TracksDocument
-from worker.vision.body.gltf_template import load_template, rig_pose_to_theta
+from worker.vision.body.gltf_template import load_template, reference_globals, rig_pose_to_theta
 from worker.vision.body.skeleton import ROOT_DOF
 from worker.vision.body.template import BodyTemplate
 from worker.vision.body.twists import exp_twist
@@ -34,16 +34,6 @@ JOINT_MATCH_TOL_M = 1e-6
 GROUND_TRUTH_VERSION = "ground-truth"
 #: Frame rate used when the bundle does not state one, frames per second.
 DEFAULT_FPS = 25.0
-
-
-def _reference_globals(template: BodyTemplate) -> np.ndarray:
-    from worker.vision.body.twists import rigid_transform
-
-    G = template.metadata.get("reference_globals")
-    if G is None:
-        sk = template.skeleton
-        return rigid_transform(sk.orientations, sk.positions)
-    return np.asarray(G, dtype=np.float64)
 
 
 def _joint_rotation(angles: np.ndarray, axes: np.ndarray) -> np.ndarray:
@@ -68,7 +58,7 @@ def rest_pose_globals(
     for name, th in (("theta_rest_0", theta_rest_0), ("theta_rest_f", theta_rest_f)):
         if np.shape(th) != (sk.n_dof,):
             raise TracksError(f"{name}: expected shape ({sk.n_dof},), got {np.shape(th)}")
-    G0 = _reference_globals(template0)
+    G0 = reference_globals(template0)
     out = np.empty_like(G0)
     root = exp_twist(np.asarray(theta_rest_f[:ROOT_DOF])) @ np.linalg.inv(
         exp_twist(np.asarray(theta_rest_0[:ROOT_DOF]))

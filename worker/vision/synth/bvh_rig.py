@@ -322,17 +322,9 @@ def salsa_rig_persons(
     scale for both (the leader to RIG_STATURE_M) keeps their contacts; the pair's mean root at
     the first frame is put over the origin and every person's median lowest foot point
     (joints and end sites) on z = 0."""
-    from worker.vision.synth.bvh import read_bvh
-    from worker.vision.synth.motions import SALSA_FILES, TESTDATA_ENV, MotionError, testdata_dir
+    from worker.vision.synth.motions import salsa_takes
 
-    paths = [testdata_dir() / f for f in SALSA_FILES[: len(names)]]
-    missing = [str(p) for p in paths if not p.is_file()]
-    if missing:
-        raise MotionError(
-            f"the bvh rig needs the CMU BVH files, not found: {missing} "
-            f"(set {TESTDATA_ENV} to the shared test-data folder)"
-        )
-    motions = [read_bvh(p) for p in paths]
+    motions = salsa_takes(len(names))
     scale = RIG_STATURE_M / rest_height_m(motions[0])
     templates = [
         bvh_template(m, n, scale=scale, girth=g)

@@ -34,7 +34,7 @@ import numpy as np
 
 from worker.vision.body.skeleton import Skeleton
 from worker.vision.synth import motions_contact
-from worker.vision.synth.bvh import read_bvh
+from worker.vision.synth.bvh import BvhMotion, read_bvh
 from worker.vision.synth.motions_body import realise
 from worker.vision.synth.motions_crossing import crossing
 from worker.vision.synth.motions_gait import (
@@ -100,6 +100,19 @@ def testdata_dir() -> Path:
     return repo.parent / "shared" / "testdata"
 
 
+def salsa_takes(count: int) -> list[BvhMotion]:
+    """The first ``count`` performers of the CMU salsa take (leader, follower), read from
+    ``testdata_dir()``. Raises MotionError naming the files when they are not there."""
+    paths = [testdata_dir() / f for f in SALSA_FILES[:count]]
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise MotionError(
+            f"salsa needs the CMU BVH files, not found: {missing} "
+            f"(set {TESTDATA_ENV} to the test-data folder)"
+        )
+    return [read_bvh(p) for p in paths]
+
+
 def _rng(name: str, seed: int, person: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), MOTIONS.index(name), person])
 
@@ -156,14 +169,7 @@ def _passers(
 def _salsa(skeletons: Sequence[Skeleton], n: int, fps: float, seed: int) -> list[np.ndarray]:
     del seed  # the mocap take is what it is; the scene turn and passers use the seed
     # One skeleton: the leader alone (retargeted on its own, so centred on the origin).
-    paths = [testdata_dir() / f for f in SALSA_FILES[: len(skeletons)]]
-    missing = [str(p) for p in paths if not p.is_file()]
-    if missing:
-        raise MotionError(
-            f"salsa needs the CMU BVH files, not found: {missing} "
-            f"(set {TESTDATA_ENV} to the shared test-data folder)"
-        )
-    motions = [read_bvh(p) for p in paths]
+    motions = salsa_takes(len(skeletons))
     results = retarget_bvh_group(motions, skeletons, fps=fps, n_frames=n, start_s=SALSA_START_S)
     out = []
     for sk, res in zip(skeletons, results, strict=True):
