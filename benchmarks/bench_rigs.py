@@ -62,6 +62,8 @@ def settings_of(args: argparse.Namespace) -> TrackingSettings:
     update: dict = {"local": local}
     if args.unfreeze:
         update["rig"] = default.rig.model_copy(update={"frozen": ()})
+    if args.no_unexplained:
+        update["unexplained"] = default.unexplained.model_copy(update={"enabled": False})
     return default.model_copy(update=update)
 
 
@@ -113,6 +115,9 @@ def main() -> None:
     ap.add_argument("--sift-min-inside", type=float, default=None)
     ap.add_argument("--sift-relative", type=float, default=None)
     ap.add_argument("--unfreeze", action="store_true", help="optimise every joint of the rig")
+    ap.add_argument(
+        "--no-unexplained", action="store_true", help="switch the unexplained-foreground search off"
+    )
     ap.add_argument("--tag", default="default", help="name of the tracking run's folder")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = ap.parse_args()

@@ -11,6 +11,9 @@ iterations:
 
 * initial particles: x_i = (1 - a_i) P(theta_local) + a_i P(theta_hat) + N(0, sigma_0^2), a_i
   evenly spaced in [0, 1] (the two end particles are the two hypotheses themselves, undiffused);
+  given further hypotheses (poses that reach into unexplained foreground,
+  ``worker.vision.tracking.unexplained``; not in the paper), a fraction of the particles
+  starts around them instead, each hypothesis once undiffused;
 * iteration t: energies E_i; weights pi_i ~ exp(-beta_t (E_i - min E)); the schedule beta_t is
   *adaptive*: the smallest beta >= beta_{t-1} whose effective sample size
   (sum pi)^2 / sum pi^2 is SURVIVAL_RATE * N (Deutscher & Reid's annealed particle filter uses
@@ -325,14 +328,26 @@ def _initial_particles(
     low: np.ndarray,
     high: np.ndarray,
     rng: np.random.Generator,
+    x_extra: np.ndarray | None = None,
+    extra_fraction: float = 0.0,
 ) -> np.ndarray:
     """Initial particles (N, h) (Sec. 4.1.2): x_i = (1 - a_i) P(theta_local) + a_i
     P(theta_hat) + N(0, diffusion^2), a_i evenly spaced in [0, 1], the two end particles
-    undiffused, clipped to the joint limits [low, high] (h,)."""
+    undiffused, clipped to the joint limits [low, high] (h,). x_extra: (K, h) further
+    hypotheses; round(extra_fraction * (N - 2)) of the inner particles start around them
+    instead (each hypothesis in turn, its first particle undiffused)."""
     h = x_local.size
     a = np.linspace(0.0, 1.0, n)[:, None]
     x = (1.0 - a) * x_local + a * x_hat
     x[1:-1] += rng.normal(size=(n - 2, h)) * diffusion
+    if x_extra is not None and len(x_extra) and n > 2:
+        m = int(round(extra_fraction * (n - 2)))
+        if m > 0:
+            rows = np.arange(m)
+            extra = x_extra[rows % len(x_extra)].copy()
+            extra[len(x_extra) :] += rng.normal(size=(max(m - len(x_extra), 0), h)) * diffusion
+            pick = np.linspace(1, n - 2, m).round().astype(np.int64)
+            x[pick] = extra
     return np.clip(x, low, high)
 
 
@@ -399,6 +414,8 @@ def global_optimisation(
     surface: np.ndarray | None = None,
     diffusion_m: float = DEFAULT_DIFFUSION_M,
     nthreads: int = 0,
+    hypotheses: np.ndarray | None = None,
+    hypothesis_fraction: float = 0.5,
 ) -> GlobalResult:
     """Minimise eq. (6) over the DoF ``dof_indices`` by interacting simulated annealing.
 
@@ -410,7 +427,8 @@ def global_optimisation(
     part and ``skinning`` are used) or GlobalOptimisationSettings; default settings if None.
     rng: numpy Generator or seed (default: TrackingSettings.seed). estimate: "best" or "mean"
     (module docstring). mesh, surface: see SilhouetteEnergy. diffusion_m: initial diffusion
-    of root translation DoF, metres. nthreads: ray-casting threads (0 = all).
+    of root translation DoF, metres. nthreads: ray-casting threads (0 = all). hypotheses:
+    (K, D) further poses the particles start around (hypothesis_fraction of them), or None.
     Returns a GlobalResult; with h = 0 the local pose and its energy, no particles.
     """
     method, settings, rng = _resolve_settings(settings, rng)
@@ -444,7 +462,12 @@ def global_optimisation(
     n, low, high, diffusion, floor_std = _search_space(skeleton, dofs, settings, diffusion_m)
 
     x_local = np.clip(theta_local[dofs], low, high)
-    x = _initial_particles(x_local, x_hat, n, diffusion, low, high, rng)
+    x_extra = None
+    if hypotheses is not None and len(hypotheses):
+        x_extra = np.clip(np.asarray(hypotheses, dtype=np.float64)[:, dofs], low, high)
+    x = _initial_particles(
+        x_local, x_hat, n, diffusion, low, high, rng, x_extra, hypothesis_fraction
+    )
     run = _anneal(energy, x, x_local, settings.iterations, low, high, floor_std, rng)
 
     out_x, out_e, out_s = _final_estimate(run, energy, estimate, low, high)

@@ -183,6 +183,49 @@ class SurfaceRefinementSettings(BaseModel):
     )
 
 
+class UnexplainedSettings(BaseModel):
+    """Foreground no model part explains, and the limb chain that takes it
+    (worker.vision.tracking.unexplained; not in the paper)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    enabled: bool = Field(
+        True,
+        description="look for unexplained foreground after the local optimisation: a limb "
+        "chain that can reach an unexplained volume is misaligned (eq. (5)'s labelling) and "
+        "the particles of the global optimisation start from poses that reach into it",
+    )
+    margin_px: int = Field(
+        3, ge=1, description="the model's projection is grown by this before U_c is cut, pixels"
+    )
+    min_view_fraction: float = Field(
+        0.02, ge=0, description="a view counts when U_c holds this fraction of Z_F"
+    )
+    min_views: int = Field(2, ge=1, description="a voxel must be in U_c in this many views")
+    voxel_m: float = Field(0.04, gt=0, description="voxel side of the unexplained volumes, m")
+    reach_m: float = Field(
+        0.6, ge=0, description="the voxel box is the model's box grown by this, metres"
+    )
+    min_model_distance_m: float = Field(
+        0.08, ge=0, description="a voxel nearer than this to a model vertex is explained, m"
+    )
+    min_volume_m3: float = Field(
+        0.0008, gt=0, description="unexplained volumes smaller than this are ignored, m^3"
+    )
+    reach_slack_m: float = Field(
+        0.1, ge=0, description="a chain reaches a volume within its length plus this, metres"
+    )
+    hypotheses: int = Field(
+        12, ge=1, description="reaching poses (inverse kinematics solves) per person-frame"
+    )
+    particle_fraction: float = Field(
+        0.5,
+        ge=0,
+        le=1,
+        description="fraction of the initial particles started around the reaching poses",
+    )
+
+
 class RigSettings(BaseModel):
     """Which rig joints the pose leaves out (worker.vision.tracking.rig_dof)."""
 
@@ -206,6 +249,7 @@ class TrackingSettings(BaseModel):
     refinement: SurfaceRefinementSettings = SurfaceRefinementSettings()
     silhouettes: SilhouetteSettings = SilhouetteSettings()
     rig: RigSettings = RigSettings()
+    unexplained: UnexplainedSettings = UnexplainedSettings()
     skinning: str = Field("dqs", pattern="^(dqs|lbs)$", description="eq. (1) blending")
     pipeline: str = Field(
         "local+global",

@@ -102,6 +102,7 @@ class PersonTracker:
         self.rng = np.random.default_rng(self.settings.seed)
         self.topology = MeshTopology.of(template.faces)
         self._dominant = template.dominant_bone
+        self._chains: list | None = None  # limb chains of the skeleton, on first use
 
     @property
     def _skinning(self) -> SkinningMethod:
@@ -196,12 +197,14 @@ class PersonTracker:
             theta = local.theta
             lap("local")
             energies, dofs = self._misaligned_limbs(local, obs)
+            dofs, hypotheses = self._unexplained_limbs(local, obs, dofs)
         else:
             # Global only (ablation): the whole space every frame, from the previous pose and
             # the prediction (the two hypotheses of Sec. 4.1.2's initial particles).
             theta = self.theta
             dofs = np.arange(self.template.skeleton.n_dof)
-        theta, global_ran, h = self._global_optimisation(theta, prediction, dofs, obs)
+            hypotheses = None
+        theta, global_ran, h = self._global_optimisation(theta, prediction, dofs, obs, hypotheses)
         lap("global")
 
         vertices_p = self.template.pose(theta, method=self._skinning, vertices=self.surface_ref)
@@ -310,16 +313,54 @@ class PersonTracker:
         dofs = mis.dof if (mis.any and s.pipeline == "local+global") else np.zeros(0, int)
         return energies, dofs
 
+    def _unexplained_limbs(
+        self, local, obs: list[ViewObservation], dofs: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Foreground no model part explains at the local optimum
+        (``worker.vision.tracking.unexplained``): the DoF of the chains that reach it join
+        ``dofs`` (h,) of eq. (5)'s labelling, and poses that reach into it (K, D) become
+        particle hypotheses. Returns (the DoF to optimise globally, the hypotheses or None)."""
+        from worker.vision.tracking.unexplained import find_unexplained, reach_hypotheses
+
+        s = self.settings
+        if not s.unexplained.enabled or s.pipeline != "local+global":
+            return dofs, None
+        if self._chains is None:
+            from worker.vision.tracking.unexplained import limb_chains
+
+            self._chains = limb_chains(self.template.skeleton)
+        skeleton = self.template.skeleton
+        found = find_unexplained(
+            skeleton,
+            local.theta,
+            local.vertices,
+            self.template.faces,
+            obs,
+            s.unexplained,
+            self._chains,
+        )
+        chains = {v.chain for v in found.volumes if v.chain >= 0}
+        if not chains:
+            return dofs, None
+        if len(dofs) < skeleton.n_dof:
+            extra = np.concatenate([self._chains[k].dofs for k in sorted(chains)])
+            dofs = np.union1d(dofs, extra).astype(np.int64)
+        hypotheses = reach_hypotheses(
+            skeleton, local.theta, found, s.unexplained.hypotheses, self.rng
+        )
+        return dofs, hypotheses
+
     def _global_optimisation(
         self,
         theta: np.ndarray,
         prediction: np.ndarray,
         dofs: np.ndarray,
         obs: list[ViewObservation],
+        hypotheses: np.ndarray | None = None,
     ) -> tuple[np.ndarray, bool, int]:
         """Global optimisation of the DoF ``dofs`` (h,) of the misaligned limbs (Sec. 4.1.2,
-        eq. (6)-(9)), from theta (D,) and the prediction (D,). Returns (theta (D,), whether
-        it ran, h)."""
+        eq. (6)-(9)), from theta (D,) and the prediction (D,); hypotheses: (K, D) further
+        poses the particles start around, or None. Returns (theta (D,), whether it ran, h)."""
         from worker.vision.tracking.global_optimisation import global_optimisation
 
         global_ran = False
@@ -335,6 +376,8 @@ class PersonTracker:
                 settings=self.settings,
                 rng=self.rng,
                 surface=self.surface_ref,
+                hypotheses=hypotheses,
+                hypothesis_fraction=self.settings.unexplained.particle_fraction,
             )
             theta = result.theta
             global_ran = True
