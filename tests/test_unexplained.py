@@ -23,7 +23,7 @@ from worker.vision.tracking.unexplained import (
 N_CAMERAS = 8
 SIZE_PX = 300
 DEG = np.pi / 180.0
-MISSED_FRACTION = 0.005  # render pixels the filled faces miss, of the silhouette
+MISSED_FRACTION = 0.005  # render pixels the raster misses, of the silhouette
 REACH_MM = 40.0  # the best reaching pose puts the wrist this near its true place
 BACK_MM = 30.0  # elbow and wrist after the tracker brought the arm back
 BACK_WITHIN_FRAMES = 3
@@ -72,11 +72,12 @@ def test_the_human_has_four_limb_chains(template):
 
 
 def test_coverage_is_the_projected_body(template, scene):
-    """The filled faces hold the pixels of the ray-cast render (but for a few on sub-pixel
-    slivers) and reach at most one pixel beyond it (fillPoly draws the triangles' edges)."""
+    """The rasterised model holds the pixels of the ray-cast render (but for a few on
+    sub-pixel slivers) and reaches at most one pixel beyond it."""
     true, _, cameras, silhouettes = scene
-    for camera, silhouette in zip(cameras, silhouettes, strict=True):
-        covered = model_coverage(observe(camera, silhouette), template.pose(true), template.faces)
+    observations = [observe(c, s) for c, s in zip(cameras, silhouettes, strict=True)]
+    coverage = model_coverage(observations, template.pose(true), template.faces)
+    for silhouette, covered in zip(silhouettes, coverage, strict=True):
         grown = cv2.dilate(silhouette.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         assert (silhouette & ~covered).sum() <= MISSED_FRACTION * silhouette.sum()
         assert not (covered & ~grown).any()

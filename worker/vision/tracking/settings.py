@@ -202,6 +202,13 @@ class UnexplainedSettings(BaseModel):
         0.02, ge=0, description="a view counts when U_c holds this fraction of Z_F"
     )
     min_views: int = Field(2, ge=1, description="a voxel must be in U_c in this many views")
+    min_own_fraction: float = Field(
+        0.5,
+        ge=0,
+        le=1,
+        description="a voxel must be in the person's own silhouette (not another person's "
+        "pixels) in this fraction of the views it projects into",
+    )
     voxel_m: float = Field(0.04, gt=0, description="voxel side of the unexplained volumes, m")
     reach_m: float = Field(
         0.6, ge=0, description="the voxel box is the model's box grown by this, metres"
@@ -217,6 +224,12 @@ class UnexplainedSettings(BaseModel):
     )
     hypotheses: int = Field(
         12, ge=1, description="reaching poses (inverse kinematics solves) per person-frame"
+    )
+    lost_limb_distance_m: float = Field(
+        0.25,
+        ge=0,
+        description="a chain with a joint below its first this near an unexplained volume is "
+        "not lost and does not take it, metres",
     )
     particle_fraction: float = Field(
         0.5,

@@ -16,7 +16,9 @@ least ``min_view_fraction`` of Z_F (eq. (8)).
 
 In 3D, the voxels (side ``voxel_m``) of a box around the model grown by ``reach_m`` are kept
 when they lie in the person's visual hull (inside F_c, or on another person's pixels O_c, in
-every view they project into), inside U_c in at least ``min_views`` views, and at least
+every view they project into; inside F_c itself in at least ``min_own_fraction`` of them, so
+that the space hidden behind the other person is not taken for the person), inside U_c in at
+least ``min_views`` views, and at least
 ``min_model_distance_m`` from every model vertex. Their 26-connected components of at least
 ``min_volume_m3`` are the unexplained volumes.
 
@@ -24,7 +26,10 @@ Each volume goes to the limb chain that can reach it: the chains are the kinemat
 end in a leaf of the optimised skeleton (arms, legs, head: ``limb_chains``), each from its
 first joint with three DoF; a chain reaches a volume when the volume's centroid lies within
 the chain's length (plus ``reach_slack_m``) of its first joint, and of the chains that reach
-it the one with the nearest first joint, relative to its length, takes it.
+it the one with the nearest first joint takes it, unless it is not lost: one of its joints below
+the first lies within ``lost_limb_distance_m`` of the volume (a limb near its evidence is the
+local optimisation's and eq. (5)'s to correct; in contact the volumes near the limbs hold the
+other person's mislabelled pixels as often as the limb's own).
 
 The chain is then misaligned (eq. (5)'s labelling, Algorithm 1), and the particle
 initialisation of Sec. 4.1.2 gets hypotheses that put the chain's end joint into the volume
@@ -161,19 +166,17 @@ def limb_chains(skeleton: Skeleton) -> list[LimbChain]:
     return chains
 
 
-def model_coverage(obs: ViewObservation, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """B_c: (H, W) bool, the pixels covered by the projected model (every face filled).
+def model_coverage(
+    observations: Sequence[ViewObservation], vertices: np.ndarray, faces: np.ndarray
+) -> list[np.ndarray]:
+    """B_c per view: (H, W) bool, the pixels the projected model covers (z-buffer raster of
+    worker.vision.render.raster at full resolution). vertices: (V, 3) metres, world. faces:
+    (F, 3) int64."""
+    from worker.vision.render import RenderMesh
+    from worker.vision.render.raster import raster_layers
 
-    vertices: (V, 3) metres, world. faces: (F, 3) int64."""
-    cam = obs.camera
-    pixels, depth = cam.project_with_depth(vertices)
-    tri = faces[(depth[faces] > 0).all(axis=1)]
-    mask = np.zeros((cam.height, cam.width), dtype=np.uint8)
-    if len(tri):
-        # one fillPoly call for all triangles (cv2 scan-converts them at C speed)
-        polys = np.round(pixels[tri] * 16).astype(np.int32)  # 4 fractional bits
-        cv2.fillPoly(mask, list(polys), 1, lineType=cv2.LINE_8, shift=4)
-    return mask.astype(bool)
+    layers = raster_layers([o.camera for o in observations], [RenderMesh(vertices, faces, 1)])
+    return [np.asarray(layer.person) > 0 for layer in layers]
 
 
 def unexplained_masks(
@@ -188,8 +191,10 @@ def unexplained_masks(
     disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
     square = np.ones((3, 3), np.uint8)
     out = []
-    for obs in observations:
-        covered = cv2.dilate(model_coverage(obs, vertices, faces).astype(np.uint8), disk)
+    for obs, coverage in zip(
+        observations, model_coverage(observations, vertices, faces), strict=True
+    ):
+        covered = cv2.dilate(coverage.astype(np.uint8), disk)
         u = (obs.silhouette & ~covered.astype(bool)).astype(np.uint8)
         out.append(cv2.morphologyEx(u, cv2.MORPH_OPEN, square).astype(bool))
     return out
@@ -210,12 +215,14 @@ def _hull_and_votes(
     masks: Sequence[np.ndarray],
     points: np.ndarray,
     voxel_m: float,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(N,) bool: inside F_c or O_c in every view the point projects into; (N,) int: views
-    where it is in U_c. Both masks are grown by half a voxel's projected size (at the
+    where it is in U_c; (N,) float: the fraction of those views where it is in F_c itself. Both masks are grown by half a voxel's projected size (at the
     points' median depth), so that a limb thinner than two voxels keeps its voxels."""
     hull = np.ones(len(points), dtype=bool)
     votes = np.zeros(len(points), dtype=np.int64)
+    own = np.zeros(len(points), dtype=np.int64)
+    seen = np.zeros(len(points), dtype=np.int64)
     for obs, u in zip(observations, masks, strict=True):
         cam = obs.camera
         px, depth = cam.project_with_depth(points)
@@ -224,8 +231,10 @@ def _hull_and_votes(
             continue
         r = int(np.ceil(0.5 * voxel_m * float(cam.K[0, 0]) / float(np.median(depth[front]))))
         disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-        body = obs.silhouette if obs.occluded is None else obs.silhouette | obs.occluded
-        body = cv2.dilate(body.astype(np.uint8), disk).astype(bool)
+        mine = cv2.dilate(obs.silhouette.astype(np.uint8), disk).astype(bool)
+        body = mine
+        if obs.occluded is not None:
+            body = mine | cv2.dilate(obs.occluded.astype(np.uint8), disk).astype(bool)
         grown = cv2.dilate(u.astype(np.uint8), disk).astype(bool)
         ix = np.round(px).astype(np.int64)
         inside = (
@@ -242,22 +251,33 @@ def _hull_and_votes(
         hit = np.zeros(len(points), dtype=bool)
         hit[inside] = grown[y, x]
         votes += hit
-    return hull, votes
+        seen += inside
+        own[np.flatnonzero(inside)[mine[y, x]]] += 1
+    return hull, votes, own / np.maximum(seen, 1)
 
 
 def assign_chain(
-    chains: Sequence[LimbChain], joints: np.ndarray, centroid: np.ndarray, slack_m: float
+    chains: Sequence[LimbChain],
+    joints: np.ndarray,
+    points: np.ndarray,
+    slack_m: float,
+    lost_m: float,
 ) -> int:
-    """The chain that takes a volume with this centroid (3,) metres, given the posed joint
-    positions (J, 3) metres; -1 when none reaches it (module docstring)."""
+    """The chain that takes a volume of voxel centres points (P, 3) metres, given the posed
+    joint positions (J, 3) metres; -1 when none reaches it, or when the one that does has a
+    joint below its first within lost_m of the volume (module docstring)."""
+    centroid = points.mean(axis=0)
     best, best_score = -1, np.inf
     for k, chain in enumerate(chains):
         d = float(np.linalg.norm(centroid - joints[chain.base]))
         if d > chain.length_m + slack_m:
             continue
-        score = d / max(chain.length_m, 1e-6)
-        if score < best_score:
-            best, best_score = k, score
+        if d < best_score:
+            best, best_score = k, d
+    if best >= 0:
+        near, _ = cKDTree(points).query(joints[chains[best].joints[1:]])
+        if float(np.min(near)) < lost_m:
+            return -1
     return best
 
 
@@ -285,8 +305,8 @@ def find_unexplained(
         return Unexplained(fractions, volumes, settings.voxel_m, chains)
     masks = [u if c else np.zeros_like(u) for u, c in zip(masks, counted, strict=True)]
     grid, shape = _voxel_grid(vertices, settings.reach_m, settings.voxel_m)
-    hull, votes = _hull_and_votes(observations, masks, grid, settings.voxel_m)
-    keep = hull & (votes >= settings.min_views)
+    hull, votes, own = _hull_and_votes(observations, masks, grid, settings.voxel_m)
+    keep = hull & (votes >= settings.min_views) & (own >= settings.min_own_fraction)
     if keep.any():
         far, _ = cKDTree(vertices).query(
             grid[keep], distance_upper_bound=settings.min_model_distance_m
@@ -304,7 +324,9 @@ def find_unexplained(
         if k == 0:
             continue
         points = grid[labels == k]
-        chain = assign_chain(chains, joints, points.mean(axis=0), settings.reach_slack_m)
+        chain = assign_chain(
+            chains, joints, points, settings.reach_slack_m, settings.lost_limb_distance_m
+        )
         volumes.append(UnexplainedVolume(points, chain))
     return Unexplained(fractions, volumes, settings.voxel_m, chains)
 
