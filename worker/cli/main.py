@@ -100,8 +100,10 @@ def synth(
     rig: Annotated[
         str,
         typer.Option(
-            help="human (Troupe's 39-DoF template) or bvh (the salsa take's own 43-joint "
-            "skeleton on a body built from its bones; motion salsa)"
+            help="human (Troupe's 39-DoF template), bvh (the salsa take's own 43-joint "
+            "skeleton on a body built from its bones) or xbot (the Mixamo Xbot model's own "
+            "67-joint rig, mesh and skin; needs Xbot.glb in the test data); bvh and xbot play "
+            "motion salsa"
         ),
     ] = "human",
     distortion_k1: Annotated[

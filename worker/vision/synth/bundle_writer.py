@@ -55,8 +55,12 @@ RING_LOOK_AT_M = (0.0, 0.0, 0.95)
 RING_FOV_DEG = 45.0
 #: Skeletons and bodies of the persons: "human" = Troupe's parametric human (39 DoF);
 #: "bvh" = the salsa take's own 43-joint skeleton with a body built from its bones
-#: (worker.vision.synth.bvh_rig), templates/<p>.glb with that skeleton.
-RIGS = ("human", "bvh")
+#: (worker.vision.synth.bvh_rig), templates/<p>.glb with that skeleton; "xbot" = the Mixamo
+#: Xbot model's own 67-joint rig, mesh and skin dancing the salsa take
+#: (worker.vision.synth.xbot_rig).
+RIGS = ("human", "bvh", "xbot")
+#: Rigs whose skeleton comes with its motion (the salsa take, 1 or 2 persons).
+SALSA_RIGS = ("bvh", "xbot")
 #: Zero-padded width of frame file names.
 FRAME_DIGITS = 6
 
@@ -97,8 +101,8 @@ class SynthOptions:
             problems.append("identical_clothes needs at least 2 persons")
         if self.rig not in RIGS:
             problems.append(f"rig must be one of {', '.join(RIGS)}, got {self.rig!r}")
-        if self.rig == "bvh" and (self.motion != "salsa" or self.persons > 2):
-            problems.append("rig bvh plays the salsa take: motion salsa, 1 or 2 persons")
+        if self.rig in SALSA_RIGS and (self.motion != "salsa" or self.persons > 2):
+            problems.append(f"rig {self.rig} plays the salsa take: motion salsa, 1 or 2 persons")
         if problems:
             raise ValueError("; ".join(problems))
 
@@ -129,8 +133,8 @@ def _templates(
         identical=options.identical_clothes,
     )
     out, looks = [], []
-    if options.rig == "bvh":
-        return _bvh_rig_templates(options, palettes, rng)
+    if options.rig in SALSA_RIGS:
+        return _salsa_rig_templates(options, palettes, rng)
     for k, pid in enumerate(person_ids(options.persons)):
         h = (
             options.person_heights_m[k]
@@ -151,17 +155,23 @@ def _templates(
     return out, looks
 
 
-def _bvh_rig_templates(
+def _salsa_rig_templates(
     options: SynthOptions, palettes: list, rng: np.random.Generator
 ) -> tuple[list[BodyTemplate], list[PersonLook]]:
-    """Templates and looks of ``rig == "bvh"``; their motion is set aside in metadata
-    ("thetas", (F, D)) since it comes with the skeleton (worker.vision.synth.bvh_rig)."""
-    from worker.vision.synth.bvh_rig import salsa_rig_persons
-
+    """Templates and looks of a rig in SALSA_RIGS; their motion is set aside in metadata
+    ("thetas", (F, D)) since it comes with the skeleton (worker.vision.synth.bvh_rig,
+    worker.vision.synth.xbot_rig)."""
     pids = person_ids(options.persons)
-    templates, thetas = salsa_rig_persons(
-        pids, options.frames, options.fps, [PERSON_GIRTHS[k] for k in range(len(pids))]
-    )
+    if options.rig == "xbot":
+        from worker.vision.synth.xbot_rig import salsa_xbot_persons
+
+        templates, thetas = salsa_xbot_persons(pids, options.frames, options.fps)
+    else:
+        from worker.vision.synth.bvh_rig import salsa_rig_persons
+
+        templates, thetas = salsa_rig_persons(
+            pids, options.frames, options.fps, [PERSON_GIRTHS[k] for k in range(len(pids))]
+        )
     looks = []
     for k, (t, th) in enumerate(zip(templates, thetas, strict=True)):
         phase = rng.uniform(0, 2 * np.pi, size=3)
@@ -228,7 +238,7 @@ def synthesize(out: str | Path, options: SynthOptions, *, progress: bool = False
     t_start = time.perf_counter()
     rng = np.random.default_rng(options.seed)
     templates, looks = _templates(options, rng)
-    if options.rig == "bvh":
+    if options.rig in SALSA_RIGS:
         thetas = [t.metadata.pop("thetas") for t in templates]
     else:
         thetas = make_motion(
