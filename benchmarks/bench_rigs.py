@@ -1,13 +1,15 @@
 """Benchmark: a studio's own rig, tracked the way a studio would use Troupe.
 
-Run: .venv/bin/python benchmarks/bench_rigs.py [--frames N] [--cameras C] [--size PX]
-     [--work DIR] [--sift-min-inside X] [--sift-relative X] [--unfreeze] [--json FILE]
+Run: .venv/bin/python benchmarks/bench_rigs.py [--rig {bvh,xbot}] [--frames N] [--cameras C]
+     [--size PX] [--work DIR] [--sift-min-inside X] [--sift-relative X] [--unfreeze]
+     [--json FILE]
 
-Synthesises ``troupe synth --rig bvh --motion salsa --persons 2 --cameras C --width PX
---height PX --frames N --sensor-noise 2 --distortion-k1 -0.08`` (the CMU salsa pair on the
-take's own 43-joint skeleton, a body built from its bones, hand-holding in the first frames;
-plates given) under ``--work`` (cached by name; needs TROUPE_TESTDATA or ../shared/testdata
-with the salsa BVH files), tracks it with the default settings (``track_bundle``, as ``troupe
+Synthesises ``troupe synth --rig RIG --motion salsa --persons 2 --cameras C --width PX
+--height PX --frames N --sensor-noise 2 --distortion-k1 -0.08`` (the CMU salsa pair,
+hand-holding in the first frames, plates given; rig bvh: on the take's own 43-joint skeleton
+with a body built from its bones; rig xbot: on the Mixamo Xbot model's own 67-joint rig, mesh
+and skin) under ``--work`` (cached by name; needs TROUPE_TESTDATA or ../shared/testdata with
+the salsa BVH files, and for xbot Xbot.glb), tracks it with the default settings (``track_bundle``, as ``troupe
 track``; the flags change one setting each, for A/B runs) and prints the acceptance figures:
 mean / p95 / max joint error (fingers and eyes left out, as ``troupe eval``), the forearms and
 hands' mean, person-frames over 60 mm, labelling accuracy over the true foreground, identity
@@ -43,6 +45,8 @@ TARGETS = {
     "s_per_frame": 4.0,
     "global_share_pct": 20.0,
 }
+#: Joints of each rig case.
+RIG_JOINTS = {"bvh": 43, "xbot": 67}
 #: Forearm and hand joints of a rig (SecondLife lForeArm / lHand, Mixamo LeftForeArm / LeftHand).
 ARMS = re.compile(r"forearm$|hand$", re.IGNORECASE)
 
@@ -108,6 +112,7 @@ def figures(bundle: Path, out: Path, seconds: float) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--rig", choices=("bvh", "xbot"), default="bvh")
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--cameras", type=int, default=8)
     ap.add_argument("--size", type=int, default=640, help="image side, pixels")
@@ -124,9 +129,9 @@ def main() -> None:
 
     options = SynthOptions(
         persons=2, cameras=args.cameras, frames=args.frames, width=args.size, height=args.size,
-        motion="salsa", rig="bvh", sensor_noise=2.0, distortion_k1=-0.08,
+        motion="salsa", rig=args.rig, sensor_noise=2.0, distortion_k1=-0.08,
     )  # fmt: skip
-    name = f"bvh_salsa_2p_{args.cameras}c_{args.size}px_{args.frames}f"
+    name = f"{args.rig}_salsa_2p_{args.cameras}c_{args.size}px_{args.frames}f"
     bundle = args.work / name
     if not (bundle / "synth.json").exists():
         synthesize(bundle, options)
@@ -135,7 +140,7 @@ def main() -> None:
     track_bundle(bundle, out, settings=settings_of(args))
     seconds = time.perf_counter() - t0
     fig = figures(bundle, out, seconds)
-    print(f"rig bvh (43 joints), salsa, 2 persons x {args.cameras} cameras x {args.size}px, "
+    print(f"rig {args.rig} ({RIG_JOINTS[args.rig]} joints), salsa, 2 persons x {args.cameras} cameras x {args.size}px, "
           f"{args.frames} frames, run {args.tag!r}")  # fmt: skip
     for key, value in fig.items():
         target = TARGETS.get(key)
