@@ -120,6 +120,7 @@ class BoneMatch:
 
 
 def _sided() -> list[BoneMatch]:
+    """The matches of the arms and legs, left then right (Mixamo Left/Right, SecondLife l/r)."""
     out = []
     for X, b in (("Left", "l"), ("Right", "r")):
         fingers_x = tuple(f"{X}Hand{f}1" for f in ("Index", "Middle", "Ring", "Pinky"))
@@ -136,8 +137,8 @@ def _sided() -> list[BoneMatch]:
     return out
 
 
-#: The joint map of the module docstring (2), in Xbot joint order where it matters (parents
-#: before children is not needed: rotations are world rotations).
+#: The joint map of the module docstring (2). Order does not matter: each match sets a world
+#: rotation.
 BONE_MATCHES: tuple[BoneMatch, ...] = (
     BoneMatch("Hips", "hip"),
     BoneMatch("Spine", "abdomen", ("Spine1",), ("chest",)),
