@@ -292,7 +292,9 @@ class _Problem:
         return D, M, U
 
     def pose(self, theta: np.ndarray) -> np.ndarray:
-        return self.template.pose(theta, method=cast(SkinningMethod, self.settings.skinning), vertices=self.surface)
+        return self.template.pose(
+            theta, method=cast(SkinningMethod, self.settings.skinning), vertices=self.surface
+        )
 
     def outline_of(self, vertices: np.ndarray) -> list[np.ndarray]:
         """Per view the model outline vertices of ``vertices`` (cached for the last pose)."""

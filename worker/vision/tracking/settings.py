@@ -228,8 +228,8 @@ class UnexplainedSettings(BaseModel):
     lost_limb_distance_m: float = Field(
         0.25,
         ge=0,
-        description="a chain with a joint below its first this near an unexplained volume is "
-        "not lost and does not take it, metres",
+        description="a chain whose end joint is this near an unexplained volume is not lost "
+        "and does not take it, metres",
     )
     particle_fraction: float = Field(
         0.5,

@@ -340,19 +340,6 @@ class PersonTracker:
             self._chains,
         )
         chains = {v.chain for v in found.volumes if v.chain >= 0}
-        import os
-
-        if os.environ.get("TROUPE_DEBUG_DUMP") and found.volumes:
-            import pickle
-
-            with open(f"{os.environ['TROUPE_DEBUG_DUMP']}_{self.person_id}_{len(self.history)}.pkl", "wb") as fh:
-                pickle.dump((local.theta, local.vertices, [(o.silhouette, o.occluded, o.image) for o in obs], found), fh)
-        if os.environ.get("TROUPE_DEBUG_UNEXPLAINED"):
-            print(
-                "  unexplained", self.person_id, found.view_fractions.round(3).tolist(),
-                [(len(v.points), v.chain if v.chain < 0 else skeleton.names[self._chains[v.chain].base], v.points.mean(0).round(2).tolist()) for v in found.volumes],
-                flush=True,
-            )
         if not chains:
             return dofs, None
         if len(dofs) < skeleton.n_dof:

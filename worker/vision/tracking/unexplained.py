@@ -18,18 +18,17 @@ In 3D, the voxels (side ``voxel_m``) of a box around the model grown by ``reach_
 when they lie in the person's visual hull (inside F_c, or on another person's pixels O_c, in
 every view they project into; inside F_c itself in at least ``min_own_fraction`` of them, so
 that the space hidden behind the other person is not taken for the person), inside U_c in at
-least ``min_views`` views, and at least
-``min_model_distance_m`` from every model vertex. Their 26-connected components of at least
+least ``min_views`` views, and at least ``min_model_distance_m`` from every model vertex. Their 26-connected components of at least
 ``min_volume_m3`` are the unexplained volumes.
 
-Each volume goes to the limb chain that can reach it: the chains are the kinematic paths that
-end in a leaf of the optimised skeleton (arms, legs, head: ``limb_chains``), each from its
-first joint with three DoF; a chain reaches a volume when the volume's centroid lies within
-the chain's length (plus ``reach_slack_m``) of its first joint, and of the chains that reach
-it the one with the nearest first joint takes it, unless it is not lost: one of its joints below
-the first lies within ``lost_limb_distance_m`` of the volume (a limb near its evidence is the
-local optimisation's and eq. (5)'s to correct; in contact the volumes near the limbs hold the
-other person's mislabelled pixels as often as the limb's own).
+Each volume goes to a limb chain that is lost for it. The chains are the kinematic paths that
+end in a leaf of the optimised skeleton (arms, legs: ``limb_chains``), each from its first
+joint with three DoF. A chain reaches a volume when the volume's centroid lies within the
+chain's length (plus ``reach_slack_m``) of its first joint (and, for a leg, below it); it is
+lost for the volume when its end joint lies farther than ``lost_limb_distance_m`` from it (a
+limb near its evidence is the local optimisation's and eq. (5)'s to correct; in contact, the
+volumes near the limbs hold the other person's mislabelled pixels as often as the limb's own).
+Of the lost chains that reach it, the one with the nearest first joint takes it.
 
 The chain is then misaligned (eq. (5)'s labelling, Algorithm 1), and the particle
 initialisation of Sec. 4.1.2 gets hypotheses that put the chain's end joint into the volume
@@ -54,6 +53,9 @@ from worker.vision.tracking.settings import UnexplainedSettings
 
 #: Full joint: a chain starts at its first joint with at least this many DoF.
 FULL_JOINT_DOF = 3
+#: A chain whose end lies this fraction of its length below its first joint at the reference
+#: pose hangs (a leg; an arm in an A-pose hangs at about 0.7, in a T-pose at 0).
+HANGING_FRACTION = 0.9
 #: Weight of the pull towards the local pose in the inverse kinematics, per radian (against
 #: metres of end-joint distance): keeps the other chain DoF near where they were.
 IK_REGULARISATION = 0.02
@@ -65,12 +67,15 @@ class LimbChain:
 
     joints: (k,) joint indices from the first (three DoF) joint down to the end joint.
     dofs: (h,) indices into Theta of those joints' DoF. length_m: the sum of the chain's
-    bone lengths below its first joint, metres (at the reference pose).
+    bone lengths below its first joint, metres (at the reference pose). hanging: the chain
+    hangs straight down at the reference pose (a leg: its end joint lies below its first by
+    more than HANGING_FRACTION of its length).
     """
 
     joints: np.ndarray
     dofs: np.ndarray
     length_m: float
+    hanging: bool = False
 
     @property
     def base(self) -> int:
@@ -162,7 +167,8 @@ def limb_chains(skeleton: Skeleton) -> list[LimbChain]:
         if joints.size < 2:
             continue
         length = float(np.linalg.norm(np.diff(rest[joints], axis=0), axis=1).sum())
-        chains.append(LimbChain(joints, dofs, length))
+        drop = float(rest[joints[0], 2] - rest[joints[-1], 2])
+        chains.append(LimbChain(joints, dofs, length, drop > HANGING_FRACTION * length))
     return chains
 
 
@@ -264,20 +270,21 @@ def assign_chain(
     lost_m: float,
 ) -> int:
     """The chain that takes a volume of voxel centres points (P, 3) metres, given the posed
-    joint positions (J, 3) metres; -1 when none reaches it, or when the one that does has a
-    joint below its first within lost_m of the volume (module docstring)."""
+    joint positions (J, 3) metres: of the lost chains that reach it, the one with the nearest
+    first joint; -1 when there is none (module docstring)."""
     centroid = points.mean(axis=0)
-    best, best_score = -1, np.inf
+    tree = cKDTree(points)
+    best, best_distance = -1, np.inf
     for k, chain in enumerate(chains):
         d = float(np.linalg.norm(centroid - joints[chain.base]))
         if d > chain.length_m + slack_m:
             continue
-        if d < best_score:
-            best, best_score = k, d
-    if best >= 0:
-        near, _ = cKDTree(points).query(joints[chains[best].joints[1:]])
-        if float(np.min(near)) < lost_m:
-            return -1
+        if chain.hanging and centroid[2] > joints[chain.base, 2]:
+            continue  # a leg does not reach above its hip
+        if float(tree.query(joints[chain.end])[0]) < lost_m:
+            continue  # its end is near the volume: not lost
+        if d < best_distance:
+            best, best_distance = k, d
     return best
 
 
