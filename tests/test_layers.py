@@ -33,7 +33,8 @@ VISION_LAYERS: list[list[str]] = [
     ["worker.vision.tracking"],
     ["worker.vision.export"],
     ["worker.vision.synth", "worker.vision.segmentation"],
-    ["worker.vision.foreground", "worker.vision.render", "worker.vision.learned"],
+    ["worker.vision.foreground", "worker.vision.render"],
+    ["worker.vision.learned"],
     ["worker.vision.body", "worker.vision.bundle"],
     ["worker.vision.calibration"],
     [

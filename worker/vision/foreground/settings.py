@@ -1,12 +1,50 @@
-"""Settings of foreground extraction by background subtraction (paper Sec. 3)."""
+"""Settings of foreground extraction: background subtraction (paper Sec. 3) and the persons'
+learned masks (``learned_masks.py``)."""
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
+
+#: How the learned masks enter the foreground (``learned_masks.py``): not at all; where a
+#: camera has no plate; also fused with the subtraction against a plate.
+LearnedMaskMode = Literal["off", "without_plate", "fuse"]
+
+
+class LearnedMaskSettings(BaseModel):
+    """The persons' learned soft masks as foreground evidence (``learned_masks.py``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    mode: LearnedMaskMode = Field(
+        "without_plate",
+        description=(
+            "off: background subtraction only (the paper); without_plate: the union of the "
+            "learned masks where a camera has no plate; fuse: also fused with the subtraction "
+            "against a plate"
+        ),
+    )
+    threshold: float = Field(
+        0.5, gt=0, lt=1, description="a pixel is a person's where his soft mask exceeds this"
+    )
+    confident: float = Field(
+        0.9,
+        gt=0,
+        lt=1,
+        description="fuse: soft mask above this is foreground whatever the subtraction says",
+    )
+    reach_px: int = Field(
+        12, ge=0, description="fuse: subtraction counts within this distance of a person, px"
+    )
+    min_presence: float = Field(
+        0.5, gt=0, lt=1, description="persons with a lower pose presence are left out"
+    )
 
 
 class SilhouetteSettings(BaseModel):
-    """Sec. 3: foreground by background subtraction when no masks are given."""
+    """Foreground when no masks are given: Sec. 3's background subtraction, and ``learned``
+    (the persons' learned masks, ``learned_masks.py``)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -25,6 +63,7 @@ class SilhouetteSettings(BaseModel):
         80, ge=0, description="connected components smaller are removed, px"
     )
     morphology_radius_px: int = Field(2, ge=0, description="opening/closing radius, pixels")
+    learned: LearnedMaskSettings = LearnedMaskSettings()
 
 
 #: Background-subtraction settings for person finding: the tracker's defaults with a doubled

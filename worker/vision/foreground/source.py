@@ -4,13 +4,16 @@
 bundle's camera order. Per camera the evidence is, first that exists:
 
 1. the bundle's mask ``masks/<cam>/<frame>.png`` (``given_masks=True``);
-2. background subtraction (paper Sec. 3, ``subtraction.foreground_mask``) against the
+2. the persons' learned masks (``learned_masks.py``, ``settings.learned``): without a plate
+   their union, with a plate (mode ``fuse``) fused with the subtraction; a view where the
+   learned stage finds nobody, or missing model files, fall through to 3;
+3. background subtraction (paper Sec. 3, ``subtraction.foreground_mask``) against the
    camera's background: its plate ``backgrounds/<cam>.png``, else the temporal background of
    its frames (``background.background_plate``).
 
 The background and the subtraction are parameters, so a stage with other needs (the quick
-foreground-only pipeline) uses the same interface, and learned person masks can join as one
-more source.
+foreground-only pipeline) uses the same interface; a caller that replaces the subtraction
+(``subtract``) gets that subtraction only, without learned masks.
 """
 
 from __future__ import annotations
@@ -21,6 +24,12 @@ import numpy as np
 
 from worker.vision.bundle import Bundle
 from worker.vision.foreground.background import DEFAULT_BACKGROUND_SAMPLES, background_plate
+from worker.vision.foreground.learned_masks import (
+    PersonMasks,
+    SoftMasks,
+    fuse_with_subtraction,
+    union_mask,
+)
 from worker.vision.foreground.settings import SilhouetteSettings
 from worker.vision.foreground.subtraction import foreground_mask
 
@@ -36,7 +45,8 @@ class Foreground:
     bundle: the sequence. settings: Sec. 3 subtraction thresholds (ignored when
     ``subtract`` is given). given_masks: use the bundle's masks where it has them.
     samples: frames of the temporal background. background: replaces the plate-or-temporal
-    background. subtract: replaces Sec. 3's subtraction.
+    background (and counts as a plate). subtract: replaces Sec. 3's subtraction (and the
+    learned masks). person_masks: the learned-mask source (default: one on the shared stage).
     """
 
     def __init__(
@@ -48,6 +58,7 @@ class Foreground:
         samples: int = DEFAULT_BACKGROUND_SAMPLES,
         background: BackgroundOf | None = None,
         subtract: Subtraction | None = None,
+        person_masks: PersonMasks | None = None,
     ):
         self.bundle = bundle
         self.settings = SilhouetteSettings() if settings is None else settings
@@ -56,6 +67,10 @@ class Foreground:
         self._background_of = background
         self._subtract = subtract
         self._backgrounds: dict[str, np.ndarray] = {}
+        self._plates: dict[str, bool] = {}
+        self._person_masks = person_masks
+        self._learned: tuple[int, SoftMasks] | None = None
+        self._images: dict[tuple[str, int], np.ndarray] = {}  # the learned frame's images
 
     def background(self, cam: str) -> np.ndarray:
         """Camera ``cam``'s background, (H, W, 3) uint8 RGB (kept for the object's life)."""
@@ -72,10 +87,52 @@ class Foreground:
             mask = self.bundle.mask(cam, i)
             if mask is not None:
                 return mask
-        image = self.bundle.image(cam, i)
         if self._subtract is not None:
-            return self._subtract(image, self.background(cam))
-        return foreground_mask(image, self.background(cam), self.settings)
+            return self._subtract(self.bundle.image(cam, i), self.background(cam))
+        learned = self.settings.learned
+        soft = self.learned_masks(i).get(cam) if self._uses_learned(cam) else None
+        if soft is not None and not self.has_plate(cam):
+            return union_mask(soft, learned.threshold)
+        image = self._images.get((cam, i))
+        if image is None:
+            image = self.bundle.image(cam, i)
+        subtracted = foreground_mask(image, self.background(cam), self.settings)
+        if soft is not None:
+            return fuse_with_subtraction(subtracted, soft, learned)
+        return subtracted
+
+    def has_plate(self, cam: str) -> bool:
+        """Whether camera ``cam``'s background is a plate (the bundle's or the ``background``
+        parameter's) rather than the temporal background of its frames."""
+        if cam not in self._plates:
+            self._plates[cam] = (
+                self._background_of is not None or self.bundle.background(cam) is not None
+            )
+        return self._plates[cam]
+
+    def _uses_learned(self, cam: str) -> bool:
+        mode = self.settings.learned.mode
+        return mode == "fuse" or (mode == "without_plate" and not self.has_plate(cam))
+
+    def learned_masks(self, i: int) -> SoftMasks:
+        """Frame ``i``'s learned evidence for the cameras that use it (``settings.learned``) and
+        have no given mask: camera -> maximum soft mask (H, W) float32 of the persons found, or
+        None (``learned_masks.py``). The last frame's evidence and images are kept."""
+        if self._learned is not None and self._learned[0] == i:
+            return self._learned[1]
+        if self._person_masks is None:
+            self._person_masks = PersonMasks(self.settings.learned)
+        cams = [
+            cam
+            for cam in self.bundle.cameras
+            if self._uses_learned(cam)
+            and not (self.given_masks and self.bundle.mask_path(cam, i) is not None)
+        ]
+        images = {cam: self.bundle.image(cam, i) for cam in cams}
+        soft = self._person_masks.frame(str(self.bundle.root), i, images)
+        self._learned = (i, soft)
+        self._images = {(cam, i): image for cam, image in images.items()}
+        return soft
 
     def frame(self, i: int) -> list[np.ndarray]:
         """Foreground of frame ``i`` in every camera, bundle camera order: C x (H, W) bool."""
