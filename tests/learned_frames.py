@@ -59,3 +59,22 @@ def inside(points: np.ndarray, box: tuple[float, ...]) -> np.ndarray:
     """Which of ``points`` (n, 2) lie in ``box`` ``(x0, y0, x1, y1)``; shape (n,) bool."""
     x, y = points[:, 0], points[:, 1]
     return (x >= box[0]) & (x <= box[2]) & (y >= box[1]) & (y <= box[3])
+
+
+POSE2SIM_CALIBRATION = Path(
+    "perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson/calibration/Calib.qca.txt"
+)
+
+
+def pose2sim_bundle(root: Path, count: int = 1) -> Path:
+    """A bundle of the first ``count`` Pose2Sim frames at ``root`` (cameras/<cam>/<frame>.png
+    and calibration.json, no plate, no masks): what a short upload of that footage gives."""
+    from worker.vision.calibration import read_calibration, write_calibration_json
+
+    for i, frame in enumerate(pose2sim_frames(max(count, 2))[:count]):
+        for cam, rgb in frame.items():
+            folder = root / "cameras" / cam
+            folder.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(folder / f"{i:06d}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    write_calibration_json(read_calibration(find_testdata(POSE2SIM_CALIBRATION)), root)
+    return root

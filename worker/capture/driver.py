@@ -39,6 +39,7 @@ from worker.vision.export.label_maps import LABELS_DIR, write_raw_label_maps
 from worker.vision.export.results import export_results
 from worker.vision.export.tracks_io import write_tracks
 from worker.vision.files import write_atomic
+from worker.vision.foreground.settings import LearnedMaskSettings
 from worker.vision.initialisation.auto import (
     InitialisationError,
     initialisation_warnings,
@@ -169,9 +170,12 @@ def choose_templates(
     initialisation: FirstPoseSettings | None = None,
     seed: int = 0,
     size_mismatch: str = "error",
+    learned: LearnedMaskSettings | None = None,
 ) -> None:
     """Set ``bundle.templates`` as ``request`` asks (step 1 of the module docstring). Persons
-    found in frame 0 go to ``work_dir/initialisation`` (a rerun reuses them)."""
+    found in frame 0 go to ``work_dir/initialisation`` (a rerun reuses them). learned: how the
+    persons' learned masks enter frame 0's foreground (the tracking settings'
+    ``silhouettes.learned``; None: the defaults)."""
     if request.initialise is None:
         if request.templates:
             bundle.templates = dict(request.templates)
@@ -185,6 +189,7 @@ def choose_templates(
         settings=initialisation or FirstPoseSettings(),
         seed=seed,
         size_mismatch=size_mismatch,
+        learned=learned,
     )
 
 
@@ -305,7 +310,14 @@ def track_bundle(
     if templates:
         request.templates = dict(templates)
     bundle = load_bundle(bundle_path, size_mismatch=size_mismatch)
-    choose_templates(bundle, request, out, seed=settings.seed, size_mismatch=size_mismatch)
+    choose_templates(
+        bundle,
+        request,
+        out,
+        seed=settings.seed,
+        size_mismatch=size_mismatch,
+        learned=settings.silhouettes.learned,
+    )
     with tempfile.TemporaryDirectory(prefix="troupe-track-") as tmp:
         result = capture(
             bundle,
@@ -358,6 +370,7 @@ def run_capture(
             initialisation=FirstPoseSettings.model_validate(options.get("initialisation") or {}),
             seed=settings.seed,
             size_mismatch=size_mismatch,
+            learned=settings.silhouettes.learned,
         )
     except InitialisationError as exc:
         raise CaptureError(str(exc)) from exc

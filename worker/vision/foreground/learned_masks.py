@@ -32,6 +32,7 @@ import logging
 import threading
 from collections.abc import Hashable, Mapping
 from functools import cache
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -96,18 +97,30 @@ class PersonMasks:
     """The persons' learned soft masks of a sequence's frames, per camera (module docstring).
 
     settings: the learned-mask settings. stage: the learned-evidence stage (default: the
-    shared stage of ``LearnedSettings()``; missing models then give no evidence and one
-    logged warning).
+    shared stage of ``LearnedSettings()``, or a stage of its own on ``model_folder`` when that
+    is given; missing models then give no evidence and one logged warning).
     """
 
     def __init__(
-        self, settings: LearnedMaskSettings | None = None, stage: LearnedEvidence | None = None
+        self,
+        settings: LearnedMaskSettings | None = None,
+        stage: LearnedEvidence | None = None,
+        *,
+        model_folder: Path | None = None,
     ) -> None:
         self.settings = settings or LearnedMaskSettings()
         self._stage = stage
+        self._model_folder = model_folder
         self._missing = False
         self._previous: tuple[Hashable, int, FrameEvidence] | None = None
         self._lock = threading.Lock()
+
+    @property
+    def last(self) -> FrameEvidence | None:
+        """The learned evidence of the last frame asked (every person found, with his
+        landmarks and mask), or None."""
+        with self._lock:
+            return None if self._previous is None else self._previous[2]
 
     @property
     def available(self) -> bool:
@@ -117,7 +130,10 @@ class PersonMasks:
     def _get_stage(self) -> LearnedEvidence | None:
         if self._stage is None and not self._missing:
             try:
-                self._stage = shared_stage(LearnedSettings())
+                if self._model_folder is None:
+                    self._stage = shared_stage(LearnedSettings())
+                else:
+                    self._stage = LearnedEvidence(LearnedSettings(), self._model_folder)
             except ModelMissingError as exc:
                 self._missing = True
                 log.warning("learned masks off, foreground by background subtraction: %s", exc)

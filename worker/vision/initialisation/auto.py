@@ -2,8 +2,10 @@
 
 ``initialise_bundle`` runs, on frame 0 of a bundle:
 
-1. foreground masks: the bundle's ``masks/`` when it has them, else background subtraction
-   against its plates or a temporal background (``worker.vision.foreground.Foreground``);
+1. foreground masks: the bundle's ``masks/`` when it has them, else, for cameras without a
+   plate, the union of the persons' learned masks (``learned``: the tracking settings'
+   ``silhouettes.learned``), else background subtraction against its plates or a temporal
+   background (``worker.vision.foreground.Foreground``);
 2. person finding (``find_persons``: visual hull, clustering on the floor), K given or found;
 3. template sizing per person (``sizing.size_template``);
 4. first poses (``first_pose``), one person after the other: the foreground is split between
@@ -40,6 +42,7 @@ from worker.vision.body.template import BodyTemplate
 from worker.vision.bundle import Bundle, load_bundle
 from worker.vision.calibration import Calibration
 from worker.vision.foreground import FIND_SILHOUETTE_SETTINGS, Foreground
+from worker.vision.foreground.settings import LearnedMaskSettings
 from worker.vision.initialisation.first_pose import (
     FirstPoseSettings,
     initial_pose_search,
@@ -74,11 +77,17 @@ class PersonInit:
     energy: float = float("nan")
 
 
-def _frame0_masks(bundle: Bundle) -> dict[str, np.ndarray]:
+def _frame0_masks(
+    bundle: Bundle, learned: LearnedMaskSettings | None = None
+) -> dict[str, np.ndarray]:
     """Frame 0's foreground per camera: the bundle's masks when every camera has one, else
-    the person-finding subtraction against plates or the temporal background."""
+    the learned masks (``learned``; None: the foreground defaults) or the person-finding
+    subtraction against plates or the temporal background."""
     all_masks = all(bundle.mask_path(cam, 0) is not None for cam in bundle.cameras)
-    return Foreground(bundle, FIND_SILHOUETTE_SETTINGS, given_masks=all_masks).by_camera(0)
+    settings = FIND_SILHOUETTE_SETTINGS
+    if learned is not None:
+        settings = settings.model_copy(update={"learned": learned})
+    return Foreground(bundle, settings, given_masks=all_masks).by_camera(0)
 
 
 def _temporal_background_hint(bundle: Bundle) -> str | None:
@@ -179,11 +188,13 @@ def initialise_persons(
     fixed: Mapping[str, BodyTemplate] | None = None,
     settings: FirstPoseSettings | None = None,
     seed: int = 0,
+    learned: LearnedMaskSettings | None = None,
 ) -> tuple[list[PersonInit], list[str]]:
     """Steps 1-4 of the module docstring on frame 0 of ``bundle``.
 
     persons: "auto" (count found) or the total number of persons (fixed ones included).
     fixed: person name -> template posed at frame 0, for persons that have one.
+    learned: how the persons' learned masks enter frame 0's foreground (None: the defaults).
     Returns the initialised (not fixed) persons, named p1, p2, ... skipping fixed names, and
     the warnings (module docstring).
     """
@@ -193,7 +204,7 @@ def initialise_persons(
             f"persons: expected 'auto' or a count >= {max(1, len(fixed))}, got {persons!r}"
         )
     cameras = list(bundle.calibration.cameras)
-    mask_map = _frame0_masks(bundle)
+    mask_map = _frame0_masks(bundle, learned)
     masks = [np.asarray(mask_map[c.name], dtype=bool) for c in cameras]
     count = None if persons == "auto" else int(persons)
     candidates, warnings = _candidates(bundle, cameras, mask_map, count, len(fixed))
@@ -354,12 +365,14 @@ def initialise_bundle(
     settings: FirstPoseSettings | None = None,
     seed: int = 0,
     size_mismatch: str = "error",
+    learned: LearnedMaskSettings | None = None,
 ) -> dict[str, Path]:
     """Find, size and pose the persons of frame 0 and write their templates (module
     docstring). An ``out_dir`` that already holds a finished initialisation is reused as it
     is (a resumed job does not redo it). fixed: person name -> uploaded template path (posed
     at frame 0). size_mismatch: ``load_bundle``'s ("crop": frames a few pixels larger than
-    calibrated are cropped). Returns pid -> template path of the initialised persons."""
+    calibrated are cropped). learned: ``initialise_persons``'. Returns pid -> template path of
+    the initialised persons."""
     out_dir = Path(out_dir)
     done = load_initialisation(out_dir)
     if done is not None:
@@ -369,6 +382,11 @@ def initialise_bundle(
     bundle = load_bundle(bundle_dir, calibration, check_images="first", size_mismatch=size_mismatch)
     fixed_templates = {n: load_template(p, name=n) for n, p in (fixed or {}).items()}
     found, warnings = initialise_persons(
-        bundle, persons=persons, fixed=fixed_templates, settings=settings, seed=seed
+        bundle,
+        persons=persons,
+        fixed=fixed_templates,
+        settings=settings,
+        seed=seed,
+        learned=learned,
     )
     return write_initialisation(out_dir, found, warnings)
