@@ -1,0 +1,151 @@
+"""The learned-mask foreground (worker/vision/foreground/learned_masks.py) on one-frame uploads.
+
+Rows, per Pose2Sim Demo_MultiPerson frame asked (``tests/data``, 4 real views of 1088 x 1920,
+two performers, no plate), each frame written alone as a one-frame bundle:
+
+* the persons the learned stage finds per view and the seconds of frame 0's foreground;
+* the persons ``find_persons`` finds in the visual hull of that foreground, their heights;
+* per view, each found person's projected hull against the learned mask of the same person
+  (IoU, best match among the view's persons);
+* the same with the learned masks off (the old foreground: one frame is its own temporal
+  background).
+
+With ``--synth``: a ``troupe synth`` render (2 persons hugging, 4 cameras, 1000 x 1000, one
+frame) through the learned stage: persons found per view, and per true person the share of
+his pixels the learned union covers, beside background subtraction's IoU with the truth.
+
+Run: .venv/bin/python benchmarks/bench_learned_foreground.py [--frames 0 50 99] [--synth]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+from worker.vision.bundle import load_bundle  # noqa: E402
+from worker.vision.calibration import read_calibration, write_calibration_json  # noqa: E402
+from worker.vision.foreground import Foreground, SilhouetteSettings  # noqa: E402
+from worker.vision.foreground.learned_masks import PersonMasks  # noqa: E402
+from worker.vision.foreground.settings import LearnedMaskSettings  # noqa: E402
+from worker.vision.foreground.subtraction import foreground_mask  # noqa: E402
+from worker.vision.initialisation.find_persons import FindPersonsError, find_persons  # noqa: E402
+
+DEMO = REPO_ROOT / "tests/data/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson"
+VIEWS = ("cam01", "cam02", "cam03", "cam04")
+OFF = SilhouetteSettings(learned=LearnedMaskSettings(mode="off"))
+
+
+def one_frame_bundle(root: Path, frame: int) -> Path:
+    """Frame ``frame`` of every view as a one-frame bundle at ``root`` (no plate, no masks)."""
+    for cam in VIEWS:
+        capture = cv2.VideoCapture(str(DEMO / "videos" / f"{cam}.mp4"))
+        capture.set(cv2.CAP_PROP_POS_FRAMES, frame)
+        ok, bgr = capture.read()
+        capture.release()
+        if not ok:
+            raise SystemExit(f"cannot read frame {frame} of {cam}")
+        (root / "cameras" / cam).mkdir(parents=True)
+        cv2.imwrite(str(root / "cameras" / cam / "000000.png"), bgr)
+    write_calibration_json(read_calibration(DEMO / "calibration" / "Calib.qca.txt"), root)
+    return root
+
+
+def hull_view(points: np.ndarray, voxel_m: float, camera, shape) -> np.ndarray:
+    """(H, W) bool: voxel centres (N, 3) m projected, each a disc of its half-diagonal."""
+    uv, depth = camera.project_with_depth(points)
+    out = np.zeros(shape, np.uint8)
+    for (u, v), z in zip(np.round(uv).astype(int), depth, strict=True):
+        radius = max(1, int(round(0.87 * voxel_m * float(camera.K[0, 0]) / z)))
+        cv2.circle(out, (int(u), int(v)), radius, 1, -1)
+    return out > 0
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.count_nonzero(a & b) / max(np.count_nonzero(a | b), 1))
+
+
+def pose2sim_row(frame: int, work: Path) -> None:
+    bundle = load_bundle(one_frame_bundle(work / f"f{frame:03d}", frame))
+    person_masks = PersonMasks()
+    start = time.perf_counter()
+    masks = Foreground(bundle, person_masks=person_masks).by_camera(0)
+    seconds = time.perf_counter() - start
+    evidence = person_masks.last
+    assert evidence is not None
+    found = {cam: len(evidence.found(cam)) for cam in bundle.cameras}
+    print(f"frame {frame}: learned persons per view {found}, foreground {seconds:.2f} s")
+    start = time.perf_counter()
+    persons = find_persons(bundle.calibration, masks)
+    seconds = time.perf_counter() - start
+    heights = ", ".join(f"{p.height_m:.2f}" for p in persons)
+    print(f"  hull: {len(persons)} persons, heights {heights} m ({seconds:.2f} s)")
+    for cam in bundle.cameras:
+        own = [e.mask > 0.5 for e in evidence.found(cam).values()]
+        camera = bundle.calibration.camera(cam)
+        ious = [
+            max(iou(hull_view(p.points, p.voxel_m, camera, masks[cam].shape), m) for m in own)
+            for p in persons
+        ]
+        print(f"  {cam}: hull vs own learned mask IoU " + ", ".join(f"{x:.3f}" for x in ious))
+    old = Foreground(bundle, OFF).by_camera(0)
+    pixels = {cam: int(m.sum()) for cam, m in old.items()}
+    try:
+        count = len(find_persons(bundle.calibration, old))
+        print(f"  learned masks off: foreground px {pixels}, {count} persons")
+    except FindPersonsError as exc:
+        print(f"  learned masks off: foreground px {pixels}: {exc}")
+
+
+def synth_row(work: Path) -> None:
+    from worker.vision.synth.bundle_writer import SynthOptions, synthesize
+
+    root = work / "synth"
+    synthesize(root, SynthOptions(persons=2, cameras=4, frames=1, seed=0))
+    bundle = load_bundle(root)
+    person_masks = PersonMasks()
+    images = {cam: bundle.image(cam, 0) for cam in bundle.cameras}
+    soft = person_masks.frame("synth", 0, images)
+    evidence = person_masks.last
+    assert evidence is not None
+    print("synth (hug, 2 persons, 4 cameras, 1000 x 1000):")
+    for cam in bundle.cameras:
+        truth = bundle.ground_truth_labels(cam, 0)
+        plate = bundle.background(cam)
+        assert truth is not None and plate is not None
+        union = soft[cam] > 0.5 if soft[cam] is not None else np.zeros(truth.shape, bool)
+        recall = [
+            float(np.count_nonzero(union & (truth == k)) / np.count_nonzero(truth == k))
+            for k in range(1, int(truth.max()) + 1)
+        ]
+        subtracted = foreground_mask(images[cam], plate)
+        print(
+            f"  {cam}: learned persons {len(evidence.found(cam))}, union covers "
+            + ", ".join(f"{r:.2f}" for r in recall)
+            + f" of each person; subtraction IoU {iou(subtracted, truth > 0):.3f}"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, nargs="+", default=[0])
+    parser.add_argument("--synth", action="store_true")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="bench-learned-fg-") as tmp:
+        for frame in args.frames:
+            pose2sim_row(frame, Path(tmp))
+        if args.synth:
+            synth_row(Path(tmp))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
