@@ -90,6 +90,9 @@ def pose2sim_row(frame: int, work: Path) -> None:
     print(f"  hull: {len(persons)} persons, heights {heights} m ({seconds:.2f} s)")
     for cam in bundle.cameras:
         own = [e.mask > 0.5 for e in evidence.found(cam).values()]
+        if not own:
+            print(f"  {cam}: no learned person (the view's foreground is subtraction's)")
+            continue
         camera = bundle.calibration.camera(cam)
         ious = [
             max(iou(hull_view(p.points, p.voxel_m, camera, masks[cam].shape), m) for m in own)
