@@ -194,3 +194,29 @@ def test_the_hull_of_one_real_frame_holds_the_man_and_the_woman(one_frame) -> No
             drawn = _hull_view(p.points, p.voxel_m, camera, masks[cam].shape)
             best = max(_iou(drawn, m) for m in own)
             assert best >= MIN_HULL_MASK_IOU, (cam, p.height_m, best)
+
+
+@pytest.mark.slow
+def test_performers_who_stand_still_all_along_are_foreground(tmp_path: Path) -> None:
+    # Frame 0 three times: the temporal background of every view holds both performers, so
+    # subtraction finds nobody; the learned masks find both, frames 1 and 2 from the previous
+    # frame's landmarks (no detector).
+    root = pose2sim_bundle(tmp_path / "bundle", count=1)
+    for cam_dir in (root / "cameras").iterdir():
+        for i in (1, 2):
+            (cam_dir / f"{i:06d}.png").write_bytes((cam_dir / "000000.png").read_bytes())
+    bundle = load_bundle(root)
+    person_masks = PersonMasks(stage=shared_stage())
+    foreground = Foreground(bundle, person_masks=person_masks)
+    off = Foreground(bundle, SilhouetteSettings(learned=LearnedMaskSettings(mode="off")))
+    for i in range(3):
+        masks = foreground.by_camera(i)
+        evidence = person_masks.last
+        assert evidence is not None and evidence.frame == (str(bundle.root), i)
+        assert bool(evidence.detections) == (i == 0)  # tracked after frame 0
+        for cam in bundle.cameras:
+            found = evidence.found(cam)
+            assert len(found) == 2, (i, cam)
+            union = np.logical_or.reduce([e.mask > 0.5 for e in found.values()])
+            assert np.count_nonzero(masks[cam] & union) >= MIN_UNION_RECALL * union.sum()
+            assert np.count_nonzero(off.camera(cam, i)) < 0.01 * union.sum(), (i, cam)
