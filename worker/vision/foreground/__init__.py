@@ -2,8 +2,9 @@
 
 ``Foreground`` (source.py) is the interface: a frame in, the foreground per camera out.
 ``subtraction.py`` is Sec. 3's background subtraction, ``background.py`` the plate or the
-temporal background, ``quick.py`` a cheap difference for the foreground-only pipeline,
-``settings.py`` the thresholds.
+temporal background, ``learned_masks.py`` the persons' learned masks (``worker.vision.learned``)
+and their fusion with the subtraction, ``quick.py`` a cheap difference for the foreground-only
+pipeline, ``settings.py`` the thresholds.
 """
 
 from worker.vision.foreground.settings import FIND_SILHOUETTE_SETTINGS, SilhouetteSettings
