@@ -1,4 +1,5 @@
-"""Foreground extraction (paper Sec. 3): given masks, plates, the temporal background.
+"""Foreground extraction (paper Sec. 3): given masks, learned person masks, plates, the temporal
+background.
 
 ``Foreground`` (source.py) is the interface: a frame in, the foreground per camera out.
 ``subtraction.py`` is Sec. 3's background subtraction, ``background.py`` the plate or the
