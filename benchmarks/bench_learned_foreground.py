@@ -10,11 +10,17 @@ two performers, no plate), each frame written alone as a one-frame bundle:
 * the same with the learned masks off (the old foreground: one frame is its own temporal
   background).
 
+With ``--track N``: the first N frames as a bundle through the capture driver (in process,
+``persons: auto``, the small first-pose budget of tests/test_pipeline_auto_pose2sim.py, no
+refinement): per frame, each tracked person's projected surface against the learned mask of
+the same person (IoU, best match in the view), and the seconds.
+
 With ``--synth``: a ``troupe synth`` render (2 persons hugging, 4 cameras, 1000 x 1000, one
 frame) through the learned stage: persons found per view, and per true person the share of
 his pixels the learned union covers, beside background subtraction's IoU with the truth.
 
 Run: .venv/bin/python benchmarks/bench_learned_foreground.py [--frames 0 50 99] [--synth]
+[--track N]
 """
 
 from __future__ import annotations
@@ -44,17 +50,19 @@ VIEWS = ("cam01", "cam02", "cam03", "cam04")
 OFF = SilhouetteSettings(learned=LearnedMaskSettings(mode="off"))
 
 
-def one_frame_bundle(root: Path, frame: int) -> Path:
-    """Frame ``frame`` of every view as a one-frame bundle at ``root`` (no plate, no masks)."""
+def one_frame_bundle(root: Path, frame: int, count: int = 1) -> Path:
+    """Frames ``frame .. frame + count - 1`` of every view as a bundle at ``root`` (numbered
+    from 0; no plate, no masks)."""
     for cam in VIEWS:
         capture = cv2.VideoCapture(str(DEMO / "videos" / f"{cam}.mp4"))
         capture.set(cv2.CAP_PROP_POS_FRAMES, frame)
-        ok, bgr = capture.read()
-        capture.release()
-        if not ok:
-            raise SystemExit(f"cannot read frame {frame} of {cam}")
         (root / "cameras" / cam).mkdir(parents=True)
-        cv2.imwrite(str(root / "cameras" / cam / "000000.png"), bgr)
+        for i in range(count):
+            ok, bgr = capture.read()
+            if not ok:
+                raise SystemExit(f"cannot read frame {frame + i} of {cam}")
+            cv2.imwrite(str(root / "cameras" / cam / f"{i:06d}.png"), bgr)
+        capture.release()
     write_calibration_json(read_calibration(DEMO / "calibration" / "Calib.qca.txt"), root)
     return root
 
@@ -70,7 +78,8 @@ def hull_view(points: np.ndarray, voxel_m: float, camera, shape) -> np.ndarray:
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.count_nonzero(a & b) / max(np.count_nonzero(a | b), 1))
+    union = int(np.count_nonzero(a | b))
+    return float(np.count_nonzero(a & b)) / max(union, 1)
 
 
 def pose2sim_row(frame: int, work: Path) -> None:
@@ -108,6 +117,69 @@ def pose2sim_row(frame: int, work: Path) -> None:
         print(f"  learned masks off: foreground px {pixels}: {exc}")
 
 
+LEAN_INIT = {"headings": 4, "top_seeds": 1, "iterations": 4, "particles": 60, "rounds": 1}
+
+
+def mesh_view(camera, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels the projected triangles (T, 3) of ``vertices`` (V, 3) m cover."""
+    pixels, _ = camera.project_with_depth(np.asarray(vertices, np.float64))
+    out = np.zeros((camera.height, camera.width), np.uint8)
+    for triangle in np.round(pixels[faces] * 16).astype(np.int32):
+        cv2.fillConvexPoly(out, triangle, 1, shift=4)
+    return out > 0
+
+
+def track_row(count: int, work: Path) -> None:
+    from worker.capture.driver import INITIALISATION_DIR, run_capture
+    from worker.vision.body.gltf_template import load_template
+
+    root = one_frame_bundle(work / "track", 0, count)
+    job = work / "job"
+    job.mkdir()
+    start = time.perf_counter()
+    tracked: list[float] = []  # when each frame was done (the "tracking" progress calls)
+
+    def on_frame(progress) -> None:
+        if progress.stage == "tracking":
+            tracked.append(time.perf_counter())
+
+    run_capture(
+        job,
+        root,
+        persons="auto",
+        options={"initialisation": LEAN_INIT, "tracking": {"refinement": {"enabled": False}}},
+        start_frame=0,
+        checkpoint_dir=job / "checkpoints",
+        on_frame=on_frame,
+        should_stop=lambda: False,
+    )
+    frames = np.diff(tracked)
+    print(
+        f"track {count} frames: initialisation and frame 0 {tracked[0] - start:.1f} s, then "
+        f"{np.median(frames):.1f} s per frame (median; {frames.min():.1f}-{frames.max():.1f})"
+    )
+    bundle = load_bundle(root)
+    surfaces = np.load(job / "results" / "surfaces.npz")
+    faces = {
+        pid: load_template(job / INITIALISATION_DIR / "templates" / f"{pid}.glb", name=pid).faces
+        for pid in surfaces.files
+    }
+    person_masks = PersonMasks()
+    for i in range(count):
+        person_masks.frame("track", i, {cam: bundle.image(cam, i) for cam in bundle.cameras})
+        evidence = person_masks.last
+        assert evidence is not None
+        cells = []
+        for pid in surfaces.files:
+            ious = []
+            for cam in bundle.cameras:
+                own = [e.mask > 0.5 for e in evidence.found(cam).values()]
+                drawn = mesh_view(bundle.calibration.camera(cam), surfaces[pid][i], faces[pid])
+                ious.append(max((iou(drawn, m) for m in own), default=0.0))
+            cells.append(f"{pid} " + ", ".join(f"{x:.2f}" for x in ious))
+        print(f"  frame {i}: IoU with own learned mask per view: " + "; ".join(cells))
+
+
 def synth_row(work: Path) -> None:
     from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 
@@ -124,7 +196,8 @@ def synth_row(work: Path) -> None:
         truth = bundle.ground_truth_labels(cam, 0)
         plate = bundle.background(cam)
         assert truth is not None and plate is not None
-        union = soft[cam] > 0.5 if soft[cam] is not None else np.zeros(truth.shape, bool)
+        learned = soft[cam]
+        union = learned > 0.5 if learned is not None else np.zeros(truth.shape, bool)
         recall = [
             float(np.count_nonzero(union & (truth == k)) / np.count_nonzero(truth == k))
             for k in range(1, int(truth.max()) + 1)
@@ -139,14 +212,17 @@ def synth_row(work: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, nargs="+", default=[0])
+    parser.add_argument("--frames", type=int, nargs="*", default=[0])
     parser.add_argument("--synth", action="store_true")
+    parser.add_argument("--track", type=int, default=0, metavar="N")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench-learned-fg-") as tmp:
         for frame in args.frames:
             pose2sim_row(frame, Path(tmp))
         if args.synth:
             synth_row(Path(tmp))
+        if args.track:
+            track_row(args.track, Path(tmp))
     return 0
 
 

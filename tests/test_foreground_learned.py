@@ -87,7 +87,7 @@ def _two_camera_bundle(root: Path, *, plate: bool) -> Path:
             cv2.imwrite(str(root / "backgrounds" / f"{name}.png"), np.zeros_like(image))
         K = np.array([[80.0, 0, 40], [0, 80.0, 30], [0, 0, 1]])
         cams.append(Camera(name, 80, 60, K, np.zeros(5), np.eye(3), np.array([k, 0.0, 4.0])))
-    write_calibration_json(Calibration(cameras=cams), root)
+    write_calibration_json(Calibration(cameras=tuple(cams)), root)
     return root
 
 
@@ -153,7 +153,8 @@ def _hull_view(points: np.ndarray, voxel_m: float, camera, shape) -> np.ndarray:
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.count_nonzero(a & b) / max(np.count_nonzero(a | b), 1))
+    union = int(np.count_nonzero(a | b))
+    return float(np.count_nonzero(a & b)) / max(union, 1)
 
 
 @pytest.fixture(scope="module")
