@@ -63,6 +63,10 @@ def settings_of(args: argparse.Namespace) -> TrackingSettings:
             if v is not None
         }
     )
+    if args.ar:
+        local = local.model_copy(
+            update={"autoregression_coefficients": tuple(float(a) for a in args.ar.split(","))}
+        )
     update: dict = {"local": local}
     if args.unfreeze:
         update["rig"] = default.rig.model_copy(update={"frozen": ()})
@@ -120,6 +124,11 @@ def main() -> None:
     ap.add_argument("--sift-min-inside", type=float, default=None)
     ap.add_argument("--sift-relative", type=float, default=None)
     ap.add_argument("--unfreeze", action="store_true", help="optimise every joint of the rig")
+    ap.add_argument(
+        "--ar",
+        default=None,
+        help="autoregression coefficients a1,a2,a3 of the pose prediction (default 3,-3,1)",
+    )
     ap.add_argument(
         "--no-unexplained", action="store_true", help="switch the unexplained-foreground search off"
     )
