@@ -69,7 +69,7 @@ def test_the_human_has_four_limb_chains(template):
         "shoulder_r.0", "shoulder_r.1", "shoulder_r.2", "elbow_r.0", "wrist_r.0", "wrist_r.1",
     ]  # fmt: skip
     assert 0.5 < arm.length_m < 0.7  # shoulder to wrist of a 1.8 m body
-    # the legs hang straight down, the arms of the A-pose do not
+    # the legs hang from the root, the arms from the chest
     assert [c.hanging for c in chains.values()] == [False, False, True, True]
 
 

@@ -53,9 +53,6 @@ from worker.vision.tracking.settings import UnexplainedSettings
 
 #: Full joint: a chain starts at its first joint with at least this many DoF.
 FULL_JOINT_DOF = 3
-#: A chain whose end lies this fraction of its length below its first joint at the reference
-#: pose hangs (a leg; an arm in an A-pose hangs at about 0.7, in a T-pose at 0).
-HANGING_FRACTION = 0.9
 #: Weight of the pull towards the local pose in the inverse kinematics, per radian (against
 #: metres of end-joint distance): keeps the other chain DoF near where they were.
 IK_REGULARISATION = 0.02
@@ -167,8 +164,10 @@ def limb_chains(skeleton: Skeleton) -> list[LimbChain]:
         if joints.size < 2:
             continue
         length = float(np.linalg.norm(np.diff(rest[joints], axis=0), axis=1).sum())
-        drop = float(rest[joints[0], 2] - rest[joints[-1], 2])
-        chains.append(LimbChain(joints, dofs, length, drop > HANGING_FRACTION * length))
+        p = int(parents[joints[0]])
+        while p > 0 and not active[p]:
+            p = int(parents[p])
+        chains.append(LimbChain(joints, dofs, length, hanging=p == 0))
     return chains
 
 
