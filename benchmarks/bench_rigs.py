@@ -70,8 +70,8 @@ def settings_of(args: argparse.Namespace) -> TrackingSettings:
     update: dict = {"local": local}
     if args.unfreeze:
         update["rig"] = default.rig.model_copy(update={"frozen": ()})
-    if args.no_unexplained:
-        update["unexplained"] = default.unexplained.model_copy(update={"enabled": False})
+    if args.unexplained:
+        update["unexplained"] = default.unexplained.model_copy(update={"enabled": True})
     return default.model_copy(update=update)
 
 
@@ -130,7 +130,7 @@ def main() -> None:
         help="autoregression coefficients a1,a2,a3 of the pose prediction (default 3,-3,1)",
     )
     ap.add_argument(
-        "--no-unexplained", action="store_true", help="switch the unexplained-foreground search off"
+        "--unexplained", action="store_true", help="switch the unexplained-foreground search on"
     )
     ap.add_argument("--tag", default="default", help="name of the tracking run's folder")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")

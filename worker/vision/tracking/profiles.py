@@ -12,11 +12,9 @@ setting controls switched off. The settings the two profiles set differently (de
   mesh, over the whole image); ``local.max_contour_points_per_view`` 400 ->
   PAPER_ALL_CONTOUR_POINTS (all correspondences of eq. (3)); ``local.contour_render_side_px``
   192 -> None; ``refinement.displacement`` "normal" -> "free" (eq. (10) with free vertices; an
-  accuracy choice, ``worker.vision.tracking.surface_refinement``); ``unexplained.enabled``
-  True -> False (unexplained foreground, an addition to Algorithm 1,
-  ``worker.vision.tracking.unexplained``); ``silhouettes.learned.mode`` "without_plate" ->
-  "off" (learned person masks as the foreground of views without a plate,
-  ``worker.vision.foreground.learned_masks``);
+  accuracy choice, ``worker.vision.tracking.surface_refinement``);
+  ``silhouettes.learned.mode`` "without_plate" -> "off" (learned person masks as the foreground
+  of views without a plate, ``worker.vision.foreground.learned_masks``);
 * segmentation: ``prior.grid_px`` 48 -> PAPER_FULL_RESOLUTION_PX, ``prior.proxy_faces``
   3000 -> 0, ``prior.roi_margin_px`` 12 -> PAPER_NO_CROP_MARGIN_PX,
   ``prior.contour_depth_scale`` 0.5 -> 1.0 (the shape prior of eq. (18)-(22) and the depth
@@ -94,7 +92,6 @@ def _paper() -> Profile:
                 }
             ),
             "refinement": default.refinement.model_copy(update={"displacement": "free"}),
-            "unexplained": default.unexplained.model_copy(update={"enabled": False}),
             "silhouettes": default.silhouettes.model_copy(
                 update={"learned": default.silhouettes.learned.model_copy(update={"mode": "off"})}
             ),

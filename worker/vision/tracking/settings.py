@@ -190,10 +190,12 @@ class UnexplainedSettings(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     enabled: bool = Field(
-        True,
-        description="look for unexplained foreground after the local optimisation: a limb "
-        "chain that can reach an unexplained volume is misaligned (eq. (5)'s labelling) and "
-        "the particles of the global optimisation start from poses that reach into it",
+        False,
+        description="look for unexplained foreground after the local optimisation: a lost "
+        "limb chain that can reach an unexplained volume is misaligned (eq. (5)'s labelling) "
+        "and the particles of the global optimisation start from poses that reach into it. "
+        "Off by default: it brings an isolated lost limb back, but in close contact it made "
+        "the arms worse (docs/notes/rigs.md)",
     )
     margin_px: int = Field(
         3, ge=1, description="the model's projection is grown by this before U_c is cut, pixels"
