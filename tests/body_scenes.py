@@ -34,3 +34,11 @@ def joint_dofs(skeleton, *joints: str) -> np.ndarray:
         s = skeleton.dof_slices[skeleton.index[name]]
         out.extend(range(s.start, s.stop))
     return np.array(out, dtype=np.int64)
+
+
+def posed(skeleton, changes) -> np.ndarray:
+    """(D,) the zero pose with the given changes: (joint name, axis, degrees) each."""
+    theta = skeleton.zero_pose()
+    for joint, axis, degrees in changes:
+        theta[skeleton.dof_slices[skeleton.index[joint]].start + axis] = np.deg2rad(degrees)
+    return theta

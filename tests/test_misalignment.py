@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from body_scenes import body_ring
+from body_scenes import body_ring, posed
 
 from worker.vision.body.human_template import human_template
 from worker.vision.render import RenderMesh, SceneRenderer
@@ -32,7 +32,6 @@ ALIGNED_MAX_MM2 = 200.0  # every limb of the true pose stays well below E_bar = 
 COVERAGE_THRESHOLD_MM2 = 400.0  # the coverage test, switched on (it is off by default)
 N_CAMERAS = 8
 SIZE_PX = 200
-DEG = np.pi / 180.0
 
 
 def _ring():
@@ -42,13 +41,6 @@ def _ring():
 @pytest.fixture(scope="module")
 def template():
     return human_template()
-
-
-def _pose(skeleton, changes):
-    theta = skeleton.zero_pose()
-    for joint, axis, degrees in changes:
-        theta[skeleton.dof_slices[skeleton.index[joint]].start + axis] = degrees * DEG
-    return theta
 
 
 def _detect(template, theta_true, theta_model):
@@ -177,7 +169,7 @@ def test_rejects_bad_inputs(template):
 
 # ----------------------------------------------------------------------------- rendered scenes
 def test_the_true_pose_is_not_misaligned(template):
-    theta = _pose(template.skeleton, [("hip_l", 0, 80.0), ("knee_l", 0, 90.0)])
+    theta = posed(template.skeleton, [("hip_l", 0, 80.0), ("knee_l", 0, 90.0)])
     result = _detect(template, theta, theta)
     assert not result.any and result.dof.size == 0
     assert np.nanmax(result.energies_mm2) < ALIGNED_MAX_MM2
@@ -186,8 +178,8 @@ def test_the_true_pose_is_not_misaligned(template):
 def test_a_flipped_shank_is_labelled_and_nothing_else(template):
     """True: thigh raised forward, shank hanging down; model: shank pointing forward."""
     skeleton = template.skeleton
-    truth = _pose(skeleton, [("hip_l", 0, 80.0), ("knee_l", 0, 90.0)])
-    model = _pose(skeleton, [("hip_l", 0, 80.0), ("knee_l", 0, 0.0)])
+    truth = posed(skeleton, [("hip_l", 0, 80.0), ("knee_l", 0, 90.0)])
+    model = posed(skeleton, [("hip_l", 0, 80.0), ("knee_l", 0, 0.0)])
     result = _detect(template, truth, model)
     assert set(result.labelled_joints(skeleton)) == {"hip_l", "knee_l", "ankle_l"}
     assert result.misaligned[skeleton.index["knee_l"]]
@@ -199,8 +191,8 @@ def test_a_flipped_shank_is_labelled_and_nothing_else(template):
 
 def test_a_wrong_forearm_labels_the_arm(template):
     skeleton = template.skeleton
-    truth = _pose(skeleton, [("elbow_l", 0, 100.0)])
-    model = _pose(skeleton, [("elbow_l", 0, 0.0)])
+    truth = posed(skeleton, [("elbow_l", 0, 100.0)])
+    model = posed(skeleton, [("elbow_l", 0, 0.0)])
     result = _detect(template, truth, model)
     assert set(result.labelled_joints(skeleton)) == {"shoulder_l", "elbow_l", "wrist_l"}
     assert not result.misaligned[skeleton.index["shoulder_l"]]
@@ -213,8 +205,8 @@ def test_a_limb_far_from_every_contour_keeps_its_correspondences(template):
     a small mean error."""
     skeleton = template.skeleton
     cameras = _ring()
-    truth = _pose(skeleton, [("elbow_l", 0, 120.0)])
-    model = _pose(skeleton, [("elbow_l", 0, 0.0)])
+    truth = posed(skeleton, [("elbow_l", 0, 120.0)])
+    model = posed(skeleton, [("elbow_l", 0, 0.0)])
     renderer = SceneRenderer([RenderMesh(template.pose(truth), template.faces, 1)])
     observations = [observe(c, renderer.render(c).person > 0) for c in cameras]
     vertices = template.pose(model)
@@ -265,7 +257,7 @@ def _coverage(template, theta_true, theta_model, occluded_of=None, **settings):
 
 def test_coverage_of_the_true_pose_is_small(template):
     assert GlobalOptimisationSettings().coverage_threshold_mm2 is None  # off by default
-    theta = _pose(template.skeleton, [("elbow_l", 0, 100.0)])
+    theta = posed(template.skeleton, [("elbow_l", 0, 100.0)])
     result = _coverage(template, theta, theta)
     assert not result.any
     assert np.nanmax(result.coverage_mm2) < ALIGNED_MAX_MM2
@@ -284,8 +276,8 @@ def _bent_forearm(template, occluded_of, **settings):
     """The coverage test of a model with the left forearm bent 100 degrees on silhouettes of
     the straight arm, eq. (5) switched off (a huge E_bar)."""
     skeleton = template.skeleton
-    truth = _pose(skeleton, [])
-    model = _pose(skeleton, [("elbow_l", 0, 100.0)])
+    truth = posed(skeleton, [])
+    model = posed(skeleton, [("elbow_l", 0, 100.0)])
     return _coverage(
         template, truth, model, occluded_of, misalignment_threshold_mm2=1e12, **settings
     )

@@ -6,7 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from body_scenes import body_ring
+from body_scenes import body_ring, posed
 
 from worker.vision.body.human_template import human_template
 from worker.vision.render import RenderMesh, SceneRenderer
@@ -22,7 +22,6 @@ from worker.vision.tracking.unexplained import (
 
 N_CAMERAS = 8
 SIZE_PX = 300
-DEG = np.pi / 180.0
 MISSED_FRACTION = 0.005  # render pixels the raster misses, of the silhouette
 REACH_MM = 40.0  # the best reaching pose puts the wrist this near its true place
 BACK_MM = 30.0  # elbow and wrist after the tracker brought the arm back
@@ -34,21 +33,14 @@ def template():
     return human_template()
 
 
-def _pose(skeleton, changes):
-    theta = skeleton.zero_pose()
-    for joint, axis, degrees in changes:
-        theta[skeleton.dof_slices[skeleton.index[joint]].start + axis] = degrees * DEG
-    return theta
-
-
 @pytest.fixture(scope="module")
 def scene(template):
     """The right arm raised beside the head (truth), and the same body with that arm folded
     down across the front of the torso, inside its outline in the front views (the lost
     limb); silhouettes of the truth in a ring of cameras."""
     skeleton = template.skeleton
-    true = _pose(skeleton, [("shoulder_r", 1, -75), ("elbow_r", 0, 40)])
-    folded = _pose(skeleton, [("shoulder_r", 1, 55), ("shoulder_r", 0, 15), ("elbow_r", 0, 20)])
+    true = posed(skeleton, [("shoulder_r", 1, -75), ("elbow_r", 0, 40)])
+    folded = posed(skeleton, [("shoulder_r", 1, 55), ("shoulder_r", 0, 15), ("elbow_r", 0, 20)])
     cameras = body_ring(N_CAMERAS, SIZE_PX)
     renderer = SceneRenderer([RenderMesh(template.pose(true), template.faces, 1)])
     silhouettes = [renderer.render(c).person > 0 for c in cameras]
