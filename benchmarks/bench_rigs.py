@@ -70,10 +70,6 @@ def settings_of(args: argparse.Namespace) -> TrackingSettings:
     update: dict = {"local": local}
     if args.unfreeze:
         update["rig"] = default.rig.model_copy(update={"frozen": ()})
-    if args.occlusion_reach is not None:
-        update["global_"] = default.global_.model_copy(
-            update={"occlusion_reach_px": args.occlusion_reach}
-        )
     if args.unexplained:
         update["unexplained"] = default.unexplained.model_copy(update={"enabled": True})
     return default.model_copy(update=update)
@@ -132,13 +128,6 @@ def main() -> None:
         "--ar",
         default=None,
         help="autoregression coefficients a1,a2,a3 of the pose prediction (default 3,-3,1)",
-    )
-    ap.add_argument(
-        "--occlusion-reach",
-        type=int,
-        default=None,
-        help="global.occlusion_reach_px: other persons' pixels free of eq. (8)'s I_B cost only "
-        "this near the person's own body, pixels",
     )
     ap.add_argument(
         "--unexplained", action="store_true", help="switch the unexplained-foreground search on"

@@ -141,14 +141,6 @@ class GlobalOptimisationSettings(BaseModel):
         "projected reference and predicted bodies, this fraction of the box's larger side "
         "wider on every side; None: the whole image (the paper)",
     )
-    occlusion_reach_px: int | None = Field(
-        None,
-        ge=0,
-        description="other persons' pixels are free of the I_B cost of eq. (8) only within "
-        "this distance of the person's own projected body at the local optimum, pixels, so "
-        "that a limb swung over the partner costs what it would anywhere else; None: "
-        "everywhere (the paper)",
-    )
 
 
 class SurfaceRefinementSettings(BaseModel):

@@ -371,7 +371,7 @@ class PersonTracker:
                 theta,
                 prediction,
                 dofs,
-                self._occlusion_near_body(theta, obs),
+                obs,
                 self.visible_parts,
                 settings=self.settings,
                 rng=self.rng,
@@ -383,32 +383,6 @@ class PersonTracker:
             global_ran = True
             h = len(dofs)
         return theta, global_ran, h
-
-    def _occlusion_near_body(
-        self, theta: np.ndarray, obs: list[ViewObservation]
-    ) -> list[ViewObservation]:
-        """The views for eq. (8), with other persons' pixels O kept only within
-        ``global.occlusion_reach_px`` of this person's projected body at theta (D,)
-        (``GlobalOptimisationSettings.occlusion_reach_px``); the views unchanged when None."""
-        import dataclasses
-
-        import cv2
-
-        reach = self.settings.global_.occlusion_reach_px
-        if reach is None or all(o.occluded is None for o in obs):
-            return obs
-        from worker.vision.tracking.unexplained import model_coverage
-
-        vertices = self.template.pose(theta, method=self._skinning, vertices=self.surface_ref)
-        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 1, 2 * reach + 1))
-        out = []
-        for o, covered in zip(obs, model_coverage(obs, vertices, self.template.faces), strict=True):
-            if o.occluded is None:
-                out.append(o)
-                continue
-            near = cv2.dilate(covered.astype(np.uint8), disk).astype(bool)
-            out.append(dataclasses.replace(o, occluded=o.occluded & near))
-        return out
 
     def _refine(
         self, theta: np.ndarray, vertices_p: np.ndarray, obs: list[ViewObservation]
