@@ -260,10 +260,16 @@ class PersonTracker:
 
         s = self.settings
         texture = None
-        if run_local and self.features is not None and all(f is not None for f in self.features):
+        have_images = all(img is not None for img in images)
+        if (
+            run_local
+            and have_images
+            and self.features is not None
+            and all(f is not None for f in self.features)
+        ):
             features_t1 = [
                 detect_features(
-                    img,  # type: ignore[arg-type]  # None image unhandled
+                    cast(np.ndarray, img),
                     sil,
                     s.local.sift_min_inside_sizes,
                     s.local.sift_min_inside_relative,
