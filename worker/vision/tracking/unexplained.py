@@ -10,16 +10,16 @@ Per view, the unexplained foreground is
 
     U_c = open(F_c \\ dilate(B_c, r), 3 x 3)
 
-with B_c the projected model (every face filled) and r = ``margin_px``; the opening drops one-pixel
-slivers along a slightly misfitting outline. A view counts when U_c holds at
-least ``min_view_fraction`` of Z_F (eq. (8)).
+with B_c the model's z-buffer raster and r = ``margin_px``; the opening drops one-pixel slivers
+along a slightly misfitting outline. A view counts when U_c holds at least
+``min_view_fraction`` of Z_F (eq. (8)).
 
 In 3D, the voxels (side ``voxel_m``) of a box around the model grown by ``reach_m`` are kept
 when they lie in the person's visual hull (inside F_c, or on another person's pixels O_c, in
 every view they project into; inside F_c itself in at least ``min_own_fraction`` of them, so
 that the space hidden behind the other person is not taken for the person), inside U_c in at
-least ``min_views`` views, and at least ``min_model_distance_m`` from every model vertex. Their 26-connected components of at least
-``min_volume_m3`` are the unexplained volumes.
+least ``min_views`` views, and at least ``min_model_distance_m`` from every model vertex.
+Their 26-connected components of at least ``min_volume_m3`` are the unexplained volumes.
 
 Each volume goes to a limb chain that is lost for it. The chains are the kinematic paths that
 end in a leaf of the optimised skeleton (arms, legs: ``limb_chains``), each from its first
@@ -48,6 +48,8 @@ from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
 from worker.vision.body.skeleton import Skeleton
+from worker.vision.render import RenderMesh
+from worker.vision.render.raster import raster_layers
 from worker.vision.tracking.observations import ViewObservation
 from worker.vision.tracking.settings import UnexplainedSettings
 
@@ -65,8 +67,7 @@ class LimbChain:
     joints: (k,) joint indices from the first (three DoF) joint down to the end joint.
     dofs: (h,) indices into Theta of those joints' DoF. length_m: the sum of the chain's
     bone lengths below its first joint, metres (at the reference pose). hanging: the chain
-    hangs straight down at the reference pose (a leg: its end joint lies below its first by
-    more than HANGING_FRACTION of its length).
+    hangs from the root joint, through joints without DoF at most (a leg).
     """
 
     joints: np.ndarray
@@ -107,18 +108,6 @@ class Unexplained:
     volumes: list[UnexplainedVolume]
     voxel_m: float
     chains: list[LimbChain]
-
-    def volume_m3(self, k: int) -> float:
-        """Volume k in cubic metres."""
-        return len(self.volumes[k].points) * self.voxel_m**3
-
-    def misaligned_joints(self, n_joints: int) -> np.ndarray:
-        """(J,) bool: every joint of a chain that took a volume."""
-        out = np.zeros(n_joints, dtype=bool)
-        for v in self.volumes:
-            if v.chain >= 0:
-                out[self.chains[v.chain].joints] = True
-        return out
 
 
 def limb_chains(skeleton: Skeleton) -> list[LimbChain]:
@@ -177,9 +166,6 @@ def model_coverage(
     """B_c per view: (H, W) bool, the pixels the projected model covers (z-buffer raster of
     worker.vision.render.raster at full resolution). vertices: (V, 3) metres, world. faces:
     (F, 3) int64."""
-    from worker.vision.render import RenderMesh
-    from worker.vision.render.raster import raster_layers
-
     layers = raster_layers([o.camera for o in observations], [RenderMesh(vertices, faces, 1)])
     return [np.asarray(layer.person) > 0 for layer in layers]
 
