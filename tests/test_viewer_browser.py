@@ -228,7 +228,9 @@ def test_viewer_plays_overlays_and_scrubs(live_api, api_key, exported, browser_p
     page.screenshot(path=str(artifacts / "viewer_camera.png"))
     # Playing moves the frame on; pausing holds it.
     page.locator("#play").click()
-    page.wait_for_function(f"document.body.dataset.frame !== '{frame}'")
+    # selector waits, not wait_for_function: its polling evaluates a string, which the
+    # viewer's Content-Security-Policy (no 'unsafe-eval') refuses
+    page.wait_for_selector(f"body:not([data-frame='{frame}'])")
     page.locator("#play").click()
     assert page.locator("#play").text_content() == "Play"
 
@@ -294,9 +296,7 @@ def test_viewer_shows_progress_of_running_job(live_api, api_key, exported, brows
             job_id, Progress(stage="tracking", frame=2, n_frames=BUNDLE["frames"])
         )
     _open(page, live_api, job_id, api_key, state="running")
-    page.wait_for_function(
-        "document.getElementById('progress-text').textContent.includes('so far')"
-    )
+    page.wait_for_selector("#progress-text:has-text('so far')")
     text = page.locator("#progress-text").text_content()
     assert f"frame 2 of {BUNDLE['frames']}" in text and "2 frame(s)" in text
     assert problems == [], problems
