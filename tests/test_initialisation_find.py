@@ -269,3 +269,5 @@ def test_no_person_against_a_temporal_background_says_why(tmp_path: Path) -> Non
     assert message.startswith("the visual hull is empty")
     assert "cameras cam00, cam01, cam02, cam03 have no plate (backgrounds/<cam>.png)" in message
     assert "estimated from 1 of the sequence's 1 frames" in message
+    # the learned masks were asked first (they find nobody in this drawn bundle)
+    assert "the learned person masks found nobody in them" in message

@@ -90,9 +90,13 @@ def _frame0_masks(
     return Foreground(bundle, settings, given_masks=all_masks).by_camera(0)
 
 
-def _temporal_background_hint(bundle: Bundle) -> str | None:
+def _temporal_background_hint(
+    bundle: Bundle, learned: LearnedMaskSettings | None = None
+) -> str | None:
     """What to do when no person is found in masks made against a temporal background
-    (frame 0 without masks, cameras without plates), or None when plates or masks were used."""
+    (frame 0 without masks, cameras without plates), or None when plates or masks were used.
+    learned: the learned-mask settings frame 0's foreground was made with (None: the
+    foreground defaults)."""
     if all(bundle.mask_path(cam, 0) is not None for cam in bundle.cameras):
         return None
     without = [cam for cam in bundle.cameras if bundle.background(cam) is None]
@@ -101,21 +105,24 @@ def _temporal_background_hint(bundle: Bundle) -> str | None:
     from worker.vision.foreground.background import DEFAULT_BACKGROUND_SAMPLES, sample_indices
 
     used = len(sample_indices(bundle.n_frames, DEFAULT_BACKGROUND_SAMPLES))
+    mode = (FIND_SILHOUETTE_SETTINGS.learned if learned is None else learned).mode
+    learned_part = (
+        "the learned person masks found nobody in them (or their models are missing: run "
+        "`make models`), so "
+        if mode != "off"
+        else "so "
+    )
     return (
-        f"cameras {', '.join(without)} have no plate (backgrounds/<cam>.png), so their empty "
-        f"scene was estimated from {used} of the sequence's {bundle.n_frames} frames, and "
-        "whoever moves little over them is background too: upload empty-scene plates or a "
-        "longer sequence"
+        f"cameras {', '.join(without)} have no plate (backgrounds/<cam>.png); {learned_part}"
+        f"their empty scene was estimated from {used} of the sequence's {bundle.n_frames} "
+        "frames, and whoever moves little over them is background too: upload empty-scene "
+        "plates or a longer sequence"
     )
 
 
 def _size(candidate, cameras, masks, name: str) -> BodyTemplate:
-    try:
-        from worker.vision.initialisation.sizing import size_template
-    except ImportError:  # FALLBACK (until sizing.py lands): stature only, average girth
-        from worker.vision.body.human_template import BodyShape, human_template
+    from worker.vision.initialisation.sizing import size_template
 
-        return human_template(BodyShape(height_m=float(candidate.height_m)), name=name)
     return size_template(candidate, cameras, masks, name=name)[1]
 
 
@@ -207,7 +214,7 @@ def initialise_persons(
     mask_map = _frame0_masks(bundle, learned)
     masks = [np.asarray(mask_map[c.name], dtype=bool) for c in cameras]
     count = None if persons == "auto" else int(persons)
-    candidates, warnings = _candidates(bundle, cameras, mask_map, count, len(fixed))
+    candidates, warnings = _candidates(bundle, cameras, mask_map, count, len(fixed), learned)
     todo = _new_persons(candidates, fixed, cameras, mask_map)
     if not todo and not fixed:
         raise InitialisationError("no person found in frame 0")
@@ -226,7 +233,9 @@ def initialise_persons(
     return todo, warnings
 
 
-def _candidates(bundle, cameras, mask_map, count, n_fixed) -> tuple[list, list[str]]:
+def _candidates(
+    bundle, cameras, mask_map, count, n_fixed, learned: LearnedMaskSettings | None = None
+) -> tuple[list, list[str]]:
     """Step 2: the persons' candidates in frame 0's masks, and the warnings; a failure against
     a temporal background says what to do about it."""
     from worker.vision.initialisation.find_persons import FindPersonsError
@@ -234,7 +243,7 @@ def _candidates(bundle, cameras, mask_map, count, n_fixed) -> tuple[list, list[s
     try:
         return _found_candidates(cameras, mask_map, count, n_fixed)
     except FindPersonsError as exc:
-        hint = _temporal_background_hint(bundle)
+        hint = _temporal_background_hint(bundle, learned)
         if hint is None:
             raise
         raise FindPersonsError(f"{exc}; {hint}") from exc
