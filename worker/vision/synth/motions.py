@@ -88,16 +88,24 @@ class MotionError(ValueError):
     """Unknown motion name or an impossible request (too few or too many persons)."""
 
 
+def testdata_roots() -> list[Path]:
+    """Where third-party test data is looked for, in order: TESTDATA_ENV when set, the
+    repository's tests/data, then ../shared/testdata beside the repository."""
+    env = os.environ.get(TESTDATA_ENV)
+    repo = Path(__file__).resolve().parents[3]  # worker/vision/synth/motions.py
+    return ([Path(env)] if env else []) + [
+        repo / "tests" / "data",
+        repo.parent / "shared" / "testdata",
+    ]
+
+
 def testdata_dir() -> Path:
     """Folder of the third-party test data that holds the salsa take (see TESTDATA_ENV)."""
-    env = os.environ.get(TESTDATA_ENV)
-    if env:
-        return Path(env)
-    repo = Path(__file__).resolve().parents[3]  # worker/vision/synth/motions.py
-    shipped = repo / "tests" / "data"
-    if all((shipped / name).is_file() for name in SALSA_FILES):
-        return shipped
-    return repo.parent / "shared" / "testdata"
+    roots = testdata_roots()
+    if os.environ.get(TESTDATA_ENV):
+        return roots[0]
+    shipped, shared = roots
+    return shipped if all((shipped / name).is_file() for name in SALSA_FILES) else shared
 
 
 def salsa_takes(count: int) -> list[BvhMotion]:

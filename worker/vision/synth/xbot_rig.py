@@ -52,7 +52,6 @@ is added, removed or moved.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -157,12 +156,9 @@ class XbotError(ValueError):
 def xbot_path() -> Path:
     """The Xbot glTF file: under TROUPE_TESTDATA when set, else tests/data, else
     ../shared/testdata beside the repository. Raises XbotError naming where it looked."""
-    from worker.vision.synth.motions import TESTDATA_ENV
+    from worker.vision.synth.motions import TESTDATA_ENV, testdata_roots
 
-    repo = Path(__file__).resolve().parents[3]  # worker/vision/synth/xbot_rig.py
-    env = os.environ.get(TESTDATA_ENV)
-    roots = [Path(env)] if env else []
-    roots += [repo / "tests" / "data", repo.parent / "shared" / "testdata"]
+    roots = testdata_roots()
     for root in roots:
         if (root / XBOT_FILE).is_file():
             return root / XBOT_FILE

@@ -326,14 +326,16 @@ class PersonTracker:
         (``worker.vision.tracking.unexplained``): the DoF of the chains that reach it join
         ``dofs`` (h,) of eq. (5)'s labelling, and poses that reach into it (K, D) become
         particle hypotheses. Returns (the DoF to optimise globally, the hypotheses or None)."""
-        from worker.vision.tracking.unexplained import find_unexplained, reach_hypotheses
+        from worker.vision.tracking.unexplained import (
+            find_unexplained,
+            limb_chains,
+            reach_hypotheses,
+        )
 
         s = self.settings
         if not s.unexplained.enabled or s.pipeline != "local+global":
             return dofs, None
         if self._chains is None:
-            from worker.vision.tracking.unexplained import limb_chains
-
             self._chains = limb_chains(self.template.skeleton)
         skeleton = self.template.skeleton
         found = find_unexplained(

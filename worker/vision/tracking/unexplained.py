@@ -101,12 +101,11 @@ class Unexplained:
     """What the model leaves unexplained in one frame for one person.
 
     view_fractions: (C,) |U_c| / Z_F per view. volumes: the unexplained volumes.
-    voxel_m: their voxel side, metres. chains: the skeleton's limb chains.
+    chains: the skeleton's limb chains.
     """
 
     view_fractions: np.ndarray
     volumes: list[UnexplainedVolume]
-    voxel_m: float
     chains: list[LimbChain]
 
 
@@ -294,7 +293,7 @@ def find_unexplained(
     counted = fractions >= settings.min_view_fraction
     volumes: list[UnexplainedVolume] = []
     if counted.sum() < settings.min_views:
-        return Unexplained(fractions, volumes, settings.voxel_m, chains)
+        return Unexplained(fractions, volumes, chains)
     masks = [u if c else np.zeros_like(u) for u, c in zip(masks, counted, strict=True)]
     grid, shape = _voxel_grid(vertices, settings.reach_m, settings.voxel_m)
     hull, votes, own = _hull_and_votes(observations, masks, grid, settings.voxel_m)
@@ -307,7 +306,7 @@ def find_unexplained(
         keep[idx[np.isfinite(far)]] = False
     labels, n = ndimage.label(keep.reshape(shape), structure=np.ones((3, 3, 3)))
     if n == 0:
-        return Unexplained(fractions, volumes, settings.voxel_m, chains)
+        return Unexplained(fractions, volumes, chains)
     labels = labels.reshape(-1)
     sizes = np.bincount(labels, minlength=n + 1)
     min_voxels = settings.min_volume_m3 / settings.voxel_m**3
@@ -320,7 +319,7 @@ def find_unexplained(
             chains, joints, points, settings.reach_slack_m, settings.lost_limb_distance_m
         )
         volumes.append(UnexplainedVolume(points, chain))
-    return Unexplained(fractions, volumes, settings.voxel_m, chains)
+    return Unexplained(fractions, volumes, chains)
 
 
 def _chain_ik(
