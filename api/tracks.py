@@ -52,6 +52,12 @@ class PersonFrame(BaseModel):
         None, description="mean contour distance after surface refinement, pixels"
     )
     segmentation: SegmentationStats | None = None
+    keypoint_errors_px: dict[str, float] = Field(
+        default_factory=dict,
+        description="camera -> median distance between the projected limb joints and the "
+        "learned 2D landmarks (BlazePose) of the person, px; views where the learned stage ran "
+        "and found the person",
+    )
     seconds: float = Field(0.0, ge=0, description="time spent on this person and frame, s")
 
 

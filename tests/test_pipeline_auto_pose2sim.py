@@ -28,6 +28,9 @@ HEIGHTS_M, HEIGHT_TOL_M = (1.40, 1.72), 0.06
 MIN_VIEW_IOU, MIN_MEAN_IOU = 0.60, 0.70
 #: A person's tracked pelvis lies this close to his hull centre on the floor, metres.
 PELVIS_TOL_M = 0.15
+#: A first pose's median landmark reprojection error (tracks.json), px at 1088 x 1920: in
+#: every view, and on average over the views (measured 18-66 and 21-34).
+MAX_KEYPOINT_ERROR_PX, MAX_MEAN_KEYPOINT_ERROR_PX = 80.0, 45.0
 
 
 def _mesh_view(camera, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -87,3 +90,11 @@ def test_a_one_frame_real_upload_gives_both_persons_and_a_first_pose(tmp_path: P
             ious.append(max(np.count_nonzero(drawn & m) / np.count_nonzero(drawn | m) for m in own))
         assert min(ious) >= MIN_VIEW_IOU, (pid, ious)
         assert np.mean(ious) >= MIN_MEAN_IOU, (pid, ious)
+
+    # tracks.json records each person's landmark reprojection error in every view: the first
+    # pose lies on the person, so his limb joints project near his own BlazePose landmarks.
+    for pid in persons:
+        errors = frame["persons"][pid]["keypoint_errors_px"]
+        assert sorted(errors) == sorted(bundle.cameras), (pid, errors)
+        assert max(errors.values()) <= MAX_KEYPOINT_ERROR_PX, (pid, errors)
+        assert np.mean(list(errors.values())) <= MAX_MEAN_KEYPOINT_ERROR_PX, (pid, errors)

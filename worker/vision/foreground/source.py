@@ -32,6 +32,7 @@ from worker.vision.foreground.learned_masks import (
 )
 from worker.vision.foreground.settings import SilhouetteSettings
 from worker.vision.foreground.subtraction import foreground_mask
+from worker.vision.learned import FrameEvidence
 
 #: (bundle, camera) -> (H, W, 3) uint8 background of that camera.
 BackgroundOf = Callable[[Bundle, str], np.ndarray]
@@ -133,6 +134,13 @@ class Foreground:
         self._learned = (i, soft)
         self._images = {(cam, i): image for cam, image in images.items()}
         return soft
+
+    def learned_evidence(self, i: int) -> FrameEvidence | None:
+        """The learned stage's evidence of frame ``i`` (every person found, with landmarks and
+        mask) if the foreground of frame ``i`` used it, else None."""
+        if self._learned is None or self._learned[0] != i or self._person_masks is None:
+            return None
+        return self._person_masks.last
 
     def frame(self, i: int) -> list[np.ndarray]:
         """Foreground of frame ``i`` in every camera, bundle camera order: C x (H, W) bool."""

@@ -223,15 +223,43 @@ class SequenceTracker:
         if i > 0:  # what frame i shows, with every person at frame i (as a resume sees it)
             self._set_others()
             self._each("remember_pending", lambda pid: ())
+        errors = self._keypoint_errors(i, estimates)
         return FrameTracks(
             index=i,
             frame=self.bundle.frames[i],
-            persons={pid: self._person_frame(pid, est) for pid, est in estimates.items()},
+            persons={
+                pid: self._person_frame(pid, est, errors.get(pid, {}))
+                for pid, est in estimates.items()
+            },
         ), estimates
 
-    def _person_frame(self, pid: str, est: FrameEstimate) -> PersonFrame:
+    def _keypoint_errors(
+        self, i: int, estimates: dict[str, FrameEstimate]
+    ) -> dict[str, dict[str, float]]:
+        """Per person, per view: the learned landmarks' reprojection error at frame i, px
+        (``keypoint_errors.py``); empty where the foreground did not use the learned stage."""
+        from worker.vision.learned.joint_map import landmark_joints
+        from worker.vision.tracking.keypoint_errors import keypoint_errors
+
+        evidence = self.foreground.learned_evidence(i)
+        if evidence is None:
+            return {}
+        maps = {pid: landmark_joints(self.templates[pid].skeleton.names) for pid in estimates}
+        joints = {pid: est.joints for pid, est in estimates.items()}
+        return keypoint_errors(
+            self.cameras,
+            joints,
+            maps,
+            evidence,
+            min_presence=self.settings.silhouettes.learned.min_presence,
+        )
+
+    def _person_frame(
+        self, pid: str, est: FrameEstimate, keypoint_errors_px: dict[str, float]
+    ) -> PersonFrame:
         names = self.templates[pid].skeleton.names
         return PersonFrame(
+            keypoint_errors_px=keypoint_errors_px,
             theta=[float(x) for x in est.theta],
             joints={n: [float(v) for v in est.joints[j]] for j, n in enumerate(names)},
             limb_residuals_mm2={
