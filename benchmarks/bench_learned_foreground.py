@@ -26,6 +26,7 @@ Run: .venv/bin/python benchmarks/bench_learned_foreground.py [--frames 0 50 99] 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -129,13 +130,16 @@ def mesh_view(camera, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out > 0
 
 
-def track_row(count: int, work: Path) -> None:
+def track_row(count: int, work: Path, keypoint_weight: float | None = None) -> None:
     from worker.capture.driver import INITIALISATION_DIR, run_capture
     from worker.vision.body.gltf_template import load_template
 
     root = one_frame_bundle(work / "track", 0, count)
     job = work / "job"
     job.mkdir()
+    tracking: dict = {"refinement": {"enabled": False}}
+    if keypoint_weight is not None:
+        tracking["local"] = {"keypoint_weight": keypoint_weight}
     start = time.perf_counter()
     tracked: list[float] = []  # when each frame was done (the "tracking" progress calls)
 
@@ -147,7 +151,7 @@ def track_row(count: int, work: Path) -> None:
         job,
         root,
         persons="auto",
-        options={"initialisation": LEAN_INIT, "tracking": {"refinement": {"enabled": False}}},
+        options={"initialisation": LEAN_INIT, "tracking": tracking},
         start_frame=0,
         checkpoint_dir=job / "checkpoints",
         on_frame=on_frame,
@@ -164,8 +168,19 @@ def track_row(count: int, work: Path) -> None:
         pid: load_template(job / INITIALISATION_DIR / "templates" / f"{pid}.glb", name=pid).faces
         for pid in surfaces.files
     }
+    tracks = json.loads((job / "results" / "tracks.json").read_text())
     person_masks = PersonMasks()
     for i in range(count):
+        persons = tracks["frames"][i]["persons"]
+        errors = "; ".join(
+            f"{pid} "
+            + ", ".join(
+                f"{persons[pid]['keypoint_errors_px'].get(cam, float('nan')):.0f}"
+                for cam in bundle.cameras
+            )
+            for pid in surfaces.files
+        )
+        print(f"  frame {i}: landmark reprojection error px per view: {errors}")
         person_masks.frame("track", i, {cam: bundle.image(cam, i) for cam in bundle.cameras})
         evidence = person_masks.last
         assert evidence is not None
@@ -215,6 +230,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, nargs="*", default=[0])
     parser.add_argument("--synth", action="store_true")
     parser.add_argument("--track", type=int, default=0, metavar="N")
+    parser.add_argument(
+        "--keypoint-weight",
+        type=float,
+        default=None,
+        help="local.keypoint_weight of the --track run (default: the settings' own)",
+    )
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench-learned-fg-") as tmp:
         for frame in args.frames:
@@ -222,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.synth:
             synth_row(Path(tmp))
         if args.track:
-            track_row(args.track, Path(tmp))
+            track_row(args.track, Path(tmp), args.keypoint_weight)
     return 0
 
 

@@ -31,7 +31,13 @@ Per iteration (settings.local):
   ``alpha_first`` (2.0) in the first iteration and ``alpha_after`` (0.1) after;
 * texture outliers: reprojection error above ``texture_outlier_px`` from the second iteration
   on, above ``contour_search_px`` in the first (the prediction may be off by more);
-* the surface is re-posed by dual-quaternion skinning (template.pose) between iterations.
+* the surface is re-posed by dual-quaternion skinning (template.pose) between iterations;
+* learned 2D landmarks (``ViewObservation.landmarks``, where the foreground used the learned
+  stage; not in the paper) add rows of the same point-to-ray form whose model point is the
+  joint centre (``keypoint_rows.py``): sum w^K = ``keypoint_weight`` sum w^C, shared in
+  proportion to visibility; a landmark farther from its projected joint at the iteration's
+  pose than ``keypoint_outlier_body`` x the person's projected size is left out of that
+  iteration.
 
 Step control. A step is accepted when neither the iteration's objective nor the contour energy
 (mean squared point-to-ray distance, mm^2, eq. (5)) rises at the new pose; otherwise it is
@@ -60,6 +66,7 @@ from worker.vision.tracking.correspondences import (
     contour_correspondences,
     outline_vertices,
 )
+from worker.vision.tracking.keypoint_rows import KeypointRows, keypoint_rows
 from worker.vision.tracking.observations import ViewObservation
 from worker.vision.tracking.settings import TrackingSettings
 
@@ -271,6 +278,26 @@ class _Problem:
         self.texture = tex
         # Plücker lines of the texture pixels are fixed for the frame
         self.texture_lines = self._lines(tex)
+        self.keypoints = self._keypoints()
+        self.keypoint_lines = self._keypoint_lines(self.keypoints)
+
+    def _keypoints(self) -> KeypointRows:
+        from worker.vision.learned.joint_map import landmark_joints
+
+        local = self.settings.local
+        if local.keypoint_weight <= 0:
+            return keypoint_rows([], {}, 1.0)
+        joint_of = landmark_joints(self.skeleton.names)
+        return keypoint_rows(self.observations, joint_of, local.keypoint_min_visibility)
+
+    def _keypoint_lines(self, rows: KeypointRows) -> tuple[np.ndarray, np.ndarray]:
+        """Plücker lines (D, M), each (N, 3), of the landmark pixels (fixed for the frame)."""
+        D = np.zeros((len(rows), 3))
+        M = np.zeros((len(rows), 3))
+        for c in np.unique(rows.camera):
+            at = np.flatnonzero(rows.camera == c)
+            D[at], M[at] = self.observations[c].camera.plucker(rows.pixel[at], strict=False)
+        return D, M
 
     def _lines(self, corr: Correspondences) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Plücker lines (D, M) of the rows' pixels and their contour directions U (N, 3):
@@ -330,6 +357,22 @@ class _Problem:
             keep[rows] = (depth > 0) & (err <= threshold_px)
         return keep
 
+    def keypoint_inliers(self, joints: np.ndarray) -> np.ndarray:
+        """(N_K,) bool: landmarks within ``keypoint_outlier_body`` x the person's projected
+        size of their joint projected from ``joints`` (J, 3) m."""
+        rows = self.keypoints
+        keep = np.zeros(len(rows), dtype=bool)
+        fraction = self.settings.local.keypoint_outlier_body
+        for c in np.unique(rows.camera):
+            at = np.flatnonzero(rows.camera == c)
+            camera = self.observations[c].camera
+            everyone, _ = camera.project_with_depth(joints)
+            size = float(np.linalg.norm(everyone.max(axis=0) - everyone.min(axis=0)))
+            px, depth = camera.project_with_depth(joints[rows.joint[at]])
+            error = np.linalg.norm(px - rows.pixel[at], axis=1)
+            keep[at] = (depth > 0) & (error <= fraction * size)
+        return keep
+
 
 @dataclass(eq=False)
 class _State:
@@ -340,10 +383,12 @@ class _State:
     contour: Correspondences
     lines: tuple[np.ndarray, np.ndarray, np.ndarray]
     contour_energy_mm2: float
+    joints: np.ndarray  # (J, 3) m, the skeleton's joint centres at theta
 
 
 def _state(problem: _Problem, theta: np.ndarray) -> _State:
     vertices = problem.pose(theta)
+    joints = problem.skeleton.joint_positions(theta)
     contour = problem.contours(vertices)
     D, M, U = problem._lines(contour)
     if len(contour):
@@ -351,30 +396,39 @@ def _state(problem: _Problem, theta: np.ndarray) -> _State:
         energy = float(np.mean(np.einsum("nd,nd->n", e, e))) * MM_PER_M**2
     else:
         energy = float("inf")
-    return _State(theta, vertices, contour, (D, M, U), energy)
+    return _State(theta, vertices, contour, (D, M, U), energy, joints)
 
 
 def _objective_terms(
     problem: _Problem, state: _State, inliers: np.ndarray, alpha: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Stacked vertices, lines D, M, contour directions U and weights of the iteration."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Stacked model points (N, 3) m, their bones (N,), lines D, M, contour directions U and
+    weights of the iteration: contour, texture (vertices), then landmark rows (joints)."""
     tex = problem.texture.select(inliers)
     D_t, M_t, U_t = (a[inliers] for a in problem.texture_lines)
     n_c, n_t = len(state.contour), len(tex)
     w_t = alpha * (n_c if n_c else 1) / n_t if n_t else 0.0
     vertex = np.concatenate([state.contour.vertex, tex.vertex])
-    D = np.concatenate([state.lines[0], D_t])
-    M = np.concatenate([state.lines[1], M_t])
-    U = np.concatenate([state.lines[2], U_t])
-    w = np.concatenate([np.ones(n_c), np.full(n_t, w_t)])
-    return vertex, D, M, U, w
+    keep = problem.keypoint_inliers(state.joints)
+    kp = problem.keypoints.select(keep)
+    D_k, M_k = (a[keep] for a in problem.keypoint_lines)
+    share = problem.settings.local.keypoint_weight * (n_c if n_c else 1)
+    total = float(kp.weight.sum())
+    w_k = share * kp.weight / total if total > 0 else np.zeros(len(kp))
+    points = np.concatenate([state.vertices[vertex], state.joints[kp.joint]])
+    bones = np.concatenate([problem.bones[vertex], kp.joint])
+    D = np.concatenate([state.lines[0], D_t, D_k])
+    M = np.concatenate([state.lines[1], M_t, M_k])
+    U = np.concatenate([state.lines[2], U_t, np.zeros((len(kp), 3))])
+    w = np.concatenate([np.ones(n_c), np.full(n_t, w_t), w_k])
+    return points, bones, D, M, U, w
 
 
 def _objective(
     problem: _Problem, state: _State, inliers: np.ndarray, alpha: float, beta: float
 ) -> float:
-    vertex, D, M, U, w = _objective_terms(problem, state, inliers, alpha)
-    e = project_residuals(point_to_ray_residuals(state.vertices[vertex], D, M), U)
+    points, _, D, M, U, w = _objective_terms(problem, state, inliers, alpha)
+    e = project_residuals(point_to_ray_residuals(points, D, M), U)
     reg = prediction_difference(state.theta, problem.prediction)
     return 0.5 * float(w @ np.einsum("nd,nd->n", e, e)) + 0.5 * beta**2 * float(reg @ reg)
 
@@ -481,12 +535,12 @@ def _gauss_newton_delta(
 ) -> np.ndarray:
     """The Gauss-Newton step (D,) of eq. (4) at ``state``: contour and texture point-to-ray
     terms weighted by alpha, the prediction theta_hat (D,) weighted by beta."""
-    vertex, D, M, U, w = _objective_terms(problem, state, inliers, alpha)
+    points, bones, D, M, U, w = _objective_terms(problem, state, inliers, alpha)
     return gauss_newton_step(
         problem.skeleton,
         state.theta,
-        state.vertices[vertex],
-        problem.bones[vertex],
+        points,
+        bones,
         D,
         M,
         w,

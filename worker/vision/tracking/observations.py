@@ -30,6 +30,8 @@ class ViewObservation:
     contour_hidden: (H, W) bool or None: ``occluded`` grown by the occlusion margin; a model
         outline vertex projecting here gets no contour correspondence (its own contour may be
         hidden under the occluder's edge). None where ``occluded`` is None.
+    landmarks: (33, 3) float64 or None: the person's learned 2D landmarks in this view
+        (BlazePose order; x, y px and visibility in [0, 1]), None where there are none.
     """
 
     camera: Camera
@@ -39,6 +41,7 @@ class ViewObservation:
     distance: np.ndarray
     occluded: np.ndarray | None = None
     contour_hidden: np.ndarray | None = None
+    landmarks: np.ndarray | None = None
 
     @property
     def silhouette_area(self) -> int:
@@ -61,12 +64,14 @@ def observe(
     image: np.ndarray | None = None,
     occluded: np.ndarray | None = None,
     occlusion_margin_px: int = 0,
+    landmarks: np.ndarray | None = None,
 ) -> ViewObservation:
     """Build a ViewObservation from a mask (H, W) bool matching the camera's image size.
 
     occluded: (H, W) bool, other persons' pixels, or None. occlusion_margin_px: how far
     ``contour_hidden`` reaches beyond ``occluded``, pixels
-    (``LocalOptimisationSettings.occlusion_margin_px``).
+    (``LocalOptimisationSettings.occlusion_margin_px``). landmarks: (33, 3) x, y px and
+    visibility, or None.
     """
     silhouette = np.asarray(silhouette, dtype=bool)
     if silhouette.shape != (camera.height, camera.width):
@@ -92,4 +97,5 @@ def observe(
         distance=distance.astype(np.float32),
         occluded=occluded,
         contour_hidden=hidden,
+        landmarks=None if landmarks is None else np.asarray(landmarks, dtype=np.float64),
     )

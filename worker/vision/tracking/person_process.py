@@ -268,8 +268,10 @@ class RemotePersonTracker:
     def start(self, images, silhouettes) -> None:
         return self.submit("start", images, silhouettes).result()
 
-    def step(self, images, silhouettes, occluded=None, *, remember: bool = True):
-        return self.submit("step", images, silhouettes, occluded, remember=remember).result()
+    def step(self, images, silhouettes, occluded=None, landmarks=None, *, remember: bool = True):
+        return self.submit(
+            "step", images, silhouettes, occluded, landmarks, remember=remember
+        ).result()
 
     def remember_pending(self) -> None:
         return self.submit("remember_pending").result()

@@ -15,6 +15,8 @@ setting controls switched off. The settings the two profiles set differently (de
   accuracy choice, ``worker.vision.tracking.surface_refinement``);
   ``silhouettes.learned.mode`` "without_plate" -> "off" (learned person masks as the foreground
   of views without a plate, ``worker.vision.foreground.learned_masks``);
+  ``local.keypoint_weight`` 0.5 -> 0 (the learned landmarks as joint rows of eq. (3),
+  ``worker.vision.tracking.keypoint_rows``);
 * segmentation: ``prior.grid_px`` 48 -> PAPER_FULL_RESOLUTION_PX, ``prior.proxy_faces``
   3000 -> 0, ``prior.roi_margin_px`` 12 -> PAPER_NO_CROP_MARGIN_PX,
   ``prior.contour_depth_scale`` 0.5 -> 1.0 (the shape prior of eq. (18)-(22) and the depth
@@ -89,6 +91,7 @@ def _paper() -> Profile:
                 update={
                     "max_contour_points_per_view": PAPER_ALL_CONTOUR_POINTS,
                     "contour_render_side_px": None,  # full image resolution
+                    "keypoint_weight": 0.0,  # no learned landmarks in eq. (3)
                 }
             ),
             "refinement": default.refinement.model_copy(update={"displacement": "free"}),

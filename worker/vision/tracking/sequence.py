@@ -217,7 +217,10 @@ class SequenceTracker:
                     limb_energies_mm2=np.full(tr.template.skeleton.n_joints, np.nan),
                 )
         else:
-            estimates = self._each("step", lambda pid: (images, *sils[pid]), remember=False)
+            marks = self._landmarks(i)
+            estimates = self._each(
+                "step", lambda pid: (images, *sils[pid], marks.get(pid)), remember=False
+            )
         for pid in self.trackers:
             self._silhouettes[pid] = sils[pid][0]
         if i > 0:  # what frame i shows, with every person at frame i (as a resume sees it)
@@ -232,6 +235,26 @@ class SequenceTracker:
                 for pid, est in estimates.items()
             },
         ), estimates
+
+    def _landmarks(self, i: int) -> dict[str, list[np.ndarray | None]]:
+        """Per person, per view: his learned landmarks of frame i (33, 3) or None, paired
+        with the persons at their frame i - 1 pose (``keypoint_errors.assign_landmarks``);
+        empty when the foreground did not use the learned stage or keypoints are off."""
+        from worker.vision.learned.joint_map import landmark_joints
+        from worker.vision.tracking.keypoint_errors import assign_landmarks
+
+        evidence = self.foreground.learned_evidence(i)
+        if evidence is None or self.settings.local.keypoint_weight <= 0:
+            return {}
+        skeletons = {pid: self.templates[pid].skeleton for pid in self.ids}
+        return assign_landmarks(
+            self.cameras,
+            {pid: sk.joint_positions(self.trackers[pid].theta) for pid, sk in skeletons.items()},
+            {pid: landmark_joints(sk.names) for pid, sk in skeletons.items()},
+            evidence,
+            min_visibility=self.settings.local.keypoint_min_visibility,
+            min_presence=self.settings.silhouettes.learned.min_presence,
+        )
 
     def _keypoint_errors(
         self, i: int, estimates: dict[str, FrameEstimate]

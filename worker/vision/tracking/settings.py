@@ -80,6 +80,24 @@ class LocalOptimisationSettings(BaseModel):
         "pixels along the projected body box's longer side (never above full resolution), "
         "pixels; None: at full image resolution (the paper)",
     )
+    keypoint_weight: float = Field(
+        0.5,
+        ge=0,
+        description="learned 2D landmarks (BlazePose, where the foreground used the learned "
+        "stage) as point-to-ray rows of eq. (3): sum w^K = keypoint_weight sum w^C, each "
+        "landmark's share in proportion to its visibility; 0: off (the paper has none)",
+    )
+    keypoint_outlier_body: float = Field(
+        0.5,
+        gt=0,
+        description="a landmark farther from its projected joint at the iteration's pose than "
+        "this fraction of the person's projected size (the diagonal of his projected joints' "
+        "box in that view) is left out of that iteration: body-relative, so it holds at any "
+        "resolution, and loose enough for a lost forearm (about a quarter of the body)",
+    )
+    keypoint_min_visibility: float = Field(
+        0.5, ge=0, le=1, description="landmarks less visible than this are not used"
+    )
 
 
 class GlobalOptimisationSettings(BaseModel):

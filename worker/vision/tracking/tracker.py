@@ -163,11 +163,13 @@ class PersonTracker:
         images: Sequence[np.ndarray | None],
         silhouettes: Sequence[np.ndarray],
         occluded: Sequence[np.ndarray | None] | None = None,
+        landmarks: Sequence[np.ndarray | None] | None = None,
         *,
         remember: bool = True,
     ) -> FrameEstimate:
         """Estimate frame t+1 from its images (H, W, 3) uint8 and this person's silhouettes
-        (H, W) bool, one per camera (occluded: pixels of other persons, or None)."""
+        (H, W) bool, one per camera (occluded: pixels of other persons, or None; landmarks:
+        his learned 2D landmarks (33, 3) x, y px and visibility, or None, per camera)."""
         from worker.vision.tracking.prediction import predict_pose
 
         s = self.settings
@@ -180,7 +182,7 @@ class PersonTracker:
             times[name] = times.get(name, 0.0) + now - tick
             tick = now
 
-        obs = self._observe(images, silhouettes, occluded)
+        obs = self._observe(images, silhouettes, occluded, landmarks)
         prediction = predict_pose(
             self.history[-HISTORY_LENGTH:], s.local.autoregression_coefficients
         )
@@ -235,14 +237,19 @@ class PersonTracker:
         images: Sequence[np.ndarray | None],
         silhouettes: Sequence[np.ndarray],
         occluded: Sequence[np.ndarray | None] | None,
+        landmarks: Sequence[np.ndarray | None] | None = None,
     ) -> list[ViewObservation]:
         """Frame t+1 as seen by every camera: silhouette F_c, its contour and distance
-        transform, the image and the pixels of other persons (``observe``)."""
+        transform, the image, the pixels of other persons and the learned landmarks
+        (``observe``)."""
         s = self.settings
         occluded = occluded or [None] * len(self.cameras)
+        landmarks = landmarks or [None] * len(self.cameras)
         obs: list[ViewObservation] = [
-            observe(cam, sil, img, occ, s.local.occlusion_margin_px)
-            for cam, sil, img, occ in zip(self.cameras, silhouettes, images, occluded, strict=True)
+            observe(cam, sil, img, occ, s.local.occlusion_margin_px, marks)
+            for cam, sil, img, occ, marks in zip(
+                self.cameras, silhouettes, images, occluded, landmarks, strict=True
+            )
         ]
         return obs
 
