@@ -127,6 +127,12 @@ class PersonMasks:
         """False once the model files were found missing."""
         return not self._missing
 
+    @property
+    def stage(self) -> LearnedEvidence | None:
+        """The learned-evidence stage the frames go through (None once the model files were
+        found missing)."""
+        return self._get_stage()
+
     def _get_stage(self) -> LearnedEvidence | None:
         if self._stage is None and not self._missing:
             try:

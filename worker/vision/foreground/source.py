@@ -32,6 +32,7 @@ from worker.vision.foreground.learned_masks import (
 )
 from worker.vision.foreground.settings import SilhouetteSettings
 from worker.vision.foreground.subtraction import foreground_mask
+from worker.vision.learned import FrameEvidence
 
 #: (bundle, camera) -> (H, W, 3) uint8 background of that camera.
 BackgroundOf = Callable[[Bundle, str], np.ndarray]
@@ -71,6 +72,7 @@ class Foreground:
         self._person_masks = person_masks
         self._learned: tuple[int, SoftMasks] | None = None
         self._images: dict[tuple[str, int], np.ndarray] = {}  # the learned frame's images
+        self._evidence: FrameEvidence | None = None  # the learned frame's evidence
 
     def background(self, cam: str) -> np.ndarray:
         """Camera ``cam``'s background, (H, W, 3) uint8 RGB (kept for the object's life)."""
@@ -114,25 +116,45 @@ class Foreground:
         mode = self.settings.learned.mode
         return mode == "fuse" or (mode == "without_plate" and not self.has_plate(cam))
 
+    def _learned_cameras(self, i: int) -> list[str]:
+        """The cameras whose frame ``i`` uses the learned masks (``settings.learned``) and has
+        no given mask."""
+        return [
+            cam
+            for cam in self.bundle.cameras
+            if self._uses_learned(cam)
+            and not (self.given_masks and self.bundle.mask_path(cam, i) is not None)
+        ]
+
     def learned_masks(self, i: int) -> SoftMasks:
         """Frame ``i``'s learned evidence for the cameras that use it (``settings.learned``) and
         have no given mask: camera -> maximum soft mask (H, W) float32 of the persons found, or
         None (``learned_masks.py``). The last frame's evidence and images are kept."""
         if self._learned is not None and self._learned[0] == i:
             return self._learned[1]
-        if self._person_masks is None:
-            self._person_masks = PersonMasks(self.settings.learned)
-        cams = [
-            cam
-            for cam in self.bundle.cameras
-            if self._uses_learned(cam)
-            and not (self.given_masks and self.bundle.mask_path(cam, i) is not None)
-        ]
-        images = {cam: self.bundle.image(cam, i) for cam in cams}
-        soft = self._person_masks.frame(str(self.bundle.root), i, images)
+        person_masks = self.person_masks
+        images = {cam: self.bundle.image(cam, i) for cam in self._learned_cameras(i)}
+        soft = person_masks.frame(str(self.bundle.root), i, images)
         self._learned = (i, soft)
+        self._evidence = person_masks.last if person_masks.available else None
         self._images = {(cam, i): image for cam, image in images.items()}
         return soft
+
+    @property
+    def person_masks(self) -> PersonMasks:
+        """The learned-mask source (made on first use)."""
+        if self._person_masks is None:
+            self._person_masks = PersonMasks(self.settings.learned)
+        return self._person_masks
+
+    def learned_evidence(self, i: int) -> FrameEvidence | None:
+        """Frame ``i``'s learned evidence (every person found in the cameras that use the
+        learned masks: landmarks, masks), or None when no camera uses them, a subtraction
+        replaces them, or the model files are missing."""
+        if self._subtract is not None or not self._learned_cameras(i):
+            return None
+        self.learned_masks(i)
+        return self._evidence
 
     def frame(self, i: int) -> list[np.ndarray]:
         """Foreground of frame ``i`` in every camera, bundle camera order: C x (H, W) bool."""

@@ -6,8 +6,15 @@
    plate, the union of the persons' learned masks (``learned``: the tracking settings'
    ``silhouettes.learned``), else background subtraction against its plates or a temporal
    background (``worker.vision.foreground.Foreground``);
-2. person finding (``find_persons``: visual hull, clustering on the floor), K given or found;
-3. template sizing per person (``sizing.size_template``);
+2. person finding. When frame 0's foreground came from the learned masks (some camera without
+   a plate or masks, ``learned`` not ``off``): the persons' learned landmarks associated across
+   the views, looked for again in the views that missed them and triangulated
+   (``landmark_persons``): ground position the hip centre, stature from the landmarks; the
+   masks of the persons found again are added to that view's foreground. Otherwise, or when
+   that finds nobody (or fewer than K), the paper's way: the visual hull of the foreground,
+   clustered on the floor (``find_persons``), K given or found;
+3. template sizing per person (``sizing.size_template`` from the hull; from the landmarks'
+   stature, girth 1, ``sizing.template_of_height``);
 4. first poses (``first_pose``), one person after the other: the foreground is split between
    the persons' meshes (``split``; persons not yet posed stand in as their templates in the
    reference pose), then, once everyone is posed, every person is refined once more against
@@ -77,17 +84,50 @@ class PersonInit:
     energy: float = float("nan")
 
 
-def _frame0_masks(
-    bundle: Bundle, learned: LearnedMaskSettings | None = None
-) -> dict[str, np.ndarray]:
-    """Frame 0's foreground per camera: the bundle's masks when every camera has one, else
-    the learned masks (``learned``; None: the foreground defaults) or the person-finding
-    subtraction against plates or the temporal background."""
+def _frame0_foreground(bundle: Bundle, learned: LearnedMaskSettings | None = None) -> Foreground:
+    """Frame 0's foreground: the bundle's masks when every camera has one, else the learned
+    masks (``learned``; None: the foreground defaults) or the person-finding subtraction
+    against plates or the temporal background."""
     all_masks = all(bundle.mask_path(cam, 0) is not None for cam in bundle.cameras)
     settings = FIND_SILHOUETTE_SETTINGS
     if learned is not None:
         settings = settings.model_copy(update={"learned": learned})
-    return Foreground(bundle, settings, given_masks=all_masks).by_camera(0)
+    return Foreground(bundle, settings, given_masks=all_masks)
+
+
+def _landmark_candidates(
+    bundle: Bundle, cameras, foreground: Foreground, count: int | None
+) -> list | None:
+    """Step 2 from the learned landmarks (module docstring): the persons of frame 0 by
+    association, re-acquisition and triangulation (``landmark_persons``), sorted like the
+    hull's candidates; the ``count`` of most views (then least error) when a count is given.
+    None when frame 0's foreground used no learned evidence, nobody was found, or fewer
+    persons than ``count``: the hull decides then."""
+    evidence = foreground.learned_evidence(0)
+    stage = foreground.person_masks.stage
+    if evidence is None or stage is None:
+        return None
+    from worker.vision.initialisation.landmark_persons import landmark_persons
+
+    images = {c.name: bundle.image(c.name, 0) for c in cameras}
+    min_presence = foreground.settings.learned.min_presence
+    found = landmark_persons(cameras, images, evidence, stage, min_presence)
+    if not found or (count is not None and len(found) < count):
+        return None
+    if count is not None:
+        found = sorted(found, key=lambda p: (-len(p.views), float(np.nanmedian(p.errors))))
+        found = found[:count]
+    return sorted(found, key=lambda p: (float(p.centre_xy[0]), float(p.centre_xy[1])))
+
+
+def _with_reacquired(mask_map: dict[str, np.ndarray], found) -> dict[str, np.ndarray]:
+    """Frame 0's foreground with the masks (soft mask > 0.5) of the persons re-acquired in a
+    view (``landmark_persons``) added: the learned union had no one there."""
+    out = dict(mask_map)
+    for person in found:
+        for cam in person.reacquired:
+            out[cam] = np.asarray(out[cam], dtype=bool) | (person.evidence[cam].mask > 0.5)
+    return out
 
 
 def _temporal_background_hint(
@@ -121,8 +161,11 @@ def _temporal_background_hint(
 
 
 def _size(candidate, cameras, masks, name: str) -> BodyTemplate:
-    from worker.vision.initialisation.sizing import size_template
+    from worker.vision.initialisation.landmark_persons import LandmarkPerson
+    from worker.vision.initialisation.sizing import size_template, template_of_height
 
+    if isinstance(candidate, LandmarkPerson):
+        return template_of_height(candidate.height_m, name=name)
     return size_template(candidate, cameras, masks, name=name)[1]
 
 
@@ -211,10 +254,16 @@ def initialise_persons(
             f"persons: expected 'auto' or a count >= {max(1, len(fixed))}, got {persons!r}"
         )
     cameras = list(bundle.calibration.cameras)
-    mask_map = _frame0_masks(bundle, learned)
-    masks = [np.asarray(mask_map[c.name], dtype=bool) for c in cameras]
+    foreground = _frame0_foreground(bundle, learned)
+    mask_map = foreground.by_camera(0)
     count = None if persons == "auto" else int(persons)
-    candidates, warnings = _candidates(bundle, cameras, mask_map, count, len(fixed), learned)
+    candidates = _landmark_candidates(bundle, cameras, foreground, count)
+    if candidates is not None:
+        warnings: list[str] = []
+        mask_map = _with_reacquired(mask_map, candidates)
+    else:
+        candidates, warnings = _candidates(bundle, cameras, mask_map, count, len(fixed), learned)
+    masks = [np.asarray(mask_map[c.name], dtype=bool) for c in cameras]
     todo = _new_persons(candidates, fixed, cameras, mask_map)
     if not todo and not fixed:
         raise InitialisationError("no person found in frame 0")

@@ -131,3 +131,13 @@ def size_template(
     template = human_template(shape, name=name)
     template.metadata["height_m"] = shape.height_m
     return shape, template
+
+
+def template_of_height(height_m: float, *, name: str = "person") -> BodyTemplate:
+    """The parametric human of stature ``height_m`` metres (clipped to the template's range)
+    and average girth (1): for a person measured without a hull (the learned landmarks,
+    ``landmark_persons.stature``). Stands as :func:`size_template`'s template."""
+    shape = BodyShape(height_m=float(np.clip(height_m, MIN_HEIGHT_M, MAX_HEIGHT_M)))
+    template = human_template(shape, name=name)
+    template.metadata["height_m"] = shape.height_m
+    return template
