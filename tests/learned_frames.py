@@ -41,6 +41,22 @@ def pose2sim_frames(count: int = 2) -> tuple[dict[str, np.ndarray], ...]:
 
 
 @cache
+def pose2sim_frame(index: int) -> dict[str, np.ndarray]:
+    """Frame ``index`` (0-99) of every view: camera -> RGB uint8 image."""
+    frame: dict[str, np.ndarray] = {}
+    for cam, path in pose2sim_videos().items():
+        capture = cv2.VideoCapture(str(path))
+        try:
+            capture.set(cv2.CAP_PROP_POS_FRAMES, index)
+            ok, bgr = capture.read()
+            assert ok, f"cannot read frame {index} of {path}"
+            frame[cam] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        finally:
+            capture.release()
+    return frame
+
+
+@cache
 def shared_stage() -> LearnedEvidence:
     """One stage (default settings) for all the tests; its cache holds the last frames."""
     return LearnedEvidence()
@@ -66,12 +82,24 @@ POSE2SIM_CALIBRATION = Path(
 )
 
 
-def pose2sim_bundle(root: Path, count: int = 1) -> Path:
-    """A bundle of the first ``count`` Pose2Sim frames at ``root`` (cameras/<cam>/<frame>.png
-    and calibration.json, no plate, no masks): what a short upload of that footage gives."""
+def pose2sim_calibration():
+    """The Qualisys calibration of the Demo_MultiPerson views (``Calibration``)."""
+    from worker.vision.calibration import read_calibration
+
+    return read_calibration(find_testdata(POSE2SIM_CALIBRATION))
+
+
+def pose2sim_bundle(root: Path, count: int = 1, first: int = 0) -> Path:
+    """A bundle of ``count`` Pose2Sim frames from frame ``first`` on at ``root``
+    (cameras/<cam>/<frame>.png numbered from 0, calibration.json, no plate, no masks): what a
+    short upload of that footage gives."""
     from worker.vision.calibration import read_calibration, write_calibration_json
 
-    for i, frame in enumerate(pose2sim_frames(max(count, 2))[:count]):
+    if first == 0:
+        frames = pose2sim_frames(max(count, 2))[:count]
+    else:
+        frames = tuple(pose2sim_frame(first + i) for i in range(count))
+    for i, frame in enumerate(frames):
         for cam, rgb in frame.items():
             folder = root / "cameras" / cam
             folder.mkdir(parents=True, exist_ok=True)

@@ -29,9 +29,10 @@ landmarks triangulate with the least reprojection error; left is the limb whose 
 (elbow, knee) lies nearer the left root (shoulder, hip).
 
 The labeling of a group is relative to its first member; :func:`orient` fixes it with the
-nose: with ``up`` the shoulders' centre minus the hips' and ``right`` the right shoulder minus
-the left, ``forward = up x right`` points the way the person faces, and the nose (0) lies in
-front of the shoulders' centre. If it lies behind, every member's labeling is swapped.
+face: with ``up`` the shoulders' centre minus the hips' and ``right`` the right shoulder minus
+the left, ``forward = up x right`` points the way the person faces, and the face's centre
+(:data:`FACE`: nose, eyes, mouth) lies in front of the shoulders' centre. If it lies behind,
+every member's labeling is swapped.
 """
 
 from __future__ import annotations
@@ -47,13 +48,15 @@ from worker.vision.learned import LANDMARK_NAMES, PersonEvidence
 
 #: The torso landmarks: left and right shoulder, left and right hip.
 TORSO = (11, 12, 23, 24)
-NOSE = 0
+#: The face: nose, eyes (inner, centre, outer), mouth corners; the ears are beside the head.
+FACE = (0, 1, 2, 3, 4, 5, 6, 9, 10)
+#: Members of a lower pose presence do not decide a group's orientation (:func:`orient`) when
+#: two others can (a re-acquired person's landmarks may be loose).
+ORIENT_MIN_PRESENCE = 0.5
 #: Left/right swap of the 33 BlazePose landmarks (a permutation, its own inverse).
 FLIP = np.array(
     [
-        LANDMARK_NAMES.index(
-            n.replace("left", "#").replace("right", "left").replace("#", "right")
-        )
+        LANDMARK_NAMES.index(n.replace("left", "#").replace("right", "left").replace("#", "right"))
         for n in LANDMARK_NAMES
     ]
 )
@@ -331,15 +334,19 @@ class Association:
 
 
 def orient(association: Association, members: tuple[Member, ...]) -> tuple[Member, ...]:
-    """The members with every labeling swapped when the group's nose lies behind its
-    shoulders (module docstring); unchanged when the nose cannot be triangulated."""
-    pixels, weights = association._stack(members, [*TORSO, NOSE], MIN_TORSO_WEIGHT)
+    """The members with every labeling swapped when the group's face lies behind its
+    shoulders (module docstring); unchanged when it cannot be triangulated. Only the members
+    of pose presence >= :data:`ORIENT_MIN_PRESENCE` decide, when there are two."""
+    sure = tuple(m for m in members if association.evidence(m).score >= ORIENT_MIN_PRESENCE)
+    deciding = sure if len(sure) >= 2 else members
+    pixels, weights = association._stack(deciding, [*TORSO, *FACE], MIN_TORSO_WEIGHT)
     points = triangulate_robust(association.cameras, pixels, weights, np.inf).points
     if not np.all(np.isfinite(points)):
         return members
-    up = points[:2].mean(0) - points[2:4].mean(0)
+    shoulders = points[:2].mean(0)
+    up = shoulders - points[2:4].mean(0)
     forward = np.cross(up, points[1] - points[0])  # right shoulder (12) minus left (11)
-    if float(np.dot(points[4] - points[:2].mean(0), forward)) >= 0:
+    if float(np.dot(points[4:].mean(0) - shoulders, forward)) >= 0:
         return members
     return tuple(replace(m, flipped=not m.flipped) for m in members)
 

@@ -55,6 +55,8 @@ class LandmarkPerson:
     landmarks: (33, 3) float64, world metres (NaN: not triangulated). errors: (V, 33) px,
     reprojection errors in the V cameras (NaN where unused). views: the cameras of his group.
     reacquired: the cameras where the landmark model found him again from the projection.
+    flipped: the cameras whose left/right labels were swapped (``association.FLIP``), and
+    limbs: camera -> the limb pairs (``association.LIMBS``) swapped once more there.
     evidence: camera -> his evidence in that view (landmarks and mask as the model gave them).
     """
 
@@ -64,6 +66,8 @@ class LandmarkPerson:
     errors: np.ndarray
     views: tuple[str, ...]
     reacquired: tuple[str, ...] = ()
+    flipped: tuple[str, ...] = ()
+    limbs: dict[str, frozenset[str]] = field(default_factory=dict)
     evidence: dict[str, PersonEvidence] = field(default_factory=dict, repr=False)
 
 
@@ -151,9 +155,9 @@ def landmark_persons(
                 landmarks=points,
                 errors=np.where(group.landmarks.used, group.landmarks.errors, np.nan),
                 views=tuple(names[v] for v in group.views),
-                reacquired=tuple(
-                    names[m.view] for m in group.members if is_reacquired(m.key)
-                ),
+                reacquired=tuple(names[m.view] for m in group.members if is_reacquired(m.key)),
+                flipped=tuple(names[m.view] for m in group.members if m.flipped),
+                limbs={names[m.view]: m.limbs for m in group.members if m.limbs},
                 evidence={names[m.view]: association.evidence(m) for m in group.members},
             )
         )
