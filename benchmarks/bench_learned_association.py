@@ -42,8 +42,10 @@ def association_rows(frames: list[int]) -> None:
     calibration = read_calibration(DEMO / "calibration" / "Calib.qca.txt")
     cameras = [calibration.camera(cam) for cam in VIEWS]
     stage = LearnedEvidence()
-    print("| frame | detected per view | person | views | found again | labels swapped | "
-          "x, y m | stature m | median error px (per view) | detector s | rest s |")
+    print(
+        "| frame | detected per view | person | views | found again | labels swapped | "
+        "x, y m | stature m | median error px (per view) | detector s | rest s |"
+    )
     print("|" + " --- |" * 11)
     for index in frames:
         with tempfile.TemporaryDirectory() as folder:
@@ -84,8 +86,7 @@ def init_rows(frames: list[int]) -> None:
         heights = ", ".join(f"{p.height_m:.3f}" for p in found)
         centres = "; ".join(f"{p.centre_xy[0]:.2f}, {p.centre_xy[1]:.2f}" for p in found)
         print(
-            f"| {index} | {len(found)} | {heights} | {centres} | {len(warnings)} | "
-            f"{seconds:.0f} |"
+            f"| {index} | {len(found)} | {heights} | {centres} | {len(warnings)} | {seconds:.0f} |"
         )
 
 

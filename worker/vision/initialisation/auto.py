@@ -10,11 +10,14 @@
    a plate or masks, ``learned`` not ``off``): the persons' learned landmarks associated across
    the views, looked for again in the views that missed them and triangulated
    (``landmark_persons``): ground position the hip centre, stature from the landmarks; the
-   masks of the persons found again are added to that view's foreground. Otherwise, or when
-   that finds nobody (or fewer than K), the paper's way: the visual hull of the foreground,
-   clustered on the floor (``find_persons``), K given or found;
-3. template sizing per person (``sizing.size_template`` from the hull; from the landmarks'
-   stature, girth 1, ``sizing.template_of_height``);
+   masks of the persons found again are added to that view's foreground. Where the visual
+   hull of that foreground (below) gives the same persons (as many, each within
+   ``MIN_PERSON_SEPARATION_M``), its candidates are kept; else the landmarks' persons are.
+   Otherwise, or when the landmarks find nobody (or fewer than K), the paper's way: the
+   visual hull of the foreground, clustered on the floor (``find_persons``), K given or found;
+3. template sizing per person (``sizing.size_template``: stature and girth from the hull; for
+   the persons from the landmarks their stature, and the girth from their share of the hull of
+   the foreground (``find_persons.persons_at`` at their centres), girth 1 when it has none);
 4. first poses (``first_pose``), one person after the other: the foreground is split between
    the persons' meshes (``split``; persons not yet posed stand in as their templates in the
    reference pose), then, once everyone is posed, every person is refined once more against
@@ -65,6 +68,8 @@ TEMPLATES_DIR = "templates"
 #: ~0.35 m). Candidates closer than this are one person split in two and the finder is asked
 #: again for one person fewer (module docstring).
 MIN_PERSON_SEPARATION_M = 0.25
+#: A person found from the landmarks is sized on his hull voxels (girth) when he has this many.
+MIN_SIZING_VOXELS = 10
 
 
 class InitialisationError(ValueError):
@@ -118,6 +123,62 @@ def _landmark_candidates(
         found = sorted(found, key=lambda p: (-len(p.views), float(np.nanmedian(p.errors))))
         found = found[:count]
     return sorted(found, key=lambda p: (float(p.centre_xy[0]), float(p.centre_xy[1])))
+
+
+def _on_the_hull(cameras, mask_map, found) -> list:
+    """The persons found from the landmarks with their hull voxels (``find_persons.persons_at``
+    on the hull of ``mask_map``), so sizing measures their girth: a ``PersonCandidate`` with
+    the landmarks' stature for each who has enough voxels, the person himself (girth 1)
+    otherwise or when the hull is empty."""
+    from worker.vision.initialisation.find_persons import (
+        FindPersonsError,
+        consistent_hull,
+        persons_at,
+    )
+
+    try:
+        hull, repair = consistent_hull(cameras, mask_map)
+    except FindPersonsError:
+        return list(found)
+    parts = persons_at(hull, np.array([p.centre_xy for p in found]), repair)
+    out = []
+    for person, part in zip(found, parts, strict=True):
+        if len(part.points) >= MIN_SIZING_VOXELS:
+            part.height_m = part.stature_m = person.height_m
+            out.append(part)
+        else:
+            out.append(person)
+    return out
+
+
+def _agree(hull_candidates, found) -> bool:
+    """Whether the hull's candidates are the persons found from the landmarks: as many, each
+    landmark person's hip centre within MIN_PERSON_SEPARATION_M of a candidate's (Hungarian
+    matching on the floor)."""
+    from scipy.optimize import linear_sum_assignment
+
+    if len(hull_candidates) != len(found):
+        return False
+    a = np.array([c.centre_xy for c in hull_candidates])
+    b = np.array([p.centre_xy for p in found])
+    d = np.linalg.norm(a[:, None] - b[None], axis=-1)
+    rows, cols = linear_sum_assignment(d)
+    return bool(np.all(d[rows, cols] < MIN_PERSON_SEPARATION_M))
+
+
+def _hull_or_landmarks(cameras, mask_map, found, count, n_fixed) -> tuple[list, list[str]]:
+    """Step 2 when the landmarks found persons: the hull's candidates (and warnings) where
+    they agree with them (``_agree``: the paper's sizing from the silhouettes, as without the
+    landmarks), else the landmark persons on the hull (``_on_the_hull``), no warning."""
+    from worker.vision.initialisation.find_persons import FindPersonsError
+
+    try:
+        hull_candidates, warnings = _found_candidates(cameras, mask_map, count, n_fixed)
+    except FindPersonsError:
+        hull_candidates, warnings = [], []
+    if _agree(hull_candidates, found):
+        return hull_candidates, warnings
+    return _on_the_hull(cameras, mask_map, found), []
 
 
 def _with_reacquired(mask_map: dict[str, np.ndarray], found) -> dict[str, np.ndarray]:
@@ -257,10 +318,10 @@ def initialise_persons(
     foreground = _frame0_foreground(bundle, learned)
     mask_map = foreground.by_camera(0)
     count = None if persons == "auto" else int(persons)
-    candidates = _landmark_candidates(bundle, cameras, foreground, count)
-    if candidates is not None:
-        warnings: list[str] = []
-        mask_map = _with_reacquired(mask_map, candidates)
+    found = _landmark_candidates(bundle, cameras, foreground, count)
+    if found is not None:
+        mask_map = _with_reacquired(mask_map, found)
+        candidates, warnings = _hull_or_landmarks(cameras, mask_map, found, count, len(fixed))
     else:
         candidates, warnings = _candidates(bundle, cameras, mask_map, count, len(fixed), learned)
     masks = [np.asarray(mask_map[c.name], dtype=bool) for c in cameras]

@@ -89,6 +89,8 @@ class PersonCandidate:
     voxel_m: voxel edge of ``points``, metres.
     repair: how the masks were made to agree for the hull (``MaskRepair``); None when the
         strict hull of the masks as given was used.
+    stature_m: the stature measured otherwise (the learned landmarks, ``landmark_persons``),
+        which sizing takes instead of the hull's top; None: the hull's.
     """
 
     centre_xy: np.ndarray
@@ -96,6 +98,7 @@ class PersonCandidate:
     points: np.ndarray
     voxel_m: float = DEFAULT_VOXEL_M
     repair: MaskRepair | None = None
+    stature_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -319,6 +322,28 @@ def split_hull(
         )
     persons.sort(key=lambda p: (float(p.centre_xy[0]), float(p.centre_xy[1])))
     return persons
+
+
+def persons_at(
+    hull: VisualHull, centres_xy: np.ndarray, repair: MaskRepair | None = None
+) -> list[PersonCandidate]:
+    """The hull's voxels of persons whose trunk axes are known (``centres_xy`` (K, 2) metres,
+    e.g. from the learned landmarks): step 4 of the module docstring with these centres, in
+    their order. A person may get no voxel (empty ``points``)."""
+    centres = np.asarray(centres_xy, dtype=np.float64).reshape(-1, 2)
+    if len(hull.points) == 0:
+        return [
+            PersonCandidate(c.copy(), 0.0, np.zeros((0, 3)), hull.voxel_m, repair) for c in centres
+        ]
+    d = np.linalg.norm(hull.points[:, None, :2] - centres[None, :, :], axis=2)
+    owner = np.argmin(d, axis=1)
+    labels = _component_labels(hull)
+    out = []
+    for j, centre in enumerate(centres):
+        pts = hull.points[_person_voxels(hull, d, owner, labels, j)]
+        top = float(pts[:, 2].max() + 0.5 * hull.voxel_m) if len(pts) else 0.0
+        out.append(PersonCandidate(centre.copy(), top, pts, hull.voxel_m, repair))
+    return out
 
 
 def find_persons(

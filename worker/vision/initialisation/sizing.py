@@ -1,6 +1,7 @@
 """Size the parametric human template to a person found in the visual hull.
 
-Height. The top of the person's voxels, from a local re-carving of his column of space that
+Height. A stature measured otherwise (``PersonCandidate.stature_m``: the learned landmarks)
+is taken as it is. Else the top of the person's voxels, from a local re-carving of his column of space that
 tolerates one view missing the foreground (``max_misses = 1``): background subtraction often
 loses a head or a hand in one view (skin against a plate of similar hue), and the strict hull
 of ``find_persons`` then has no head; the tolerant hull is fatter but its top is right. Only
@@ -103,10 +104,14 @@ def measure_shape(
     cameras: Iterable[Camera] | Mapping[str, Camera],
     masks: Mapping[str, np.ndarray],
 ) -> BodyShape:
-    """BodyShape (height and overall girth; part girths 1) of the candidate."""
+    """BodyShape (height and overall girth; part girths 1) of the candidate: the height his
+    ``stature_m`` when given (clipped to the template's range), else ``measure_height``."""
     if len(candidate.points) < 10:
         raise SizingError(f"candidate has {len(candidate.points)} voxels: too few to size")
-    height = measure_height(candidate, cameras, masks)
+    if candidate.stature_m is not None:
+        height = float(np.clip(candidate.stature_m, MIN_HEIGHT_M, MAX_HEIGHT_M))
+    else:
+        height = measure_height(candidate, cameras, masks)
     if candidate.repair is not None and candidate.repair.widened_px > 0:
         return BodyShape(height_m=height)  # girth 1: the widened hull's volume is no measure
     volume = len(candidate.points) * candidate.voxel_m**3
