@@ -37,6 +37,9 @@ HEIGHTS_M, HEIGHT_TOL_M = (1.40, 1.72), 0.06
 #: The woman stands still: her hull centre in frame 0 (docs/notes/learned.md), metres, and how
 #: far her hip centre may lie from it.
 WOMAN_XY_M, WOMAN_TOL_M = (0.21, -0.39), 0.15
+#: A person initialised from the landmarks stands where they put him, metres (the same
+#: landmarks, re-detected in another bundle's frame: floating point only).
+CENTRE_TOL_M = 0.01
 #: Reprojection error bounds, px: a person's median over all his views and landmarks, and the
 #: median in each of his views (the views are 1088x1920, the persons 500-1500 px tall).
 MAX_MEDIAN_ERROR_PX, MAX_VIEW_MEDIAN_ERROR_PX = 30.0, 45.0
@@ -227,3 +230,8 @@ def test_a_one_frame_upload_of_frame_50_gives_both_persons(tmp_path: Path) -> No
     for height, expected in zip(heights, HEIGHTS_M, strict=True):
         assert height == pytest.approx(expected, abs=HEIGHT_TOL_M)
     assert all(p.theta.size for p in found)
+    # the hull of that frame does not give the two (docs/notes/learned.md): the landmarks' do
+    _, _, _, persons = _frame(50)
+    for person in persons:
+        gap = min(np.linalg.norm(p.centre_xy - person.centre_xy) for p in found)
+        assert gap < CENTRE_TOL_M
