@@ -42,6 +42,7 @@ from typing import Literal
 import numpy as np
 
 from worker.vision.body.template import BodyTemplate
+from worker.vision.render import RenderMesh
 from worker.vision.tracking.observations import ViewObservation
 from worker.vision.tracking.settings import GlobalOptimisationSettings, TrackingSettings
 from worker.vision.tracking.silhouette_energy import EnergyMesh, SilhouetteEnergy
@@ -269,9 +270,11 @@ def _silhouette_energy(
     surface: np.ndarray | None,
     method: str,
     nthreads: int,
+    occluders: Sequence[RenderMesh] = (),
 ) -> SilhouetteEnergy:
     """E_S of eq. (7)-(8) for poses that differ from theta_local (D,) only in ``dofs`` (h,),
-    its region of interest holding theta_local and the prediction (D,)."""
+    its region of interest holding theta_local and the prediction (D,); occluders: the other
+    persons' meshes (``settings.occlusion``)."""
     return SilhouetteEnergy(
         template,
         observations,
@@ -287,6 +290,9 @@ def _silhouette_energy(
         surface=surface,
         method=method,
         nthreads=nthreads,
+        occluders=occluders,
+        occlusion=settings.occlusion,
+        occlusion_depth_margin_m=settings.occlusion_depth_margin_m,
     )
 
 
@@ -416,6 +422,7 @@ def global_optimisation(
     nthreads: int = 0,
     hypotheses: np.ndarray | None = None,
     hypothesis_fraction: float = 0.5,
+    occluders: Sequence[RenderMesh] = (),
 ) -> GlobalResult:
     """Minimise eq. (6) over the DoF ``dof_indices`` by interacting simulated annealing.
 
@@ -429,6 +436,8 @@ def global_optimisation(
     (module docstring). mesh, surface: see SilhouetteEnergy. diffusion_m: initial diffusion
     of root translation DoF, metres. nthreads: ray-casting threads (0 = all). hypotheses:
     (K, D) further poses the particles start around (hypothesis_fraction of them), or None.
+    occluders: the other persons' RenderMeshes at frame t, for ``occlusion`` "depth" and
+    "render" of E_S (``worker.vision.tracking.occlusion``).
     Returns a GlobalResult; with h = 0 the local pose and its energy, no particles.
     """
     method, settings, rng = _resolve_settings(settings, rng)
@@ -450,6 +459,7 @@ def global_optimisation(
         surface=surface,
         method=method,
         nthreads=nthreads,
+        occluders=occluders,
     )
     x_hat = theta_prediction[dofs]
     energy = _Objective(energy_s, theta_local, dofs, x_hat, float(settings.gamma))

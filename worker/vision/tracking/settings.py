@@ -141,6 +141,21 @@ class GlobalOptimisationSettings(BaseModel):
         "projected reference and predicted bodies, this fraction of the box's larger side "
         "wider on every side; None: the whole image (the paper)",
     )
+    occlusion: Literal["labels", "depth", "render"] = Field(
+        "labels",
+        description="which model pixels outside the person's silhouette eq. (8)'s I_B leaves "
+        "free as occluded (worker.vision.tracking.occlusion): 'labels', every pixel labelled "
+        "as another person; 'depth', such a pixel only where another person's model (his "
+        "surface at frame t) lies in front of the posed model there; 'render', every pixel "
+        "where another person's model lies in front (the joint projection of all persons, "
+        "the paper's B_c of Fig. 4(b)), labelled or not",
+    )
+    occlusion_depth_margin_m: float = Field(
+        0.0,
+        ge=0,
+        description="with occlusion 'depth' or 'render', another person's model counts as in "
+        "front where it is less than this behind the posed model too, metres",
+    )
 
 
 class SurfaceRefinementSettings(BaseModel):

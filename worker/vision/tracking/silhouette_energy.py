@@ -11,6 +11,10 @@ the person's silhouette, O the pixels occluded by others, d(f) the distance tran
     I_B = [the front-most part at i was visible in the previous frame, i not in F, i not in O],
     g_B = d(f_i) / Z_B
 
+(O: ``occlusion`` "labels", the pixels labelled as another person; with "depth" or "render"
+a pixel counts as occluded only where another person's model, ``occluders``, lies in front of
+the posed model: ``worker.vision.tracking.occlusion``.)
+
 Z_F is the silhouette area and Z_B the area of the visible parts (both counted on the grid, so
 E_S does not depend on the render scale); E_S = (1 / |C|) sum_c sum_i d_ci      (eq. (7)).
 Z_B is measured once per frame, on the render of the reference pose, so that the energies of
@@ -27,7 +31,8 @@ Speed (the particle optimiser asks for up to 300 poses x 15 iterations x 8 views
 * in a view where every part counts as visible (always for a single person) a pixel's cost
   depends only on whether the body covers it, so the moving faces' coverage of the grid is
   scan-converted for all poses at once (winding number of the outline of the camera-facing
-  triangles, ``_raster_delta``): no ray is cast;
+  triangles, ``_raster_delta``): no ray is cast, except at the pixels whose cost depends on
+  the depth of the posed surface against the others' (occlusion "depth" / "render");
 * elsewhere (parts hidden in the previous frame need the front-most part, i.e. depth) rays are
   cast, only at grid pixels inside the projected boxes of small face clusters and only where a
   moving face can change the cost; all poses of a batch go into ONE Embree scene, each copy
@@ -63,6 +68,7 @@ from worker.vision.render import (
     region_of_interest,
 )
 from worker.vision.tracking.observations import ViewObservation
+from worker.vision.tracking.occlusion import covered_costs, occluder_depth
 from worker.vision.tracking.settings import GlobalOptimisationSettings
 
 DEFAULT_LAMBDA_F = GlobalOptimisationSettings().lambda_f
@@ -635,6 +641,11 @@ class _View:
     z_f: int
     z_b: int
 
+    @property
+    def size(self) -> int:
+        """Grid pixels of the view, H' W'."""
+        return self.shape[0] * self.shape[1]
+
 
 class SilhouetteEnergy:
     """E_S of eq. (7)-(8) of one person in one frame, for batches of poses.
@@ -658,6 +669,11 @@ class SilhouetteEnergy:
     method: "dqs" or "lbs" skinning. nthreads: Open3D ray-casting threads (0 = all cores).
     rasterise: scan-convert coverage where every part is visible (False: always ray cast;
         both give the same energy up to pixel centres lying on a projected edge).
+    occluders: the other persons' RenderMeshes (their surfaces at frame t, metres, world),
+        rasterised once here; used by occlusion "depth" and "render".
+    occlusion: which model pixels I_B leaves free as occluded, "labels" (O), "depth" or
+        "render" (``worker.vision.tracking.occlusion``). occlusion_depth_margin_m: metres
+        another person's model may lie behind the posed model and still count as in front.
 
     Call with thetas (N, D) -> (N,) float64 energies; ``per_view`` gives (N, C).
     ``rays_cast`` and ``cells_rasterised`` count the work done so far (for benchmarks).
@@ -682,6 +698,9 @@ class SilhouetteEnergy:
         method: str = "dqs",
         nthreads: int = 0,
         rasterise: bool = True,
+        occluders: Sequence[RenderMesh] = (),
+        occlusion: str = "labels",
+        occlusion_depth_margin_m: float = 0.0,
     ) -> None:
         skeleton = template.skeleton
         self.skeleton = skeleton
@@ -715,17 +734,33 @@ class SilhouetteEnergy:
             cameras, boxes, posed_reference, static_faces, static_parts
         )
         self._visible = _visible_table(visible_parts, n_views, n_parts)
-        self._build_grids(observations, full_layers, static_layers, boxes)
+        self.occlusion = occlusion
+        other_depth = (
+            occluder_depth(
+                cameras,
+                occluders,
+                self.render_scale,
+                boxes,
+                [lay.shape for lay in full_layers],
+                occlusion_depth_margin_m,
+            )
+            if occlusion != "labels"
+            else [np.full(lay.shape, np.inf) for lay in full_layers]
+        )
+        self._build_grids(observations, full_layers, static_layers, boxes, other_depth)
         # Views where every part counts as visible: there the cost of a pixel depends only on
-        # whether the body covers it, so moving coverage is rasterised instead of ray cast.
+        # whether the body covers it, so moving coverage is rasterised instead of ray cast
+        # (but for the pixels whose cost depends on depth, ``_ambiguous``: rays there).
         self._raster_view = np.full(n_views, bool(rasterise)) & np.all(self._visible, axis=1)
         self._pairs, self._solos = paired_half_edges(self._moving_faces)
+        delta = np.where(self._ambiguous, 0.0, self._cost_front - self._static_cost)
         self._delta_maps = [
-            (self._cost_visible - self._static_cost)[
-                v.offset : v.offset + v.shape[0] * v.shape[1]
-            ].reshape(v.shape)
-            for v in self.views
+            delta[v.offset : v.offset + v.size].reshape(v.shape) for v in self.views
         ]
+        depth_dependent = self._ambiguous & self._need
+        self._view_ambiguous = np.array(
+            [bool(np.any(depth_dependent[v.offset : v.offset + v.size])) for v in self.views]
+        )
 
     # ------------------------------------------------------------------ set-up steps
     def _set_moving_dofs(self, moving_dofs: np.ndarray | Sequence[int] | None) -> None:
@@ -820,14 +855,18 @@ class SilhouetteEnergy:
         full_layers: list[RenderLayers],
         static_layers: list[RenderLayers],
         boxes: list[tuple[int, int, int, int]],
+        other_depth: list[np.ndarray],
     ) -> None:
         """Per-view grids of eq. (8), concatenated over the views (``views`` gives each view's
-        offset): ray directions, depth factors, the static layer's depth (metres), the cost of
-        a pixel covered by a visible part (``_cost_visible``, g_B where not in F nor O), the
-        cost without the moving faces (``_static_cost``), the pixels a moving face can change
-        (``_need``) and the static energy per view (``_static_energy``, (C,))."""
+        offset): ray directions, depth factors, the static layer's depth (metres), the others'
+        depth (``_other_depth``, metres, inf where none; ``occluder_depth``), the cost of a
+        pixel covered by a visible part in front of the others (``_cost_front``) and behind
+        them (``_cost_behind``; ``covered_costs``), the pixels where the two differ
+        (``_ambiguous``), the cost without the moving faces (``_static_cost``), the pixels a
+        moving face can change (``_need``) and the static energy per view
+        (``_static_energy``, (C,))."""
         views, dirs, depth_factor, static_depth = [], [], [], []
-        cost_visible, static_cost, need = [], [], []
+        cost_front, cost_behind, static_cost, need = [], [], [], []
         offset = 0
         for c, (obs, full, static) in enumerate(
             zip(observations, full_layers, static_layers, strict=True)
@@ -836,8 +875,8 @@ class SilhouetteEnergy:
             shape = full.shape
             grid = self._ray_cache.get(cam, self.render_scale, boxes[c])
             inside, occluded, distance = _grid_observation(c, obs, boxes[c], shape)
-            z_f, z_b, c_v, s_cost, needed = self._grid_costs(
-                c, inside, occluded, distance, full, static
+            z_f, z_b, c_front, c_behind, s_cost, needed = self._grid_costs(
+                c, inside, occluded, distance, full, static, other_depth[c]
             )
             views.append(
                 _View(
@@ -856,7 +895,8 @@ class SilhouetteEnergy:
             dirs.append(grid.rays[:, 3:])
             depth_factor.append(grid.depth_factor)
             static_depth.append(static.depth.reshape(-1).astype(np.float64))
-            cost_visible.append(c_v.reshape(-1))
+            cost_front.append(c_front.reshape(-1))
+            cost_behind.append(c_behind.reshape(-1))
             static_cost.append(s_cost.reshape(-1))
             need.append(needed.reshape(-1))
             offset += shape[0] * shape[1]
@@ -864,7 +904,10 @@ class SilhouetteEnergy:
         self._dirs = np.concatenate(dirs).astype(np.float32)
         self._depth_factor = np.concatenate(depth_factor)
         self._static_depth = np.concatenate(static_depth)
-        self._cost_visible = np.concatenate(cost_visible)
+        self._other_depth = np.concatenate([d.reshape(-1) for d in other_depth])
+        self._cost_front = np.concatenate(cost_front)
+        self._cost_behind = np.concatenate(cost_behind)
+        self._ambiguous = self._cost_front != self._cost_behind
         self._static_cost = np.concatenate(static_cost)
         self._need = np.concatenate(need)
         self._static_energy = np.array([s.sum() for s in static_cost])  # (C,)
@@ -878,14 +921,18 @@ class SilhouetteEnergy:
         distance: np.ndarray,
         full: RenderLayers,
         static: RenderLayers,
-    ) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray]:
+        other_depth: np.ndarray,
+    ) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Costs of eq. (8) on the grid of view c: g_F = lambda / Z_F on F, g_B = d / Z_B off
-        F and O, with Z_F the silhouette's and Z_B the reference pose's visible grid area.
+        F and off the occluded pixels, with Z_F the silhouette's and Z_B the reference pose's
+        visible grid area.
 
-        inside, occluded: (H', W') bool; distance: (H', W') float64, full-resolution pixels.
-        Returns (z_f, z_b, c_v (H', W') the cost where a visible part covers a pixel,
-        s_cost (H', W') the cost of the static layer alone, needed (H', W') bool: pixels whose
-        cost a moving face can change).
+        inside, occluded: (H', W') bool; distance: (H', W') float64, full-resolution pixels;
+        other_depth: (H', W') float64 metres, the others' depth (``occluder_depth``).
+        Returns (z_f, z_b, c_front and c_behind (H', W') the cost where a visible part covers a
+        pixel in front of / behind the others (``covered_costs``), s_cost (H', W') the cost of
+        the static layer alone, needed (H', W') bool: pixels whose cost a moving face can
+        change).
         """
         visible = self._visible
         shape = inside.shape
@@ -893,14 +940,16 @@ class SilhouetteEnergy:
         front = full.part
         z_b = int(np.count_nonzero((front >= 0) & visible[c][np.maximum(front, 0)]))
         c_u = np.where(inside, self.lambda_f / z_f, 0.0) if z_f else np.zeros(shape)
-        c_v = np.where(~inside & ~occluded, distance / z_b, 0.0) if z_b else np.zeros(shape)
+        g_b = distance / z_b if z_b else np.zeros(shape)
+        c_front, c_behind = covered_costs(self.occlusion, inside, occluded, g_b, other_depth)
         s_part = static.part
         covered = s_part >= 0
         s_visible = covered & visible[c][np.maximum(s_part, 0)]
-        s_cost = np.where(covered, np.where(s_visible, c_v, 0.0), c_u)
+        s_covered = np.where(static.depth > other_depth, c_behind, c_front)
+        s_cost = np.where(covered, np.where(s_visible, s_covered, 0.0), c_u)
         hidden_possible = bool(np.any(~visible[c][self._moving_parts]))
-        needed = (c_v != s_cost) | (hidden_possible & (s_cost != 0.0))
-        return z_f, z_b, c_v, s_cost, needed
+        needed = (c_front != s_cost) | (c_behind != s_cost) | (hidden_possible & (s_cost != 0.0))
+        return z_f, z_b, c_front, c_behind, s_cost, needed
 
     # ------------------------------------------------------------------ helpers
     def _check_theta(self, theta: np.ndarray, name: str) -> np.ndarray:
@@ -959,18 +1008,26 @@ class SilhouetteEnergy:
             delta, failed = self._raster_delta(posed)
             energy += delta
             by_rays |= failed
-        if np.any(by_rays):
-            energy += self._ray_delta(posed, by_rays)
+        # Rasterised views with pixels whose cost depends on depth: rays at those pixels only.
+        depth_only = np.zeros((n, n_views), dtype=bool)
+        depth_only[:, self._raster_view & self._view_ambiguous] = True
+        depth_only &= ~by_rays
+        if np.any(by_rays | depth_only):
+            energy += self._ray_delta(posed, by_rays, depth_only)
         return energy
 
-    def _ray_delta(self, posed: np.ndarray, owners_mask: np.ndarray) -> np.ndarray:
+    def _ray_delta(
+        self, posed: np.ndarray, owners_mask: np.ndarray, ambiguous_mask: np.ndarray | None = None
+    ) -> np.ndarray:
         """Change of sum_i d_ci that the moving faces make, by ray casting.
 
         posed: (N, Vm, 3) moving vertices; owners_mask: (N, C) bool, the (pose, view) pairs
-        to evaluate. Returns (N, C) float64 (zero outside the mask).
+        to evaluate; ambiguous_mask: (N, C) bool, further pairs evaluated only at the pixels
+        whose cost depends on depth (``_ambiguous``; the rest of them rasterised), or None.
+        Returns (N, C) float64 (zero outside the masks).
         """
         n, n_views = posed.shape[0], self.n_views
-        pixels, owners = self._candidate_pixels(posed, owners_mask)
+        pixels, owners = self._candidate_pixels(posed, owners_mask, ambiguous_mask)
         if pixels.size == 0:
             return np.zeros((n, n_views))
         # Lattice of copies: cells wider than (camera distance + 2 body radii), module docstring.
@@ -1013,13 +1070,16 @@ class SilhouetteEnergy:
             primitive = hits["primitive_ids"].numpy()
             mine = np.flatnonzero(primitive // n_faces == o // n_views)
             depth = hits["t_hit"].numpy()[mine] * self._depth_factor[p[mine]]
-            front = mine[depth < self._static_depth[p[mine]]]
+            in_front = depth < self._static_depth[p[mine]]
+            front = mine[in_front]
             if front.size == 0:
                 continue
             pf, of = p[front], o[front]
             part = self._moving_parts[primitive[front] % n_faces]
             vis = self._visible[of % n_views, part]
-            delta = np.where(vis, self._cost_visible[pf], 0.0) - self._static_cost[pf]
+            behind = depth[in_front] > self._other_depth[pf]  # another person hides the hit
+            cost = np.where(behind, self._cost_behind[pf], self._cost_front[pf])
+            delta = np.where(vis, cost, 0.0) - self._static_cost[pf]
             delta_sum += np.bincount(of, weights=delta, minlength=n * n_views)
         return delta_sum.reshape(n, n_views)
 
@@ -1095,17 +1155,25 @@ class SilhouetteEnergy:
         return pose_k, half
 
     def _candidate_pixels(
-        self, posed: np.ndarray, owners_mask: np.ndarray
+        self,
+        posed: np.ndarray,
+        owners_mask: np.ndarray,
+        ambiguous_mask: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Grid pixels to cast for every pose and view: the union of the boxes of the moving
         face clusters (a triangle covers only pixel centres inside the box of its projected
         vertices), restricted to the pixels whose cost a moving face can change.
 
         posed: (N, Vm, 3) moving vertices; owners_mask: (N, C) bool, the (pose, view) pairs
-        wanted. Returns (pixels (R,) int64 flat index into the concatenated grids, owners (R,)
+        wanted; ambiguous_mask: (N, C) bool, pairs wanted only at ``_ambiguous`` pixels, or
+        None. Returns (pixels (R,) int64 flat index into the concatenated grids, owners (R,)
         int64 pose * C + view).
         """
         n_views = self.n_views
+        if ambiguous_mask is None:
+            ambiguous_mask = np.zeros_like(owners_mask)
+        full_mask = owners_mask
+        owners_mask = owners_mask | ambiguous_mask
         clusters = self._cluster_vertices  # (G, L) indices into the moving vertices
         out_pixels, out_owners = [], []
         corner_sign = np.array([1, -1, -1, 1], dtype=np.int16)
@@ -1155,7 +1223,7 @@ class SilhouetteEnergy:
             covered = canvas.cumsum(axis=1, dtype=np.int16).cumsum(axis=2, dtype=np.int16) > 0
             pose_index, row, col = np.nonzero(covered[:, :-1, :-1])
             flat = view.offset + (row + oi[pose_index]) * w + (col + oj[pose_index])
-            keep = self._need[flat]
+            keep = self._need[flat] & (full_mask[poses[pose_index], c] | self._ambiguous[flat])
             out_pixels.append(flat[keep])
             out_owners.append(poses[pose_index[keep]] * n_views + c)
         if not out_pixels:

@@ -386,6 +386,7 @@ class PersonTracker:
                 surface=self.surface_ref,
                 hypotheses=hypotheses,
                 hypothesis_fraction=self.settings.unexplained.particle_fraction,
+                occluders=self.others,
             )
             theta = result.theta
             global_ran = True
