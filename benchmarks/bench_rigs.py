@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python benchmarks/bench_rigs.py [--rig {bvh,xbot}] [--frames N] [--cameras C]
      [--size PX] [--work DIR] [--sift-min-inside X] [--sift-relative X] [--unfreeze]
-     [--json FILE]
+     [--unexplained] [--occlusion {labels,depth,render}] [--occlusion-margin M] [--json FILE]
 
 Synthesises ``troupe synth --rig RIG --motion salsa --persons 2 --cameras C --width PX
 --height PX --frames N --sensor-noise 2 --distortion-k1 -0.08`` (the CMU salsa pair,
@@ -72,6 +72,16 @@ def settings_of(args: argparse.Namespace) -> TrackingSettings:
         update["rig"] = default.rig.model_copy(update={"frozen": ()})
     if args.unexplained:
         update["unexplained"] = default.unexplained.model_copy(update={"enabled": True})
+    occlusion = {
+        k: v
+        for k, v in (
+            ("occlusion", args.occlusion),
+            ("occlusion_depth_margin_m", args.occlusion_margin),
+        )
+        if v is not None
+    }
+    if occlusion:
+        update["global_"] = default.global_.model_copy(update=occlusion)
     return default.model_copy(update=update)
 
 
@@ -131,6 +141,15 @@ def main() -> None:
     )
     ap.add_argument(
         "--unexplained", action="store_true", help="switch the unexplained-foreground search on"
+    )
+    ap.add_argument(
+        "--occlusion",
+        choices=("labels", "depth", "render"),
+        default=None,
+        help="global.occlusion: which model pixels on other persons E_S leaves free",
+    )
+    ap.add_argument(
+        "--occlusion-margin", type=float, default=None, help="global.occlusion_depth_margin_m"
     )
     ap.add_argument("--tag", default="default", help="name of the tracking run's folder")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
