@@ -104,3 +104,10 @@ def test_default_energy_agrees_with_the_paper_energy(frame) -> None:
     assert np.max(np.abs(change)) <= DIFFERENCE_TOL
     # the poses rank alike: the best perturbation is the same under both
     assert int(np.argmin(default[1:])) == int(np.argmin(paper[1:]))
+
+
+def test_paper_profile_occludes_by_the_joint_projection() -> None:
+    """eq. (8)'s I_B: the paper projects all persons together (Fig. 4(b)); the default keeps
+    the labelled pixels of others free."""
+    assert profile("paper").tracking.global_.occlusion == "render"
+    assert profile("default").tracking.global_.occlusion == "labels"

@@ -9,7 +9,10 @@ setting controls switched off. The settings the two profiles set differently (de
 
 * tracking: ``global.render_scale`` 0.25 -> 1.0, ``global.energy_mesh_vertices`` 1000 -> None,
   ``global.roi_margin_fraction`` 0.25 -> None (E_S of eq. (7) at full resolution, on the full
-  mesh, over the whole image); ``local.max_contour_points_per_view`` 400 ->
+  mesh, over the whole image); ``global.occlusion`` "labels" -> "render" (eq. (8)'s I_B
+  counts a model pixel unless another person's model lies in front of it there: the paper's
+  B_c(Theta) "encodes the body parts of all persons", Fig. 4(b);
+  ``worker.vision.tracking.occlusion``); ``local.max_contour_points_per_view`` 400 ->
   PAPER_ALL_CONTOUR_POINTS (all correspondences of eq. (3)); ``local.contour_render_side_px``
   192 -> None; ``refinement.displacement`` "normal" -> "free" (eq. (10) with free vertices; an
   accuracy choice, ``worker.vision.tracking.surface_refinement``);
@@ -83,6 +86,7 @@ def _paper() -> Profile:
                     "render_scale": 1.0,
                     "energy_mesh_vertices": None,  # the full template
                     "roi_margin_fraction": None,  # the whole image
+                    "occlusion": "render",  # the joint projection of all persons
                 }
             ),
             "local": default.local.model_copy(
