@@ -190,14 +190,14 @@ class Association:
 
     def _stack(self, members: Sequence[Member], which: Sequence[int] | slice, floor: float):
         v = len(self.cameras)
-        which = np.arange(33)[which] if isinstance(which, slice) else np.asarray(which)
-        n = len(which)
+        index = np.arange(33)[which] if isinstance(which, slice) else np.asarray(which)
+        n = len(index)
         pixels = np.full((v, n, 2), np.nan)
         weights = np.zeros((v, n))
         for m in members:
             landmarks, visibility = labelled(self.evidence(m), m)
-            pixels[m.view] = landmarks[which]
-            weights[m.view] = np.maximum(visibility[which], floor)
+            pixels[m.view] = landmarks[index]
+            weights[m.view] = np.maximum(visibility[index], floor)
         return pixels, weights
 
     def torso(self, members: Sequence[Member]) -> tuple[float, np.ndarray]:
@@ -262,6 +262,7 @@ class Association:
                 error = self._limb_error(trial, name)
                 if best is None or error < best[1]:
                     best = (trial, error)
+            assert best is not None  # bits 0 (no swap) is always tried
             members = best[0]
             if self._limb_sides_swapped(members, name):
                 members = tuple(replace(m, limbs=m.limbs ^ {name}) for m in members)
@@ -307,7 +308,7 @@ class Association:
     def pairs(self, pool: Sequence[tuple[int, Hashable]]) -> list[tuple[tuple[Member, ...], float]]:
         """Every consistent pair of ``pool``'s members (distinct views, both relative
         labelings), with its cost."""
-        found = []
+        found: list[tuple[tuple[Member, ...], float]] = []
         for i, (va, ka) in enumerate(pool):
             for vb, kb in pool[i + 1 :]:
                 if va == vb:
