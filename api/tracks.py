@@ -58,6 +58,12 @@ class PersonFrame(BaseModel):
         "learned 2D landmarks (BlazePose) of the person, px; views where the learned stage ran "
         "and found the person",
     )
+    landmarks_px: dict[str, list[list[float]]] = Field(
+        default_factory=dict,
+        description="camera -> the 33 learned 2D landmarks (BlazePose order) of the person "
+        "paired with this one there, [x px, y px, visibility] each; the same views as "
+        "keypoint_errors_px",
+    )
     seconds: float = Field(0.0, ge=0, description="time spent on this person and frame, s")
 
 

@@ -130,7 +130,9 @@ def mesh_view(camera, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out > 0
 
 
-def track_row(count: int, work: Path, keypoint_weight: float | None = None) -> None:
+def track_row(
+    count: int, work: Path, keypoint_weight: float | None = None, extra: dict | None = None
+) -> None:
     from worker.capture.driver import INITIALISATION_DIR, run_capture
     from worker.vision.body.gltf_template import load_template
 
@@ -140,6 +142,9 @@ def track_row(count: int, work: Path, keypoint_weight: float | None = None) -> N
     tracking: dict = {"refinement": {"enabled": False}}
     if keypoint_weight is not None:
         tracking["local"] = {"keypoint_weight": keypoint_weight}
+    for part, values in (extra or {}).items():
+        tracking[part] = {**tracking.get(part, {}), **values}
+    print(f"tracking options: {json.dumps(tracking)}")
     start = time.perf_counter()
     tracked: list[float] = []  # when each frame was done (the "tracking" progress calls)
 
@@ -169,6 +174,11 @@ def track_row(count: int, work: Path, keypoint_weight: float | None = None) -> N
         for pid in surfaces.files
     }
     tracks = json.loads((job / "results" / "tracks.json").read_text())
+    ran = [
+        sum(bool(f["persons"][pid].get("global_optimisation")) for f in tracks["frames"])
+        for pid in surfaces.files
+    ]
+    print("global optimisation ran in " + ", ".join(f"{n}/{count}" for n in ran) + " frames")
     person_masks = PersonMasks()
     for i in range(count):
         persons = tracks["frames"][i]["persons"]
@@ -236,6 +246,14 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="local.keypoint_weight of the --track run (default: the settings' own)",
     )
+    parser.add_argument(
+        "--tracking",
+        type=json.loads,
+        default=None,
+        metavar="JSON",
+        help='further tracking options of the --track run, e.g. \'{"global": '
+        '{"keypoint_weight": 0}}\'',
+    )
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench-learned-fg-") as tmp:
         for frame in args.frames:
@@ -243,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.synth:
             synth_row(Path(tmp))
         if args.track:
-            track_row(args.track, Path(tmp), args.keypoint_weight)
+            track_row(args.track, Path(tmp), args.keypoint_weight, args.tracking)
     return 0
 
 

@@ -98,3 +98,12 @@ def test_a_one_frame_real_upload_gives_both_persons_and_a_first_pose(tmp_path: P
         assert sorted(errors) == sorted(bundle.cameras), (pid, errors)
         assert max(errors.values()) <= MAX_KEYPOINT_ERROR_PX, (pid, errors)
         assert np.mean(list(errors.values())) <= MAX_MEAN_KEYPOINT_ERROR_PX, (pid, errors)
+        # ... and the landmarks themselves, for the viewer: 33 per view, inside the image
+        landmarks = frame["persons"][pid]["landmarks_px"]
+        assert sorted(landmarks) == sorted(errors)
+        for cam, marks in landmarks.items():
+            camera = bundle.calibration.camera(cam)
+            xy = np.array(marks)[:, :2]
+            visible = np.array(marks)[:, 2] >= 0.5
+            assert len(marks) == 33 and visible.sum() >= 12, (pid, cam)
+            assert np.all((xy[visible] >= 0) & (xy[visible] <= [camera.width, camera.height]))

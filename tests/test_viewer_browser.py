@@ -51,6 +51,8 @@ GLOBAL_RGB = (255, 166, 48)
 #: Geometries the empty viewer keeps (its ground grid).
 GRID_GEOMETRIES = 1
 BUNDLE = dict(persons=2, cameras=4, frames=6, width=320, height=240, motion="hug")
+#: Learned landmarks given to p1 in cam01 at frame 2: landmark k at (x0 + k dx, y) image px.
+LANDMARK_FRAME, LANDMARK_X0, LANDMARK_DX, LANDMARK_Y = 2, 20.0, 5.0, 30.0
 
 
 def _playwright():
@@ -86,6 +88,11 @@ def exported(tmp_path_factory: pytest.TempPathFactory) -> Path:
     flagged = tracks.frames[GLOBAL_FRAME].persons["p1"]
     tracks.frames[GLOBAL_FRAME].persons["p1"] = flagged.model_copy(
         update={"global_optimisation": True, "global_dofs": 9}
+    )
+    marked = tracks.frames[LANDMARK_FRAME].persons["p1"]
+    landmarks = [[LANDMARK_X0 + k * LANDMARK_DX, LANDMARK_Y, 1.0] for k in range(33)]
+    tracks.frames[LANDMARK_FRAME].persons["p1"] = marked.model_copy(
+        update={"landmarks_px": {"cam01": landmarks}}
     )
     gt = json.loads((bundle / "ground_truth" / "joints.json").read_text())
     export_results(
@@ -185,12 +192,14 @@ def test_viewer_plays_overlays_and_scrubs(live_api, api_key, exported, browser_p
     assert np.abs(last.astype(float) - first.astype(float)).mean() > MIN_POSE_CHANGE
     _set_frame(page, 0)
 
-    # Camera view: meshes only (footage, labels, skeletons off) vs the true label mask.
+    # Camera view: meshes only (footage, labels, skeletons, landmarks off) vs the true label
+    # mask.
     cam, frame = "cam01", 2
     page.select_option("#view-select", cam)
     _set_checkbox(page, "#show-skeleton", False)
     _set_checkbox(page, "#show-footage", False)
     _set_checkbox(page, "#show-labels", False)
+    _set_checkbox(page, "#show-landmarks", False)
     _set_frame(page, frame)
     shot = _stage_shot(page)
     labels = cv2.imread(
@@ -220,6 +229,20 @@ def test_viewer_plays_overlays_and_scrubs(live_api, api_key, exported, browser_p
         )
     )
     assert overlay >= MIN_OVERLAY_FRACTION, f"only {overlay:.3f} of mesh pixels on the mask"
+
+    # The learned landmarks over the camera view: drawn at their image positions, nowhere else.
+    assert frame == LANDMARK_FRAME
+    _set_checkbox(page, "#show-mesh", False)
+    bare = _stage_shot(page)
+    _set_checkbox(page, "#show-landmarks", True)
+    page.wait_for_selector("body[data-landmarks='33']")
+    marked = (np.abs(_stage_shot(page).astype(int) - bare.astype(int)).max(axis=2)) > PIXEL_DIFF
+    scale = shot.shape[1] / W
+    row = int((LANDMARK_Y + 0.5) * scale)
+    for k in range(33):
+        assert marked[row, int((LANDMARK_X0 + k * LANDMARK_DX + 0.5) * scale)], k
+    assert not marked[int(2 * LANDMARK_Y * scale) :].any()
+    _set_checkbox(page, "#show-mesh", True)
 
     # The full camera view, as a person sees it.
     for sel in ("#show-skeleton", "#show-footage", "#show-labels"):

@@ -9,6 +9,7 @@
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { Viewer } from './viewer.js';
 import { drawQuality, frameAt } from './plot.js';
+import { drawLandmarks } from './landmarks.js';
 
 const API = '/v1';
 const KEY_HEADER = 'X-API-Key';
@@ -180,7 +181,10 @@ class App {
       input.type = 'checkbox';
       input.checked = true;
       input.dataset.person = pid;
-      input.addEventListener('change', () => this.viewer.setPersonVisible(pid, input.checked));
+      input.addEventListener('change', () => {
+        this.viewer.setPersonVisible(pid, input.checked);
+        this.updateLandmarks();
+      });
       const color = this.quality?.persons?.[pid]?.color || '#ccc';
       label.append(input, swatch(color), ` person ${pid}`);
       box.append(label);
@@ -248,6 +252,7 @@ class App {
     $('show-skeleton').addEventListener('change', () => this.viewer.setSkeletonVisible($('show-skeleton').checked));
     $('show-footage').addEventListener('change', () => this.updateImages());
     $('show-labels').addEventListener('change', () => this.updateImages());
+    $('show-landmarks').addEventListener('change', () => this.updateLandmarks());
     $('view-select').addEventListener('change', () => this.setView($('view-select').value));
     $('plot').addEventListener('click', (ev) => {
       if (this.quality) this.viewer.setFrame(frameAt($('plot'), this.quality, ev.clientX));
@@ -283,6 +288,9 @@ class App {
     stage.style.height = `${h}px`;
     this.viewer.resize(w, h);
     if (cam) this.viewer.useCalibratedCamera(cam);
+    $('landmarks').width = w;
+    $('landmarks').height = h;
+    this.updateLandmarks();
   }
 
   onFrame(i) {
@@ -291,6 +299,19 @@ class App {
     document.body.dataset.frame = String(i);
     drawQuality($('plot'), this.quality, i);
     if (this.view !== 'orbit') this.updateImages();
+    this.updateLandmarks();
+  }
+
+  // The learned landmarks of the current frame over the camera view (tracks.json's
+  // landmarks_px; only views where the learned stage ran have them).
+  updateLandmarks() {
+    const canvas = $('landmarks');
+    const cam = this.view !== 'orbit' && this.tracks ? this.cameraByName(this.view) : null;
+    canvas.hidden = !(cam && $('show-landmarks').checked);
+    const frame = cam && !canvas.hidden ? this.tracks.frames[this.viewer.frameIndex] : null;
+    const shown = (pid) => document.querySelector(`#persons input[data-person="${pid}"]`)?.checked !== false;
+    const colorOf = (pid) => this.quality?.persons?.[pid]?.color || '#ffffff';
+    document.body.dataset.landmarks = String(drawLandmarks(canvas, frame, cam, colorOf, shown));
   }
 
   // Footage and label map of the current frame in the camera view (fetched with the key,

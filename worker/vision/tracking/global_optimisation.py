@@ -4,6 +4,10 @@ Interacting simulated annealing (ISA; Gall et al. [54], [6]) on
 
     E(x) = E_S(P^-1(x)) + gamma ||x - P(theta_hat)||^2                      (eq. (6), (9))
 
+(plus kappa E_K(P^-1(x)), the learned landmarks' term, where the views have landmarks and
+``global.keypoint_weight`` kappa > 0: ``worker.vision.tracking.keypoint_energy``; not in the
+paper)
+
 where x in R^h are the labelled DoF (the projection P keeps the others at the local optimum),
 E_S is the silhouette energy of eq. (7)-(8) (``worker.vision.tracking.silhouette_energy``) and
 theta_hat the autoregressive prediction. With N = min(20 h, 300) particles and T = 15
@@ -43,6 +47,7 @@ import numpy as np
 
 from worker.vision.body.template import BodyTemplate
 from worker.vision.render import RenderMesh
+from worker.vision.tracking.keypoint_energy import KeypointEnergy
 from worker.vision.tracking.observations import ViewObservation
 from worker.vision.tracking.settings import GlobalOptimisationSettings, TrackingSettings
 from worker.vision.tracking.silhouette_energy import EnergyMesh, SilhouetteEnergy
@@ -181,7 +186,8 @@ class _Objective:
 
     energy_s: E_S of eq. (7) with ``moving_dofs`` = dofs. theta_local: (D,) the local optimum
     that P^-1 completes x with. dofs: (h,) indices of x in Theta. x_hat: (h,) P(theta_hat).
-    gamma: weight of the prediction term, 1 / rad^2 (and 1 / m^2 for root v).
+    gamma: weight of the prediction term, 1 / rad^2 (and 1 / m^2 for root v). keypoints,
+    kappa: the landmarks' E_K and its weight (None or 0: no keypoint term).
     """
 
     energy_s: SilhouetteEnergy
@@ -189,6 +195,8 @@ class _Objective:
     dofs: np.ndarray
     x_hat: np.ndarray
     gamma: float
+    keypoints: KeypointEnergy | None = None
+    kappa: float = 0.0
 
     def full_pose(self, x: np.ndarray) -> np.ndarray:
         """P^-1: (N, h) -> (N, D)."""
@@ -198,8 +206,12 @@ class _Objective:
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(E (N,), E_S (N,)) of eq. (6) for particles x (N, h)."""
-        e_s = self.energy_s(self.full_pose(x))
-        return e_s + self.gamma * np.sum((x - self.x_hat) ** 2, axis=1), e_s
+        thetas = self.full_pose(x)
+        e_s = self.energy_s(thetas)
+        e = e_s + self.gamma * np.sum((x - self.x_hat) ** 2, axis=1)
+        if self.keypoints is not None and self.kappa > 0 and len(self.keypoints):
+            e = e + self.kappa * self.keypoints(thetas)
+        return e, e_s
 
 
 @dataclass(frozen=True)
@@ -423,6 +435,7 @@ def global_optimisation(
     hypotheses: np.ndarray | None = None,
     hypothesis_fraction: float = 0.5,
     occluders: Sequence[RenderMesh] = (),
+    keypoints: KeypointEnergy | None = None,
 ) -> GlobalResult:
     """Minimise eq. (6) over the DoF ``dof_indices`` by interacting simulated annealing.
 
@@ -437,7 +450,8 @@ def global_optimisation(
     of root translation DoF, metres. nthreads: ray-casting threads (0 = all). hypotheses:
     (K, D) further poses the particles start around (hypothesis_fraction of them), or None.
     occluders: the other persons' RenderMeshes at frame t, for ``occlusion`` "depth" and
-    "render" of E_S (``worker.vision.tracking.occlusion``).
+    "render" of E_S (``worker.vision.tracking.occlusion``). keypoints: the learned
+    landmarks' E_K (``keypoint_energy``), weighted by ``keypoint_weight``; None: none.
     Returns a GlobalResult; with h = 0 the local pose and its energy, no particles.
     """
     method, settings, rng = _resolve_settings(settings, rng)
@@ -462,7 +476,15 @@ def global_optimisation(
         occluders=occluders,
     )
     x_hat = theta_prediction[dofs]
-    energy = _Objective(energy_s, theta_local, dofs, x_hat, float(settings.gamma))
+    energy = _Objective(
+        energy_s,
+        theta_local,
+        dofs,
+        x_hat,
+        float(settings.gamma),
+        keypoints,
+        float(settings.keypoint_weight),
+    )
 
     e_local, e_s_local = energy(theta_local[dofs][None])
     h = dofs.size

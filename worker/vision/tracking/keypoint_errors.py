@@ -113,6 +113,27 @@ def keypoint_errors(
     return {pid: {cam: err for cam, (_, _, err) in by_cam.items()} for pid, by_cam in pairs.items()}
 
 
+def paired_landmarks(
+    cameras: Sequence[Camera],
+    joints: Mapping[str, np.ndarray],
+    joint_maps: Mapping[str, Mapping[int, int]],
+    evidence: FrameEvidence,
+    *,
+    min_visibility: float = 0.5,
+    min_presence: float = 0.5,
+) -> dict[str, dict[str, np.ndarray]]:
+    """Person id -> camera name -> the landmarks of the found person paired with him there
+    (``keypoint_errors``' pairing, labels as given): (33, 3) x px, y px, visibility."""
+    pairs = _pairs(cameras, joints, joint_maps, evidence, min_visibility, min_presence, False)
+    return {
+        pid: {
+            cam: np.column_stack([found.landmarks, found.visibility])
+            for cam, (found, _, _) in by_cam.items()
+        }
+        for pid, by_cam in pairs.items()
+    }
+
+
 def assign_landmarks(
     cameras: Sequence[Camera],
     joints: Mapping[str, np.ndarray],

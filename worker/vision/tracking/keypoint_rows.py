@@ -20,19 +20,24 @@ from worker.vision.tracking.observations import ViewObservation
 @dataclass(eq=False)
 class KeypointRows:
     """joint (N,) int64 joint index; camera (N,) int64 view index; pixel (N, 2) px;
-    weight (N,) float64 visibility in [0, 1]."""
+    weight (N,) float64 visibility in [0, 1]; landmark (N,) int64 BlazePose landmark index."""
 
     joint: np.ndarray
     camera: np.ndarray
     pixel: np.ndarray
     weight: np.ndarray
+    landmark: np.ndarray
 
     def __len__(self) -> int:
         return len(self.joint)
 
     def select(self, rows: np.ndarray) -> KeypointRows:
         return KeypointRows(
-            self.joint[rows], self.camera[rows], self.pixel[rows], self.weight[rows]
+            self.joint[rows],
+            self.camera[rows],
+            self.pixel[rows],
+            self.weight[rows],
+            self.landmark[rows],
         )
 
 
@@ -41,7 +46,7 @@ def keypoint_rows(
 ) -> KeypointRows:
     """The rows of every view's landmarks (module docstring); landmarks less visible than
     ``min_visibility`` and views without landmarks give none."""
-    joint, camera, pixel, weight = [], [], [], []
+    joint, camera, pixel, weight, landmark = [], [], [], [], []
     for c, obs in enumerate(observations):
         if obs.landmarks is None:
             continue
@@ -52,9 +57,11 @@ def keypoint_rows(
                 camera.append(c)
                 pixel.append((x, y))
                 weight.append(visibility)
+                landmark.append(k)
     return KeypointRows(
         np.asarray(joint, dtype=np.int64),
         np.asarray(camera, dtype=np.int64),
         np.asarray(pixel, dtype=np.float64).reshape(-1, 2),
         np.asarray(weight, dtype=np.float64),
+        np.asarray(landmark, dtype=np.int64),
     )

@@ -88,7 +88,8 @@ class Misalignment:
     energies_mm2: (J,) float64, E_m of eq. (5) per limb (joint index), mm^2; NaN where the
         limb has no contour correspondence.
     counts: (J,) int64, Z of eq. (5) per limb.
-    misaligned: (J,) bool, E_m > E_bar (or C_m above the coverage threshold).
+    misaligned: (J,) bool, E_m > E_bar (or C_m above the coverage threshold, or flagged by
+        the learned landmarks' keypoint test).
     labelled: (J,) bool, misaligned limbs plus the parents reached through joints with < 3 DoF.
     dof: (h,) int64, indices into Theta kept by the projection P (sorted); all D when
         ``whole_space``; empty when nothing is labelled.
@@ -253,6 +254,8 @@ def detect_misalignment(
     observations: Sequence[ViewObservation],
     settings: GlobalOptimisationSettings | None = None,
     outline: Sequence[np.ndarray] | None = None,
+    keypoint_misaligned: np.ndarray | None = None,
+    contour_test: bool = True,
 ) -> Misalignment:
     """The misalignment test of Algorithm 1 after the local optimisation.
 
@@ -262,7 +265,11 @@ def detect_misalignment(
     ignored). observations: the views, in the order of the correspondences' camera indices.
     settings: ``TrackingSettings.global_`` (threshold and whole-space fraction); defaults when
     None. outline: per view the model outline vertices at that pose (LocalResult.
-    detection_outline), for the coverage test; None skips it. Returns a Misalignment.
+    detection_outline), for the coverage test; None skips it. keypoint_misaligned: (J,) bool,
+    limbs the learned landmarks flag (``keypoint_energy.KeypointEnergy.misaligned_joints``),
+    misaligned too; None: none. contour_test: False leaves eq. (5)'s threshold and the coverage
+    test out (the energies are still computed), so only ``keypoint_misaligned`` labels.
+    Returns a Misalignment.
     """
     settings = GlobalOptimisationSettings() if settings is None else settings
     skeleton = template.skeleton
@@ -270,8 +277,10 @@ def detect_misalignment(
         skeleton.n_joints, vertices, template.dominant_bone, correspondences, observations
     )
     misaligned = np.nan_to_num(energies, nan=0.0) > settings.misalignment_threshold_mm2
+    if not contour_test:
+        misaligned[:] = False
     coverage = None
-    if outline is not None and settings.coverage_threshold_mm2 is not None:
+    if contour_test and outline is not None and settings.coverage_threshold_mm2 is not None:
         coverage, _ = coverage_energies(
             skeleton.n_joints,
             np.asarray(vertices, dtype=np.float64),
@@ -282,6 +291,8 @@ def detect_misalignment(
             settings.misalignment_search_px,
         )
         misaligned |= np.nan_to_num(coverage, nan=0.0) > settings.coverage_threshold_mm2
+    if keypoint_misaligned is not None:
+        misaligned |= np.asarray(keypoint_misaligned, dtype=bool)
     labelled = label_limbs(skeleton, misaligned)
     whole = bool(labelled.mean() > settings.whole_space_fraction)
     if whole:

@@ -19,7 +19,10 @@ setting controls switched off. The settings the two profiles set differently (de
   ``silhouettes.learned.mode`` "without_plate" -> "off" (learned person masks as the foreground
   of views without a plate, ``worker.vision.foreground.learned_masks``);
   ``local.keypoint_weight`` 0.5 -> 0 (the learned landmarks as joint rows of eq. (3),
-  ``worker.vision.tracking.keypoint_rows``);
+  ``worker.vision.tracking.keypoint_rows``); ``global.keypoint_weight`` 100 -> 0 and
+  ``global.keypoint_misalignment_body`` 0.1 -> None, ``global.keypoint_test_replaces_contour``
+  True -> False (the landmarks in eq. (9)'s fitness and
+  beside eq. (5)'s test, ``worker.vision.tracking.keypoint_energy``);
 * segmentation: ``prior.grid_px`` 48 -> PAPER_FULL_RESOLUTION_PX, ``prior.proxy_faces``
   3000 -> 0, ``prior.roi_margin_px`` 12 -> PAPER_NO_CROP_MARGIN_PX,
   ``prior.contour_depth_scale`` 0.5 -> 1.0 (the shape prior of eq. (18)-(22) and the depth
@@ -89,6 +92,9 @@ def _paper() -> Profile:
                     "energy_mesh_vertices": None,  # the full template
                     "roi_margin_fraction": None,  # the whole image
                     "occlusion": "render",  # the joint projection of all persons
+                    "keypoint_weight": 0.0,  # no learned landmarks in eq. (9)
+                    "keypoint_misalignment_body": None,  # eq. (5) alone
+                    "keypoint_test_replaces_contour": False,
                 }
             ),
             "local": default.local.model_copy(

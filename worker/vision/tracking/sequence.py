@@ -226,12 +226,12 @@ class SequenceTracker:
         if i > 0:  # what frame i shows, with every person at frame i (as a resume sees it)
             self._set_others()
             self._each("remember_pending", lambda pid: ())
-        errors = self._keypoint_errors(i, estimates)
+        errors, landmarks = self._keypoint_errors(i, estimates)
         return FrameTracks(
             index=i,
             frame=self.bundle.frames[i],
             persons={
-                pid: self._person_frame(pid, est, errors.get(pid, {}))
+                pid: self._person_frame(pid, est, errors.get(pid, {}), landmarks.get(pid, {}))
                 for pid, est in estimates.items()
             },
         ), estimates
@@ -239,12 +239,20 @@ class SequenceTracker:
     def _landmarks(self, i: int) -> dict[str, list[np.ndarray | None]]:
         """Per person, per view: his learned landmarks of frame i (33, 3) or None, paired
         with the persons at their frame i - 1 pose (``keypoint_errors.assign_landmarks``);
-        empty when the foreground did not use the learned stage or keypoints are off."""
+        empty when the foreground did not use the learned stage or the landmarks are used
+        nowhere (``local.keypoint_weight``, ``global.keypoint_weight`` and
+        ``global.keypoint_misalignment_body`` all off)."""
         from worker.vision.learned.joint_map import landmark_joints
         from worker.vision.tracking.keypoint_errors import assign_landmarks
 
-        evidence = self.foreground.learned_evidence(i)
-        if evidence is None or self.settings.local.keypoint_weight <= 0:
+        s = self.settings
+        used = (
+            s.local.keypoint_weight > 0
+            or s.global_.keypoint_weight > 0
+            or s.global_.keypoint_misalignment_body is not None
+        )
+        evidence = self.foreground.learned_evidence(i) if used else None
+        if evidence is None:
             return {}
         skeletons = {pid: self.templates[pid].skeleton for pid in self.ids}
         return assign_landmarks(
@@ -258,31 +266,41 @@ class SequenceTracker:
 
     def _keypoint_errors(
         self, i: int, estimates: dict[str, FrameEstimate]
-    ) -> dict[str, dict[str, float]]:
-        """Per person, per view: the learned landmarks' reprojection error at frame i, px
-        (``keypoint_errors.py``); empty where the foreground did not use the learned stage."""
+    ) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, np.ndarray]]]:
+        """Per person, per view: the learned landmarks' reprojection error at frame i, px, and
+        the landmarks paired with him (33, 3) (``keypoint_errors.py``); both empty where the
+        foreground did not use the learned stage."""
         from worker.vision.learned.joint_map import landmark_joints
-        from worker.vision.tracking.keypoint_errors import keypoint_errors
+        from worker.vision.tracking.keypoint_errors import keypoint_errors, paired_landmarks
 
         evidence = self.foreground.learned_evidence(i)
         if evidence is None:
-            return {}
+            return {}, {}
         maps = {pid: landmark_joints(self.templates[pid].skeleton.names) for pid in estimates}
         joints = {pid: est.joints for pid, est in estimates.items()}
-        return keypoint_errors(
-            self.cameras,
-            joints,
-            maps,
-            evidence,
-            min_presence=self.settings.silhouettes.learned.min_presence,
+        presence = self.settings.silhouettes.learned.min_presence
+        return (
+            keypoint_errors(self.cameras, joints, maps, evidence, min_presence=presence),
+            paired_landmarks(self.cameras, joints, maps, evidence, min_presence=presence),
         )
 
     def _person_frame(
-        self, pid: str, est: FrameEstimate, keypoint_errors_px: dict[str, float]
+        self,
+        pid: str,
+        est: FrameEstimate,
+        keypoint_errors_px: dict[str, float],
+        landmarks: dict[str, np.ndarray],
     ) -> PersonFrame:
         names = self.templates[pid].skeleton.names
         return PersonFrame(
             keypoint_errors_px=keypoint_errors_px,
+            landmarks_px={
+                cam: [
+                    [round(float(v), 1) for v in row[:2]] + [round(float(row[2]), 3)]
+                    for row in marks
+                ]
+                for cam, marks in landmarks.items()
+            },
             theta=[float(x) for x in est.theta],
             joints={n: [float(v) for v in est.joints[j]] for j, n in enumerate(names)},
             limb_residuals_mm2={

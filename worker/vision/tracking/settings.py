@@ -168,6 +168,33 @@ class GlobalOptimisationSettings(BaseModel):
         "where another person's model lies in front (the joint projection of all persons, "
         "the paper's B_c of Fig. 4(b)), labelled or not",
     )
+    keypoint_weight: float = Field(
+        100.0,
+        ge=0,
+        description="kappa of the keypoint term of eq. (9)'s fitness, E_S + gamma ||x - "
+        "P(theta_hat)||^2 + kappa E_K, E_K the visibility-weighted mean squared distance of "
+        "the learned landmarks from their projected joints over the person's projected size, "
+        "truncated at local.keypoint_outlier_body (worker.vision.tracking.keypoint_energy; "
+        "an arm 0.3 of the body off in every view makes E_K about 0.02, where E_S changes by "
+        "a few units); 0: off (the paper has none)",
+    )
+    keypoint_misalignment_body: float | None = Field(
+        0.1,
+        gt=0,
+        description="the keypoint test beside eq. (5): a limb whose elbow, wrist, knee or "
+        "ankle landmark lies farther than this fraction of the person's projected size from "
+        "its projected joint (median over at least two views) is misaligned; None: off (the "
+        "paper has none)",
+    )
+    keypoint_test_replaces_contour: bool = Field(
+        True,
+        description="where the keypoint test can decide (its landmarks seen in at least two "
+        "views), it alone says which limbs are misaligned, and eq. (5)'s contour test (and "
+        "the coverage test) is not applied: on real silhouettes (clothes, a template that is "
+        "not the person's shape) E_m exceeds E_bar for most limbs of a well-placed body, and "
+        "the whole-space search then runs every frame without improving on the local "
+        "optimum (docs/notes/learned.md); False: both tests (a limb either flags counts)",
+    )
     occlusion_depth_margin_m: float = Field(
         0.0,
         ge=0,

@@ -103,6 +103,7 @@ class PersonTracker:
         self.topology = MeshTopology.of(template.faces)
         self._dominant = template.dominant_bone
         self._chains: list | None = None  # limb chains of the skeleton, on first use
+        self._joint_of: dict[int, int] | None = None  # landmark -> joint, on first use
 
     @property
     def _skinning(self) -> SkinningMethod:
@@ -198,7 +199,8 @@ class PersonTracker:
             local = self._local_optimisation(obs, prediction, texture)
             theta = local.theta
             lap("local")
-            energies, dofs = self._misaligned_limbs(local, obs)
+            keypoints = self._keypoint_energy(local.theta, obs)
+            energies, dofs = self._misaligned_limbs(local, obs, keypoints)
             dofs, hypotheses = self._unexplained_limbs(local, obs, dofs)
         else:
             # Global only (ablation): the whole space every frame, from the previous pose and
@@ -206,7 +208,10 @@ class PersonTracker:
             theta = self.theta
             dofs = np.arange(self.template.skeleton.n_dof)
             hypotheses = None
-        theta, global_ran, h = self._global_optimisation(theta, prediction, dofs, obs, hypotheses)
+            keypoints = self._keypoint_energy(theta, obs)
+        theta, global_ran, h = self._global_optimisation(
+            theta, prediction, dofs, obs, hypotheses, keypoints
+        )
         lap("global")
 
         vertices_p = self.template.pose(theta, method=self._skinning, vertices=self.surface_ref)
@@ -311,16 +316,57 @@ class PersonTracker:
             surface=self.surface_ref,
         )
 
-    def _misaligned_limbs(self, local, obs: list[ViewObservation]) -> tuple[np.ndarray, np.ndarray]:
-        """Misalignment test of eq. (5) after the local optimisation. Returns (E_m per limb
-        (J,) mm^2, NaN where a limb had no correspondence; the DoF indices of the misaligned
-        limbs to optimise globally, empty unless the pipeline is "local+global")."""
+    def _keypoint_energy(self, theta: np.ndarray, obs: list[ViewObservation]):
+        """The learned landmarks' E_K and keypoint test at the local optimum theta (D,)
+        (``worker.vision.tracking.keypoint_energy``), or None when no view has landmarks or
+        both the keypoint term and the keypoint test are off."""
+        from worker.vision.learned.joint_map import landmark_joints
+        from worker.vision.tracking.keypoint_energy import KeypointEnergy
+
+        g = self.settings.global_
+        if g.keypoint_weight <= 0 and g.keypoint_misalignment_body is None:
+            return None
+        if all(o.landmarks is None for o in obs):
+            return None
+        if self._joint_of is None:
+            self._joint_of = landmark_joints(self.template.skeleton.names)
+        local = self.settings.local
+        energy = KeypointEnergy(
+            self.template.skeleton,
+            obs,
+            self._joint_of,
+            theta,
+            local.keypoint_min_visibility,
+            local.keypoint_outlier_body,
+        )
+        return energy if len(energy) else None
+
+    def _misaligned_limbs(
+        self, local, obs: list[ViewObservation], keypoints=None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Misalignment test of eq. (5) after the local optimisation, with the keypoint test
+        of ``keypoints`` (a KeypointEnergy, or None) where ``global.keypoint_misalignment_body``
+        is set (alone where it decides and ``global.keypoint_test_replaces_contour``). Returns (E_m per limb (J,) mm^2, NaN where a limb had no correspondence; the
+        DoF indices of the misaligned limbs to optimise globally, empty unless the pipeline is
+        "local+global")."""
         from worker.vision.tracking.misalignment import detect_misalignment
 
         s = self.settings
         detection = local.correspondences if local.detection is None else local.detection
+        flagged = None
+        contour_test = True
+        if keypoints is not None and s.global_.keypoint_misalignment_body is not None:
+            flagged = keypoints.misaligned_joints(local.theta, s.global_.keypoint_misalignment_body)
+            contour_test = not (s.global_.keypoint_test_replaces_contour and keypoints.decides)
         mis = detect_misalignment(
-            self.template, local.vertices, detection, obs, s.global_, local.detection_outline
+            self.template,
+            local.vertices,
+            detection,
+            obs,
+            s.global_,
+            local.detection_outline,
+            flagged,
+            contour_test,
         )
         energies = mis.energies_mm2
         dofs = mis.dof if (mis.any and s.pipeline == "local+global") else np.zeros(0, int)
@@ -372,10 +418,12 @@ class PersonTracker:
         dofs: np.ndarray,
         obs: list[ViewObservation],
         hypotheses: np.ndarray | None = None,
+        keypoints=None,
     ) -> tuple[np.ndarray, bool, int]:
         """Global optimisation of the DoF ``dofs`` (h,) of the misaligned limbs (Sec. 4.1.2,
         eq. (6)-(9)), from theta (D,) and the prediction (D,); hypotheses: (K, D) further
-        poses the particles start around, or None. Returns (theta (D,), whether it ran, h)."""
+        poses the particles start around, or None; keypoints: the landmarks' KeypointEnergy
+        for eq. (9)'s keypoint term, or None. Returns (theta (D,), whether it ran, h)."""
         from worker.vision.tracking.global_optimisation import global_optimisation
 
         global_ran = False
@@ -394,6 +442,7 @@ class PersonTracker:
                 hypotheses=hypotheses,
                 hypothesis_fraction=self.settings.unexplained.particle_fraction,
                 occluders=self.others,
+                keypoints=keypoints,
             )
             theta = result.theta
             global_ran = True
