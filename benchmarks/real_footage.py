@@ -1,6 +1,6 @@
 """Benchmark: real footage end to end through the HTTP service, with mask IoU.
 
-Run: .venv/bin/python benchmarks/real_footage.py [--frames N] [--persons 2]
+Run: .venv/bin/python benchmarks/real_footage.py [--frames N] [--persons auto|N]
      [--data DIR] [--work DIR] [--docs DIR] [--overlay-frames 0,50,99]
 Writes ``docs/REAL_FOOTAGE.md`` and overlays ``docs/real_footage/<cam>_f<frame>.png``; prints
 the tables; asserts nothing.
@@ -14,17 +14,18 @@ ground truth. The script
 2. uploads the calibration (``POST /v1/calibrations``, the .qca.txt as it is), then the four
    videos as a bare multipart upload (``<cam>.mp4`` parts; with ``--frames N`` below 100 the
    first N frames of each video as ``<cam>/<frame>.png`` parts instead, decoded here, lossless),
-   submits a job with ``persons: N`` (found, sized and posed from frame 0; default 2), waits
+   submits a job with ``persons: auto`` (or N; found, sized and posed from frame 0), waits
    with progress and downloads every result (tracks.json, surfaces.npz, result.glb, label
    maps, ...), then opens the job in the service's web viewer (Playwright driving Debian's
    Chromium, ``viewer_screenshots``) for two screenshots;
 3. per camera and frame, projects the tracked surface of every person (surfaces.npz vertices,
    result.glb triangles, the calibration's lens model) and fills its triangles: the union of
-   the persons is compared with the foreground the tracker used (background subtraction against
-   the temporal background of the frames, ``worker.vision.foreground.background.background_plate``,
-   with the job's silhouette settings from tracks.json). IoU, precision (mesh pixels on the
-   foreground) and recall (foreground pixels covered) per view; per person, the IoU of his
-   projected mesh with his region of the job's label maps (``labels/<cam>/<frame>.png``);
+   the persons is compared with the foreground the tracker used (``worker.vision.foreground``
+   with the job's silhouette settings from tracks.json: without a plate, the union of the
+   persons' learned masks). IoU, precision (mesh pixels on the foreground) and recall
+   (foreground pixels covered) per view; per person, the IoU of his projected mesh with his
+   region of the job's label maps (``labels/<cam>/<frame>.png``) and with his own learned
+   mask, identity swaps against the learned masks, and tracks.json's landmark errors;
 4. at the overlay frames, the same scores for the strict visual hull of that foreground
    (``hull_bound``): what a surface that every view agrees on could reach.
 
@@ -60,17 +61,16 @@ from worker.jobs.layout import DataLayout  # noqa: E402
 from worker.vision.bundle import Bundle, load_bundle  # noqa: E402
 from worker.vision.calibration import read_calibration  # noqa: E402
 from worker.vision.cameras import Camera  # noqa: E402
-from worker.vision.foreground.background import background_plate  # noqa: E402
 from worker.vision.foreground.settings import SilhouetteSettings  # noqa: E402
-from worker.vision.foreground.subtraction import foreground_mask  # noqa: E402
 
 DEFAULT_DATA = REPO_ROOT / "tests/data/perfanalytics__pose2sim/Pose2Sim/Demo_MultiPerson"
 """Committed with the repository (its licence: tests/data/SOURCES.md)."""
 CALIBRATION_NAME = "calibration/Calib.qca.txt"
 VIDEOS_DIR = "videos"
 
-DEFAULT_PERSONS = 2
-"""Persons the job is asked to find (the demo shows a man walking and a woman standing)."""
+DEFAULT_PERSONS: int | str = "auto"
+"""Persons the job asks for: "auto" (found and counted in frame 0; the demo shows a man
+walking and a woman standing) or a count."""
 
 JOB_TIMEOUT_S = 6 * 3600.0
 """Longest wait for the job, seconds."""
@@ -155,14 +155,14 @@ class ServiceRun:
     tracking_s: float
     download_s: float
     sequence_warnings: list[str]
-    persons: int = DEFAULT_PERSONS
+    persons: int | str = DEFAULT_PERSONS
     job_warnings: list[str] = field(default_factory=list)
     viewer: list[str] = field(default_factory=list)
     """Viewer screenshots taken while the service ran (paths), or one line saying why not."""
 
 
 def run_service(
-    files: list[Path], calibration: Path, persons: int, options: dict, work: Path
+    files: list[Path], calibration: Path, persons: int | str, options: dict, work: Path
 ) -> ServiceRun:
     """Start the service, upload, track, download (module docstring, step 2)."""
     data = work / "data"
@@ -185,9 +185,7 @@ def run_service(
                 f"{len(seq.cameras)} cameras x {seq.n_frames} frames, calibration {cal.id}",
                 flush=True,
             )
-            job = client.submit(
-                seq.id, calibration_id=cal.id, persons=["auto"] * persons, options=options
-            )
+            job = client.submit(seq.id, calibration_id=cal.id, persons=persons, options=options)
             stages: dict[str, float] = {}
             last = [""]
 
@@ -326,12 +324,57 @@ class ViewStats:
     recall: list[float]
     person_iou: dict[str, list[float]]
     person_on_foreground: dict[str, list[float]]
+    person_own_mask_iou: dict[str, list[float]] = field(default_factory=dict)
+    """IoU of each person's projected mesh with the learned mask paired with him (Hungarian
+    pairing of meshes and masks on IoU; 0 where he got none), learned frames only."""
+    swaps: int = 0
+    """Frames where a person's paired learned mask continues another person's mask of the
+    previous frame (``identity_swaps``)."""
 
 
 def silhouette_settings(tracks: dict) -> SilhouetteSettings:
-    """The job's background-subtraction settings (tracks.json ``settings.silhouettes``)."""
+    """The job's foreground settings (tracks.json ``settings.silhouettes``)."""
     recorded = (tracks.get("settings") or {}).get("silhouettes")
     return SilhouetteSettings.model_validate(recorded) if recorded else SilhouetteSettings()
+
+
+#: A learned mask continues one of the previous frame's masks when their IoU is at least this.
+MIN_CONTINUITY_IOU = 0.3
+
+
+def pair_masks(meshes: dict[str, np.ndarray], masks: list[np.ndarray]) -> dict[str, int]:
+    """Person id -> index of the learned mask paired with his projected mesh (Hungarian on
+    IoU; persons paired with a mask they do not overlap get none)."""
+    from scipy.optimize import linear_sum_assignment
+
+    pids = list(meshes)
+    if not pids or not masks:
+        return {}
+    overlap = np.array([[iou(meshes[p], m) for m in masks] for p in pids])
+    rows, cols = linear_sum_assignment(-overlap)
+    return {pids[r]: int(c) for r, c in zip(rows, cols, strict=True) if overlap[r, c] > 0}
+
+
+def identity_swaps(
+    previous: tuple[dict[str, int], list[np.ndarray]] | None,
+    current: tuple[dict[str, int], list[np.ndarray]],
+) -> bool:
+    """Whether a person's mask at this frame continues (IoU >= MIN_CONTINUITY_IOU, the best
+    such) the mask another person was paired with at the previous frame: the two persons'
+    identities exchanged there. previous, current: (pairing, masks) of one view."""
+    if previous is None:
+        return False
+    before, old = previous
+    now, new = current
+    owner = {k: p for p, k in before.items()}
+    for pid, k in now.items():
+        scores = [iou(new[k], m) for m in old]
+        if not scores or max(scores) < MIN_CONTINUITY_IOU:
+            continue
+        was = owner.get(int(np.argmax(scores)))
+        if was is not None and was != pid:
+            return True
+    return False
 
 
 def evaluate(
@@ -339,8 +382,11 @@ def evaluate(
 ) -> tuple[dict[str, ViewStats], list[str], list[Path]]:
     """IoU tables and overlays (module docstring, step 3). Returns (stats per camera,
     person ids, overlay paths)."""
+    from worker.vision.foreground import Foreground
+
     tracks = json.loads((results / "tracks.json").read_text())
     settings = silhouette_settings(tracks)
+    foreground = Foreground(bundle, settings)
     with np.load(results / "surfaces.npz") as npz:
         surfaces = {k: npz[k] for k in npz.files}
     faces = result_faces(results / "result.glb")
@@ -350,13 +396,18 @@ def evaluate(
         cam: ViewStats([], [], [], {p: [] for p in pids}, {p: [] for p in pids})
         for cam in bundle.cameras
     }
+    for s in stats.values():
+        s.person_own_mask_iou = {p: [] for p in pids}
     overlays = []
-    for cam in bundle.cameras:
-        camera = bundle.calibration.camera(cam)
-        plate = background_plate(bundle, cam)
-        for i in range(n):
+    previous: dict[str, tuple[dict[str, int], list[np.ndarray]] | None] = {
+        cam: None for cam in bundle.cameras
+    }
+    for i in range(n):  # frames outermost: the learned stage runs once per frame
+        evidence = foreground.learned_evidence(i)
+        for cam in bundle.cameras:
+            camera = bundle.calibration.camera(cam)
             image = bundle.image(cam, i)
-            fg = foreground_mask(image, plate, settings)
+            fg = foreground.camera(cam, i)
             meshes = {p: mesh_mask(camera, surfaces[p][i], faces[p]) for p in pids}
             union = np.logical_or.reduce(list(meshes.values()))
             s = stats[cam]
@@ -373,10 +424,23 @@ def evaluate(
                     s.person_iou[p].append(iou(meshes[p], labels == k + 1))
                 on = np.count_nonzero(meshes[p] & fg) / max(1, np.count_nonzero(meshes[p]))
                 s.person_on_foreground[p].append(on)
+            if evidence is not None:
+                masks = [e.mask > 0.5 for e in evidence.found(cam).values()]
+                pairing = pair_masks(meshes, masks)
+                for p in pids:
+                    k = pairing.get(p)
+                    s.person_own_mask_iou[p].append(
+                        iou(meshes[p], masks[k]) if k is not None else 0.0
+                    )
+                s.swaps += identity_swaps(previous[cam], (pairing, masks))
+                previous[cam] = (pairing, masks)
             if i in overlay_frames:
                 path = overlay_dir / f"{cam}_f{bundle.frames[i]}.png"
                 write_overlay(path, image, fg, [meshes[p] for p in pids])
                 overlays.append(path)
+        if i % 10 == 9 or i == n - 1:
+            print(f"  evaluated {i + 1}/{n} frames", flush=True)
+    for cam in bundle.cameras:
         print(f"  {cam}: mean IoU {np.mean(stats[cam].iou):.3f} over {n} frames", flush=True)
     return stats, pids, overlays
 
@@ -394,15 +458,14 @@ def hull_bound(bundle: Bundle, settings: SilhouetteSettings, frames: list[int]) 
     visual hull (2 cm voxels drawn as cubes, ``visual_hull.carve`` of the same foreground)
     with that foreground. The hull is the largest shape every view's foreground agrees on, so
     its recall says how much of the foreground any surface seen by all views can explain."""
+    from worker.vision.foreground import Foreground
     from worker.vision.initialisation.visual_hull import carve
 
     cams = list(bundle.cameras)
     rows = ["| frame | " + " | ".join(cams) + " |", "|" + " --- |" * (1 + len(cams))]
+    foreground = Foreground(bundle, settings)
     for i in frames:
-        fg = {
-            cam: foreground_mask(bundle.image(cam, i), background_plate(bundle, cam), settings)
-            for cam in cams
-        }
+        fg = foreground.by_camera(i)
         hull = carve(bundle.calibration, fg)
         corners = hull.points[:, None, :] + hull.voxel_m * _CUBE_CORNERS[None]  # (N, 8, 3)
         faces = (_CUBE_FACES[None] + 8 * np.arange(len(hull.points))[:, None, None]).reshape(-1, 3)
@@ -477,13 +540,22 @@ def machine() -> str:
 
 
 def table(stats: dict[str, ViewStats], pids: list[str]) -> list[str]:
-    """Markdown rows: per camera mean IoU / precision / recall and per person values."""
+    """Markdown rows: per camera mean IoU / precision / recall and per person values (with
+    the learned masks: his own mask's IoU, and the identity swaps of the view)."""
+    learned = any(s.person_own_mask_iou.get(p) for s in stats.values() for p in pids)
     head = "| view | mean IoU | min IoU | precision | recall |"
     head += "".join(f" {p} IoU with its label region | {p} on foreground |" for p in pids)
-    rows = [head, "|" + " --- |" * (5 + 2 * len(pids))]
+    if learned:
+        head += "".join(f" {p} IoU with own learned mask (min) |" for p in pids)
+        head += " identity swaps |"
+    columns = 5 + 2 * len(pids) + ((len(pids) + 1) if learned else 0)
+    rows = [head, "|" + " --- |" * columns]
 
     def mean(v: list[float]) -> str:
         return f"{np.mean(v):.3f}" if v else "n/a"
+
+    def own(v: list[float]) -> str:
+        return f"{np.mean(v):.3f} ({min(v):.2f})" if v else "n/a"
 
     all_iou: list[float] = []
     for cam, s in stats.items():
@@ -491,6 +563,8 @@ def table(stats: dict[str, ViewStats], pids: list[str]) -> list[str]:
         cells = [cam, mean(s.iou), f"{min(s.iou):.3f}", mean(s.precision), mean(s.recall)]
         for p in pids:
             cells += [mean(s.person_iou[p]), mean(s.person_on_foreground[p])]
+        if learned:
+            cells += [own(s.person_own_mask_iou[p]) for p in pids] + [str(s.swaps)]
         rows.append("| " + " | ".join(cells) + " |")
     pooled = ["**all**", f"**{np.mean(all_iou):.3f}**", f"{min(all_iou):.3f}"]
     pooled += [mean([x for s in stats.values() for x in s.precision])]
@@ -498,7 +572,31 @@ def table(stats: dict[str, ViewStats], pids: list[str]) -> list[str]:
     for p in pids:
         pooled += [mean([x for s in stats.values() for x in s.person_iou[p]])]
         pooled += [mean([x for s in stats.values() for x in s.person_on_foreground[p]])]
+    if learned:
+        pooled += [own([x for s in stats.values() for x in s.person_own_mask_iou[p]]) for p in pids]
+        pooled += [str(sum(s.swaps for s in stats.values()))]
     rows.append("| " + " | ".join(pooled) + " |")
+    return rows
+
+
+def keypoint_table(results: Path, pids: list[str], cameras: list[str]) -> list[str]:
+    """Markdown rows: per person and view the median over the frames of tracks.json's
+    landmark reprojection error, px, and in how many frames he was paired in that view."""
+    tracks = json.loads((results / "tracks.json").read_text())
+    rows = [
+        "| person | " + " | ".join(f"{c} median px (frames)" for c in cameras) + " |",
+        "|" + " --- |" * (1 + len(cameras)),
+    ]
+    for p in pids:
+        cells = [p]
+        for cam in cameras:
+            v = [
+                f["persons"][p]["keypoint_errors_px"][cam]
+                for f in tracks["frames"]
+                if cam in f["persons"].get(p, {}).get("keypoint_errors_px", {})
+            ]
+            cells.append(f"{np.median(v):.1f} ({len(v)})" if v else "n/a")
+        rows.append("| " + " | ".join(cells) + " |")
     return rows
 
 
@@ -520,7 +618,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
     parser.add_argument("--frames", type=int, default=None, help="first N frames (default all)")
-    parser.add_argument("--persons", type=int, default=DEFAULT_PERSONS)
+    parser.add_argument(
+        "--persons",
+        type=lambda v: v if v == "auto" else int(v),
+        default=DEFAULT_PERSONS,
+        help='"auto" (found and counted, the default) or a count',
+    )
     parser.add_argument("--work", type=Path, default=None, help="keep the run here")
     parser.add_argument("--docs", type=Path, default=REPO_ROOT / "docs")
     parser.add_argument("--overlay-frames", default=None, help="e.g. 0,50,99 (default 3)")
@@ -574,7 +677,8 @@ def main(argv: list[str] | None = None) -> int:
     bound = hull_bound(bundle, silhouette_settings(tracks), overlay_frames)
     eval_s = time.monotonic() - t1
     total_s = run_s + eval_s
-    rows = table(stats, pids) + [""] + time_table(stats)
+    rows = table(stats, pids) + [""] + keypoint_table(run.results, pids, list(bundle.cameras))
+    rows += [""] + time_table(stats)
     print("\n".join(rows + [""] + bound))
     report = args.docs / "REAL_FOOTAGE.md"
     write_report(
@@ -635,11 +739,16 @@ Written by `{command}` (`.venv/bin/python` from the repository root).
 - Seconds: {seconds}.
 
 IoU of the projected tracked meshes (union of the persons, every triangle filled, lens
-distortion included) with the foreground the tracker used (background subtraction against the
-temporal background, `worker/vision/foreground/background.py`, the job's silhouette settings), per
-view, mean over the frames. Precision: share of the mesh pixels on the foreground; recall:
-share of the foreground the meshes cover. Per person: IoU of his projected mesh with his region
-of the job's label maps (`labels/<cam>/<frame>.png`), and his precision against the foreground.
+distortion included) with the foreground the tracker used (`worker/vision/foreground/`, the
+job's silhouette settings: without a plate the union of the persons' learned masks, else
+background subtraction), per view, mean over the frames. Precision: share of the mesh pixels on
+the foreground; recall: share of the foreground the meshes cover. Per person: IoU of his
+projected mesh with his region of the job's label maps (`labels/<cam>/<frame>.png`), his
+precision against the foreground and, where the foreground is learned, the IoU with his own
+learned mask (the masks paired with the persons' meshes by the Hungarian method on IoU; mean,
+and the worst frame in brackets). Identity swaps: frames of a view where a person's paired mask
+continues (IoU >= 0.3) the mask another person was paired with at the previous frame. Then the
+landmark reprojection error of tracks.json (median over the frames, px at 1088 x 1920).
 
 {chr(10).join(rows)}
 

@@ -18,7 +18,9 @@
 3. template sizing per person (``sizing.size_template``: stature and girth from the hull; for
    the persons from the landmarks their stature, and the girth from their share of the hull of
    the foreground (``find_persons.persons_at`` at their centres), girth 1 when it has none);
-4. first poses (``first_pose``), one person after the other: the foreground is split between
+4. first poses (``first_pose``; for a person found from the landmarks also with his
+   triangulated landmarks projected into every view, in the keypoint term and the joint rows),
+   one person after the other: the foreground is split between
    the persons' meshes (``split``; persons not yet posed stand in as their templates in the
    reference pose), then, once everyone is posed, every person is refined once more against
    the split by the posed meshes (local + misaligned-limb global optimisation);
@@ -87,6 +89,9 @@ class PersonInit:
     template: BodyTemplate
     theta: np.ndarray
     energy: float = float("nan")
+    landmarks: list[np.ndarray | None] | None = None
+    """Per camera his learned landmarks (33, 3) px and visibility (his triangulated landmarks
+    projected, ``_projected_landmarks``), or None: the first pose from the silhouettes only."""
 
 
 def _frame0_foreground(bundle: Bundle, learned: LearnedMaskSettings | None = None) -> Foreground:
@@ -328,6 +333,9 @@ def initialise_persons(
     todo = _new_persons(candidates, fixed, cameras, mask_map)
     if not todo and not fixed:
         raise InitialisationError("no person found in frame 0")
+    if found is not None:
+        for person in todo:
+            person.landmarks = _projected_landmarks(cameras, person.centre_xy, found)
     images = [bundle.image(c.name, 0) for c in cameras]
     fixed_meshes = [
         _mesh_fixed(t, 200 + k) for k, t in enumerate(fixed.values())
@@ -357,6 +365,28 @@ def _candidates(
         if hint is None:
             raise
         raise FindPersonsError(f"{exc}; {hint}") from exc
+
+
+def _projected_landmarks(cameras, centre_xy, found) -> list[np.ndarray | None] | None:
+    """The landmarks of the person found from the landmarks (``landmark_persons``) whose hip
+    centre lies within MIN_PERSON_SEPARATION_M of ``centre_xy`` (2,) m: his triangulated
+    landmarks (33, 3) m projected into every camera, (33, 3) px and visibility (1 where
+    triangulated, else 0); None when no such person was found."""
+    near = [p for p in found if np.linalg.norm(p.centre_xy - centre_xy) < MIN_PERSON_SEPARATION_M]
+    if not near:
+        return None
+    person = min(near, key=lambda p: float(np.linalg.norm(p.centre_xy - centre_xy)))
+    points = np.asarray(person.landmarks, dtype=np.float64)
+    known = np.all(np.isfinite(points), axis=1)
+    out: list[np.ndarray | None] = []
+    for camera in cameras:
+        marks = np.zeros((len(points), 3))
+        if known.any():
+            px, depth = camera.project_with_depth(points[known])
+            marks[known, :2] = px
+            marks[known, 2] = (depth > 0).astype(np.float64)
+        out.append(marks)
+    return out
 
 
 def _new_persons(candidates, fixed, cameras, mask_map) -> list[PersonInit]:
@@ -396,6 +426,7 @@ def _search_first_poses(todo, fixed_meshes, cameras, images, masks, settings, se
             occluded=occ,
             settings=settings,
             seed=seed + k,
+            landmarks=person.landmarks,
         )
         person.theta, person.energy = result.theta, result.energy
 
@@ -411,8 +442,10 @@ def _refine_together(todo, fixed_meshes, cameras, images, masks, settings, seed)
         sils, occ = person_views(
             person.template, cameras, masks, person.centre_xy, others, theta=person.theta
         )
+        marks = person.landmarks or [None] * len(cameras)
         obs = [
-            observe(c, s, img, o) for c, s, img, o in zip(cameras, sils, images, occ, strict=True)
+            observe(c, s, img, o, landmarks=m)
+            for c, s, img, o, m in zip(cameras, sils, images, occ, marks, strict=True)
         ]
         person.theta = refine_pose(person.template, person.theta, obs, settings, rng)
 

@@ -19,6 +19,13 @@ person's ground position c = ``centre_xy``:
    does within a frame;
 5. the candidate with the lowest E_S wins.
 
+With the person's learned landmarks (``landmarks``: per view (33, 3) px and visibility, e.g.
+his triangulated landmarks projected, ``initialisation.auto``), every energy above also has
+the keypoint term kappa E_K (``worker.vision.tracking.keypoint_energy``, kappa =
+``tracking.global.keypoint_weight``) and the local optimisation their joint rows
+(``tracking.local.keypoint_weight``): the silhouettes alone often fit a body turned the wrong
+way about as well.
+
 The template is in its reference pose (feet on z = 0, facing +y: ``human_skeleton``); the
 returned Theta (D,) poses it (root twist first: translation v, then rotation omega).
 """
@@ -84,9 +91,9 @@ class FirstPoseSettings(BaseModel):
 class FirstPoseResult:
     """Outcome of :func:`initial_pose_search`.
 
-    theta: (D,) the pose found. energy: its E_S (eq. (7)). seed_energies: (S,) E_S of every
-    seed. seed_names: "<pose>@<heading deg>" of every seed. candidates: (K, D) the refined
-    candidates and candidate_energies (K,) their E_S.
+    theta: (D,) the pose found. energy: its E_S (eq. (7); plus kappa E_K with landmarks).
+    seed_energies: (S,) the same of every seed. seed_names: "<pose>@<heading deg>" of every
+    seed. candidates: (K, D) the refined candidates and candidate_energies (K,) theirs.
     """
 
     theta: np.ndarray
@@ -132,6 +139,7 @@ def _observations(
     images: Sequence[np.ndarray | None] | None,
     masks: Sequence[np.ndarray],
     occluded: Sequence[np.ndarray | None] | None,
+    landmarks: Sequence[np.ndarray | None] | None = None,
 ) -> list[ViewObservation]:
     cameras = list(cameras)
     if len(masks) != len(cameras):
@@ -144,10 +152,34 @@ def _observations(
         )
     if not any(np.any(m) for m in masks):
         raise FirstPoseError("masks: the person's silhouette is empty in every view")
+    marks = [None] * len(cameras) if landmarks is None else list(landmarks)
+    if len(marks) != len(cameras):
+        raise FirstPoseError(f"landmarks: {len(marks)} for {len(cameras)} cameras")
     return [
-        observe(cam, m, img, occ)
-        for cam, m, img, occ in zip(cameras, masks, images, occluded, strict=True)
+        observe(cam, m, img, occ, landmarks=lm)
+        for cam, m, img, occ, lm in zip(cameras, masks, images, occluded, marks, strict=True)
     ]
+
+
+def keypoint_energy(template: BodyTemplate, obs: Sequence[ViewObservation], theta_ref, settings):
+    """kappa E_K of the views' landmarks as a callable on (N, D) poses, or None when no view
+    has landmarks or ``tracking.global.keypoint_weight`` is 0 (``keypoint_energy``)."""
+    from worker.vision.learned.joint_map import landmark_joints
+    from worker.vision.tracking.keypoint_energy import KeypointEnergy
+
+    kappa = settings.tracking.global_.keypoint_weight
+    if kappa <= 0 or all(o.landmarks is None for o in obs):
+        return None
+    local = settings.tracking.local
+    energy = KeypointEnergy(
+        template.skeleton,
+        obs,
+        landmark_joints(template.skeleton.names),
+        theta_ref,
+        local.keypoint_min_visibility,
+        local.keypoint_outlier_body,
+    )
+    return energy if len(energy) else None
 
 
 MIN_RENDER_SCALE = 0.05
@@ -220,6 +252,7 @@ def refine_pose(
         scale = resolved_render_scale([o.silhouette for o in obs], settings)
         settings = settings.model_copy(update={"render_scale": scale})
     tracking = _search_settings(settings, whole_space=False)
+    keypoints = keypoint_energy(template, obs, theta, settings)
     for _ in range(settings.rounds):
         local = local_optimisation(
             template, theta, obs, theta_prediction=theta, texture=None, settings=tracking
@@ -231,8 +264,9 @@ def refine_pose(
         if not mis.any:
             break
         theta = global_optimisation(
-            template, theta, theta, mis.dof, obs, None, settings=tracking, rng=rng
-        ).theta
+            template, theta, theta, mis.dof, obs, None, settings=tracking, rng=rng,
+            keypoints=keypoints,
+        ).theta  # fmt: skip
     local = local_optimisation(
         template, theta, obs, theta_prediction=theta, texture=None, settings=tracking
     )
@@ -249,6 +283,7 @@ def initial_pose_search(
     occluded: Sequence[np.ndarray | None] | None = None,
     settings: FirstPoseSettings | None = None,
     seed: int = 0,
+    landmarks: Sequence[np.ndarray | None] | None = None,
 ) -> FirstPoseResult:
     """Steps 1-5 of the module docstring; see :func:`initial_pose` for the arguments."""
     from worker.vision.tracking.global_optimisation import global_optimisation
@@ -258,11 +293,17 @@ def initial_pose_search(
     if centre_xy.shape != (2,):
         raise FirstPoseError(f"centre_xy: expected shape (2,), got {centre_xy.shape}")
     rng = np.random.default_rng(seed)
-    obs = _observations(cameras, images, masks, occluded)
+    obs = _observations(cameras, images, masks, occluded, landmarks)
     settings = settings.model_copy(update={"render_scale": resolved_render_scale(masks, settings)})
     names, seeds = seed_poses(template, centre_xy, settings)
     scorer = _energy(template, obs, seeds[0], settings)
-    seed_e = scorer(seeds)
+    keypoints = keypoint_energy(template, obs, seeds[0], settings)
+    kappa = settings.tracking.global_.keypoint_weight
+
+    def with_keypoints(energies: np.ndarray, thetas: np.ndarray) -> np.ndarray:
+        return energies if keypoints is None else energies + kappa * keypoints(thetas)
+
+    seed_e = with_keypoints(scorer(seeds), seeds)
 
     # Step 3: the best seeds, one per heading, each starts a whole-space global search.
     n_head = settings.headings
@@ -288,10 +329,11 @@ def initial_pose_search(
             settings=search,
             rng=rng,
             diffusion_m=settings.diffusion_m,
+            keypoints=keypoints,
         )
         refined.append(refine_pose(template, result.theta, obs, settings, rng))
     candidates = np.array(refined)
-    cand_e = _energy(template, obs, candidates[0], settings)(candidates)
+    cand_e = with_keypoints(_energy(template, obs, candidates[0], settings)(candidates), candidates)
     best = int(np.argmin(cand_e))
     return FirstPoseResult(
         theta=candidates[best].copy(),
