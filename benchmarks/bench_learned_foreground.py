@@ -19,8 +19,12 @@ With ``--synth``: a ``troupe synth`` render (2 persons hugging, 4 cameras, 1000 
 frame) through the learned stage: persons found per view, and per true person the share of
 his pixels the learned union covers, beside background subtraction's IoU with the truth.
 
+With ``--leave-out CAM`` as well: tracked with the other three cameras, and scored in CAM,
+which took no part: each person's projected surface against his learned mask there (IoU,
+Hungarian pairing) and the median landmark reprojection error there, per frame and overall.
+
 Run: .venv/bin/python benchmarks/bench_learned_foreground.py [--frames 0 50 99] [--synth]
-[--track N]
+[--track N [--leave-out CAM] [--keypoint-weight W] [--tracking JSON]]
 """
 
 from __future__ import annotations
@@ -51,10 +55,13 @@ VIEWS = ("cam01", "cam02", "cam03", "cam04")
 OFF = SilhouetteSettings(learned=LearnedMaskSettings(mode="off"))
 
 
-def one_frame_bundle(root: Path, frame: int, count: int = 1) -> Path:
+def one_frame_bundle(root: Path, frame: int, count: int = 1, leave_out: str | None = None) -> Path:
     """Frames ``frame .. frame + count - 1`` of every view as a bundle at ``root`` (numbered
-    from 0; no plate, no masks)."""
-    for cam in VIEWS:
+    from 0; no plate, no masks); without the camera ``leave_out`` (frames and calibration)
+    when given."""
+    from dataclasses import replace
+
+    for cam in (v for v in VIEWS if v != leave_out):
         capture = cv2.VideoCapture(str(DEMO / "videos" / f"{cam}.mp4"))
         capture.set(cv2.CAP_PROP_POS_FRAMES, frame)
         (root / "cameras" / cam).mkdir(parents=True)
@@ -64,7 +71,11 @@ def one_frame_bundle(root: Path, frame: int, count: int = 1) -> Path:
                 raise SystemExit(f"cannot read frame {frame + i} of {cam}")
             cv2.imwrite(str(root / "cameras" / cam / f"{i:06d}.png"), bgr)
         capture.release()
-    write_calibration_json(read_calibration(DEMO / "calibration" / "Calib.qca.txt"), root)
+    calibration = read_calibration(DEMO / "calibration" / "Calib.qca.txt")
+    if leave_out is not None:
+        kept = tuple(c for c in calibration.cameras if c.name != leave_out)
+        calibration = replace(calibration, cameras=kept)
+    write_calibration_json(calibration, root)
     return root
 
 
@@ -131,12 +142,16 @@ def mesh_view(camera, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def track_row(
-    count: int, work: Path, keypoint_weight: float | None = None, extra: dict | None = None
+    count: int,
+    work: Path,
+    keypoint_weight: float | None = None,
+    extra: dict | None = None,
+    leave_out: str | None = None,
 ) -> None:
     from worker.capture.driver import INITIALISATION_DIR, run_capture
     from worker.vision.body.gltf_template import load_template
 
-    root = one_frame_bundle(work / "track", 0, count)
+    root = one_frame_bundle(work / "track", 0, count, leave_out)
     job = work / "job"
     job.mkdir()
     tracking: dict = {"refinement": {"enabled": False}}
@@ -169,11 +184,14 @@ def track_row(
     )
     bundle = load_bundle(root)
     surfaces = np.load(job / "results" / "surfaces.npz")
-    faces = {
-        pid: load_template(job / INITIALISATION_DIR / "templates" / f"{pid}.glb", name=pid).faces
+    templates = {
+        pid: load_template(job / INITIALISATION_DIR / "templates" / f"{pid}.glb", name=pid)
         for pid in surfaces.files
     }
+    faces = {pid: t.faces for pid, t in templates.items()}
     tracks = json.loads((job / "results" / "tracks.json").read_text())
+    if leave_out is not None:
+        left_out_row(work, count, leave_out, tracks, surfaces, templates)
     ran = [
         sum(bool(f["persons"][pid].get("global_optimisation")) for f in tracks["frames"])
         for pid in surfaces.files
@@ -203,6 +221,65 @@ def track_row(
                 ious.append(max((iou(drawn, m) for m in own), default=0.0))
             cells.append(f"{pid} " + ", ".join(f"{x:.2f}" for x in ious))
         print(f"  frame {i}: IoU with own learned mask per view: " + "; ".join(cells))
+
+
+def left_out_row(work: Path, count: int, cam: str, tracks: dict, surfaces, templates) -> None:
+    """The persons tracked without camera ``cam`` projected into it: per person the IoU of
+    his projected surface with the learned mask paired with him (Hungarian on IoU) and the
+    median landmark reprojection error (``keypoint_errors``, labels as given), per frame,
+    then the mean IoU and the median error over the frames."""
+    from scipy.optimize import linear_sum_assignment
+
+    from worker.vision.learned.joint_map import landmark_joints
+    from worker.vision.tracking.keypoint_errors import keypoint_errors
+
+    full = load_bundle(one_frame_bundle(work / "full", 0, count))
+    camera = full.calibration.camera(cam)
+    pids = sorted(surfaces.files)
+    maps = {p: landmark_joints(templates[p].skeleton.names) for p in pids}
+    person_masks = PersonMasks()
+    ious: dict[str, list[float]] = {p: [] for p in pids}
+    errors: dict[str, list[float]] = {p: [] for p in pids}
+    for i in range(count):
+        person_masks.frame("full", i, {cam: full.image(cam, i)})
+        evidence = person_masks.last
+        assert evidence is not None
+        masks = [e.mask > 0.5 for e in evidence.found(cam).values()]
+        drawn = {p: mesh_view(camera, surfaces[p][i], templates[p].faces) for p in pids}
+        if masks:
+            overlap = np.array([[iou(drawn[p], m) for m in masks] for p in pids])
+            rows, cols = linear_sum_assignment(-overlap)
+            paired = dict(zip(rows.tolist(), cols.tolist(), strict=True))
+        else:
+            overlap, paired = np.zeros((len(pids), 0)), {}
+        for r, p in enumerate(pids):
+            ious[p].append(float(overlap[r, paired[r]]) if r in paired else 0.0)
+        joints = {
+            p: np.array([tracks["frames"][i]["persons"][p]["joints"][n] for n in
+                         templates[p].skeleton.names])
+            for p in pids
+        }  # fmt: skip
+        found = keypoint_errors([camera], joints, maps, evidence)
+        for p in pids:
+            if cam in found.get(p, {}):
+                errors[p].append(found[p][cam])
+        print(
+            f"  frame {i}, left-out {cam}: "
+            + "; ".join(
+                f"{p} IoU {ious[p][-1]:.2f}, landmarks "
+                f"{found.get(p, {}).get(cam, float('nan')):.0f} px"
+                for p in pids
+            )
+        )
+    print(
+        f"left-out {cam}, {count} frames: "
+        + "; ".join(
+            f"{p} mean IoU {np.mean(ious[p]):.3f} (min {min(ious[p]):.2f}), median landmark "
+            f"error {np.median(errors[p]) if errors[p] else float('nan'):.1f} px "
+            f"({len(errors[p])} frames paired)"
+            for p in pids
+        )
+    )
 
 
 def synth_row(work: Path) -> None:
@@ -254,6 +331,12 @@ def main(argv: list[str] | None = None) -> int:
         help='further tracking options of the --track run, e.g. \'{"global": '
         '{"keypoint_weight": 0}}\'',
     )
+    parser.add_argument(
+        "--leave-out",
+        choices=VIEWS,
+        default=None,
+        help="track with the other three cameras and score the projection into this one",
+    )
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench-learned-fg-") as tmp:
         for frame in args.frames:
@@ -261,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.synth:
             synth_row(Path(tmp))
         if args.track:
-            track_row(args.track, Path(tmp), args.keypoint_weight, args.tracking)
+            track_row(args.track, Path(tmp), args.keypoint_weight, args.tracking, args.leave_out)
     return 0
 
 
