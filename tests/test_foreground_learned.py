@@ -66,7 +66,7 @@ class _Fixed(PersonMasks):
         self.soft = soft
         self.calls = 0
 
-    def frame(self, sequence, index, images):
+    def frame(self, sequence, index, images, expected=None):
         self.calls += 1
         return {cam: self.soft.get(cam) for cam in images}
 

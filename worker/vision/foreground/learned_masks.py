@@ -20,7 +20,11 @@ Per camera the learned evidence is the pixelwise maximum ``L`` of the soft masks
 Frames are run through one shared stage per ``LearnedSettings`` (``shared_stage``): frame i of
 a bundle after frame i - 1 takes its ROIs from frame i - 1's landmarks (the landmark model
 only); the first frame asked, and a view whose persons were lost, run the tiled detector.
-A person who enters a view later is not picked up while the others there are tracked.
+While tracking, the tracked persons' expected ROIs (their previous pose projected,
+``expected``) are added in every view where no ROI of the previous frame's persons lies near
+them, and a view with expected ROIs runs no detector: a person the stage lost in one view (a
+kick, an arm raised across the face) is looked for again where the other views put him. A
+person who enters a view later is not picked up while the others there are tracked.
 
 Missing model files are not an error here: ``PersonMasks.frame`` logs one warning that names
 ``make models`` and returns no evidence, so the foreground falls back to subtraction.
@@ -30,7 +34,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Hashable, Mapping
+from collections.abc import Hashable, Mapping, Sequence
 from functools import cache
 from pathlib import Path
 
@@ -43,6 +47,7 @@ from worker.vision.learned import (
     LearnedEvidence,
     LearnedSettings,
     ModelMissingError,
+    Roi,
     rois_from,
 )
 
@@ -50,6 +55,36 @@ log = logging.getLogger(__name__)
 
 #: (H, W) float32 in [0, 1] per camera, or None where the stage found nobody.
 SoftMasks = dict[str, np.ndarray | None]
+
+
+#: Person key prefix of the persons looked for in an expected ROI.
+EXPECTED = "expected"
+#: An expected ROI is someone already tracked in the view when its centre lies within this
+#: fraction of the larger ROI side of a tracked ROI's centre.
+SAME_PERSON_FRACTION = 0.5
+
+
+def with_expected(
+    rois: Mapping[str, Mapping[Hashable, Roi]],
+    expected: Mapping[str, Sequence[Roi]],
+    images: Mapping[str, np.ndarray],
+) -> dict[str, dict[Hashable, Roi]]:
+    """The stage's ROIs (camera -> person key -> Roi) with every expected ROI that no ROI of
+    its view is near (``SAME_PERSON_FRACTION``) added under ``(EXPECTED, k)``."""
+    out = {cam: dict(r) for cam, r in rois.items()}
+    for cam, wanted in expected.items():
+        if cam not in images:
+            continue
+        have = out.setdefault(cam, {})
+        taken = list(have.values())
+        for k, roi in enumerate(wanted):
+            if not any(
+                np.hypot(roi.cx - r.cx, roi.cy - r.cy)
+                < SAME_PERSON_FRACTION * max(roi.size, r.size)
+                for r in taken
+            ):
+                have[(EXPECTED, k)] = roi
+    return {cam: r for cam, r in out.items() if r}
 
 
 def union_mask(soft: np.ndarray, threshold: float) -> np.ndarray:
@@ -145,10 +180,17 @@ class PersonMasks:
                 log.warning("learned masks off, foreground by background subtraction: %s", exc)
         return self._stage
 
-    def frame(self, sequence: Hashable, index: int, images: Mapping[str, np.ndarray]) -> SoftMasks:
+    def frame(
+        self,
+        sequence: Hashable,
+        index: int,
+        images: Mapping[str, np.ndarray],
+        expected: Mapping[str, Sequence[Roi]] | None = None,
+    ) -> SoftMasks:
         """Frame ``index`` of ``sequence`` (any key naming the footage): camera -> maximum soft
         mask (H, W) float32 of the persons found, or None. ``images``: camera -> RGB uint8
-        (H, W, 3). Without the models every camera gets None."""
+        (H, W, 3). ``expected``: camera -> the ROIs where tracked persons are expected (module
+        docstring), or None. Without the models every camera gets None."""
         stage = self._get_stage()
         if stage is None:
             return dict.fromkeys(images)
@@ -158,6 +200,8 @@ class PersonMasks:
         if previous is not None and previous[0] == sequence and previous[1] == index - 1:
             tracked = rois_from(previous[2], min_presence=self.settings.min_presence)
             rois = {cam: r for cam, r in tracked.items() if r and cam in images}
+        if expected:
+            rois = with_expected(rois or {}, expected, images)
         evidence = stage.frame((sequence, index), images, rois)
         with self._lock:
             self._previous = (sequence, index, evidence)

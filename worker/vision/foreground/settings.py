@@ -40,6 +40,13 @@ class LearnedMaskSettings(BaseModel):
     min_presence: float = Field(
         0.5, gt=0, lt=1, description="persons with a lower pose presence are left out"
     )
+    rois_from_tracking: bool = Field(
+        True,
+        description="while tracking, each tracked person is also looked for (landmark model, "
+        "no detector) in the ROI his previous pose projects to in every view, where no person "
+        "found in the previous frame is already there; False: the stage's own ROIs only "
+        "(the previous frame's landmarks, the detector where a view lost everyone)",
+    )
 
 
 class SilhouetteSettings(BaseModel):

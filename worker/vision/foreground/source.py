@@ -32,7 +32,7 @@ from worker.vision.foreground.learned_masks import (
 )
 from worker.vision.foreground.settings import SilhouetteSettings
 from worker.vision.foreground.subtraction import foreground_mask
-from worker.vision.learned import FrameEvidence
+from worker.vision.learned import FrameEvidence, Roi
 
 #: (bundle, camera) -> (H, W, 3) uint8 background of that camera.
 BackgroundOf = Callable[[Bundle, str], np.ndarray]
@@ -73,6 +73,7 @@ class Foreground:
         self._learned: tuple[int, SoftMasks] | None = None
         self._images: dict[tuple[str, int], np.ndarray] = {}  # the learned frame's images
         self._evidence: FrameEvidence | None = None  # the learned frame's evidence
+        self._expected: tuple[int, dict[str, list[Roi]]] | None = None  # tracked persons' ROIs
 
     def background(self, cam: str) -> np.ndarray:
         """Camera ``cam``'s background, (H, W, 3) uint8 RGB (kept for the object's life)."""
@@ -134,11 +135,22 @@ class Foreground:
             return self._learned[1]
         person_masks = self.person_masks
         images = {cam: self.bundle.image(cam, i) for cam in self._learned_cameras(i)}
-        soft = person_masks.frame(str(self.bundle.root), i, images)
+        expected = None
+        if self._expected is not None and self._expected[0] == i:
+            expected = self._expected[1]
+        soft = person_masks.frame(str(self.bundle.root), i, images, expected)
         self._learned = (i, soft)
         self._evidence = person_masks.last if person_masks.available else None
         self._images = {(cam, i): image for cam, image in images.items()}
         return soft
+
+    def expect(self, i: int, rois: dict[str, list[Roi]]) -> None:
+        """Where the tracked persons are expected in frame ``i``: camera -> ROIs (their
+        previous pose projected), looked in by the learned stage where it tracks no one there
+        (``learned_masks.with_expected``; ``settings.learned.rois_from_tracking``). Call
+        before frame ``i``'s foreground is asked for."""
+        if self.settings.learned.rois_from_tracking:
+            self._expected = (i, rois)
 
     @property
     def person_masks(self) -> PersonMasks:

@@ -25,6 +25,9 @@ from worker.vision.tracking.person_process import PersonProcesses
 from worker.vision.tracking.settings import TrackingSettings
 from worker.vision.tracking.tracker import FrameEstimate, PersonTracker
 
+#: A tracked person's expected ROI for the learned stage: the box of his projected joints,
+#: grown by this fraction of its size on every side (joints miss the head top, hands, feet).
+EXPECTED_BOX_GROWTH = 0.15
 #: Checkpoint key prefix of the segmenter's appearance model (person keys are "<pid>/...").
 APPEARANCE_KEY = "_segmentation_appearance"
 
@@ -204,6 +207,8 @@ class SequenceTracker:
 
     def _process(self, i: int) -> tuple[FrameTracks, dict[str, FrameEstimate]]:
         images = self._images(i)
+        if i > 0:
+            self.foreground.expect(i, self._expected_rois())
         self._set_others()
         sils = self.person_silhouettes(i, images)
         estimates: dict[str, FrameEstimate] = {}
@@ -235,6 +240,30 @@ class SequenceTracker:
                 for pid, est in estimates.items()
             },
         ), estimates
+
+    def _expected_rois(self) -> dict[str, list]:
+        """Camera -> the ROI of each tracked person at his current pose (his joints projected,
+        the box grown by EXPECTED_BOX_GROWTH per side, ``Roi.from_box``) where his pelvis
+        projects into the image in front of the camera: where the learned stage looks for him
+        in the next frame (``Foreground.expect``)."""
+        from worker.vision.learned import Roi
+
+        out: dict[str, list] = {}
+        for pid in self.ids:
+            joints = self.templates[pid].skeleton.joint_positions(self.trackers[pid].theta)
+            for camera in self.cameras:
+                uv, depth = camera.project_with_depth(joints)
+                (px, py), z = uv[0], depth[0]
+                if (
+                    z <= 0
+                    or np.any(depth <= 0)
+                    or not (0 <= px < camera.width and 0 <= py < camera.height)
+                ):
+                    continue
+                lo, hi = uv.min(axis=0), uv.max(axis=0)
+                grow = EXPECTED_BOX_GROWTH * (hi - lo)
+                out.setdefault(camera.name, []).append(Roi.from_box((*(lo - grow), *(hi + grow))))
+        return out
 
     def _landmarks(self, i: int) -> dict[str, list[np.ndarray | None]]:
         """Per person, per view: his learned landmarks of frame i (33, 3) or None, paired
