@@ -20,11 +20,12 @@ Per camera the learned evidence is the pixelwise maximum ``L`` of the soft masks
 Frames are run through one shared stage per ``LearnedSettings`` (``shared_stage``): frame i of
 a bundle after frame i - 1 takes its ROIs from frame i - 1's landmarks (the landmark model
 only); the first frame asked, and a view whose persons were lost, run the tiled detector.
-While tracking, the tracked persons' expected ROIs (their previous pose projected,
-``expected``) are added in every view where no ROI of the previous frame's persons lies near
-them, and a view with expected ROIs runs no detector: a person the stage lost in one view (a
-kick, an arm raised across the face) is looked for again where the other views put him. A
-person who enters a view later is not picked up while the others there are tracked.
+While tracking, a tracked person the stage lost in a view (no person it found there was
+paired with him in the previous frame: a kick, arms raised across the face) is looked for
+again in the ROI his previous pose projects to (``expected``, from the tracker), and a view
+with expected ROIs runs no detector. Measured on Pose2Sim cam03: the man lost at frame 40, his
+projected ROI gives him a pose presence of 0.90-1.00 at frames 50-80. A person who enters a
+view later is not picked up while the others there are tracked.
 
 Missing model files are not an error here: ``PersonMasks.frame`` logs one warning that names
 ``make models`` and returns no evidence, so the foreground falls back to subtraction.
@@ -59,9 +60,6 @@ SoftMasks = dict[str, np.ndarray | None]
 
 #: Person key prefix of the persons looked for in an expected ROI.
 EXPECTED = "expected"
-#: An expected ROI is someone already tracked in the view when its centre lies within this
-#: fraction of the larger ROI side of a tracked ROI's centre.
-SAME_PERSON_FRACTION = 0.5
 
 
 def with_expected(
@@ -69,20 +67,13 @@ def with_expected(
     expected: Mapping[str, Sequence[Roi]],
     images: Mapping[str, np.ndarray],
 ) -> dict[str, dict[Hashable, Roi]]:
-    """The stage's ROIs (camera -> person key -> Roi) with every expected ROI that no ROI of
-    its view is near (``SAME_PERSON_FRACTION``) added under ``(EXPECTED, k)``."""
+    """The stage's ROIs (camera -> person key -> Roi) with the expected ROIs of the cameras in
+    ``images`` added under ``(EXPECTED, k)``."""
     out = {cam: dict(r) for cam, r in rois.items()}
     for cam, wanted in expected.items():
-        if cam not in images:
-            continue
-        have = out.setdefault(cam, {})
-        taken = list(have.values())
-        for k, roi in enumerate(wanted):
-            if not any(
-                np.hypot(roi.cx - r.cx, roi.cy - r.cy)
-                < SAME_PERSON_FRACTION * max(roi.size, r.size)
-                for r in taken
-            ):
+        if cam in images and wanted:
+            have = out.setdefault(cam, {})
+            for k, roi in enumerate(wanted):
                 have[(EXPECTED, k)] = roi
     return {cam: r for cam, r in out.items() if r}
 

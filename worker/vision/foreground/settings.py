@@ -42,10 +42,10 @@ class LearnedMaskSettings(BaseModel):
     )
     rois_from_tracking: bool = Field(
         True,
-        description="while tracking, each tracked person is also looked for (landmark model, "
-        "no detector) in the ROI his previous pose projects to in every view, where no person "
-        "found in the previous frame is already there; False: the stage's own ROIs only "
-        "(the previous frame's landmarks, the detector where a view lost everyone)",
+        description="while tracking, a tracked person whom no person found in a view was "
+        "paired with in the previous frame is looked for there again (landmark model, no "
+        "detector) in the ROI his previous pose projects to; False: the stage's own ROIs "
+        "only (the previous frame's landmarks, the detector where a view lost everyone)",
     )
 
 

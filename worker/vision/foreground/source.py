@@ -145,8 +145,8 @@ class Foreground:
         return soft
 
     def expect(self, i: int, rois: dict[str, list[Roi]]) -> None:
-        """Where the tracked persons are expected in frame ``i``: camera -> ROIs (their
-        previous pose projected), looked in by the learned stage where it tracks no one there
+        """Where tracked persons the learned stage lost are expected in frame ``i``: camera ->
+        ROIs (their previous pose projected), where the stage looks for them again
         (``learned_masks.with_expected``; ``settings.learned.rois_from_tracking``). Call
         before frame ``i``'s foreground is asked for."""
         if self.settings.learned.rois_from_tracking:

@@ -65,6 +65,7 @@ class SequenceTracker:
         self.cameras = list(bundle.calibration.cameras)
         self.names = [c.name for c in self.cameras]
         self.foreground = Foreground(bundle, self.settings.silhouettes)
+        self._paired: dict[str, set[str]] = {}  # pid -> views where the learned stage had him
         # One BLAS thread, as in process() and in the person workers: the templates' and the
         # trackers' set-up then rounds the same wherever it runs (processes 1 or more).
         with threadpool_limits(limits=1, user_api="blas"):
@@ -232,6 +233,7 @@ class SequenceTracker:
             self._set_others()
             self._each("remember_pending", lambda pid: ())
         errors, landmarks = self._keypoint_errors(i, estimates)
+        self._paired = {pid: set(by_cam) for pid, by_cam in errors.items()}
         return FrameTracks(
             index=i,
             frame=self.bundle.frames[i],
@@ -243,15 +245,18 @@ class SequenceTracker:
 
     def _expected_rois(self) -> dict[str, list]:
         """Camera -> the ROI of each tracked person at his current pose (his joints projected,
-        the box grown by EXPECTED_BOX_GROWTH per side, ``Roi.from_box``) where his pelvis
-        projects into the image in front of the camera: where the learned stage looks for him
-        in the next frame (``Foreground.expect``)."""
+        the box grown by EXPECTED_BOX_GROWTH per side, ``Roi.from_box``) in the views where
+        the last frame's learned persons had no one paired with him (``_keypoint_errors``)
+        and his pelvis projects into the image in front of the camera: where the learned
+        stage looks for him in the next frame (``Foreground.expect``)."""
         from worker.vision.learned import Roi
 
         out: dict[str, list] = {}
         for pid in self.ids:
             joints = self.templates[pid].skeleton.joint_positions(self.trackers[pid].theta)
             for camera in self.cameras:
+                if camera.name in self._paired.get(pid, ()):
+                    continue
                 uv, depth = camera.project_with_depth(joints)
                 (px, py), z = uv[0], depth[0]
                 if (
