@@ -383,6 +383,7 @@ def evaluate(
     """IoU tables and overlays (module docstring, step 3). Returns (stats per camera,
     person ids, overlay paths)."""
     from worker.vision.foreground import Foreground
+    from worker.vision.tracking.sequence import expected_rois
 
     tracks = json.loads((results / "tracks.json").read_text())
     settings = silhouette_settings(tracks)
@@ -403,6 +404,11 @@ def evaluate(
         cam: None for cam in bundle.cameras
     }
     for i in range(n):  # frames outermost: the learned stage runs once per frame
+        if i > 0:  # where the tracker had the stage look for persons it lost (as the job did)
+            before = tracks["frames"][i - 1]["persons"]
+            joints = {p: np.array(list(before[p]["joints"].values())) for p in pids}
+            paired = {p: set(before[p].get("keypoint_errors_px", {})) for p in pids}
+            foreground.expect(i, expected_rois(bundle.calibration.cameras, joints, paired))
         evidence = foreground.learned_evidence(i)
         for cam in bundle.cameras:
             camera = bundle.calibration.camera(cam)

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from worker.vision.foreground.learned_masks import EXPECTED, with_expected
-from worker.vision.learned import Roi
+from worker.vision.foreground.learned_masks import EXPECTED, with_expected, without_duplicates
+from worker.vision.learned import FrameEvidence, PersonEvidence, Roi
 
 IMAGES = {"a": np.zeros((4, 4, 3), np.uint8), "b": np.zeros((4, 4, 3), np.uint8)}
 
@@ -30,3 +30,38 @@ def test_no_expected_rois_leave_the_stage_its_own() -> None:
     assert with_expected(tracked, {}, IMAGES) == tracked
     assert with_expected(tracked, {"b": []}, IMAGES) == tracked
     assert with_expected({}, {}, IMAGES) == {}
+
+
+def _person(hip_xy: tuple[float, float], roi: Roi) -> PersonEvidence:
+    landmarks = np.zeros((33, 2))
+    landmarks[[23, 24]] = hip_xy
+    return PersonEvidence(
+        roi=roi,
+        landmarks=landmarks,
+        depth=np.zeros(33),
+        visibility=np.ones(33),
+        presence=np.ones(33),
+        score=1.0,
+        alignment=np.zeros((2, 2)),
+        mask_crop=np.zeros((256, 256), np.float32),
+        image_size=(1000, 1000),
+    )
+
+
+def test_a_person_found_again_in_an_expected_roi_who_is_already_there_is_dropped() -> None:
+    roi = Roi(500.0, 500.0, 800.0)
+    tracked = _person((300.0, 500.0), Roi(300.0, 500.0, 600.0))
+    evidence = FrameEvidence(
+        frame=0,
+        persons={
+            "a": {
+                0: tracked,
+                (EXPECTED, 0): _person((310.0, 505.0), roi),  # the tracked one again
+                (EXPECTED, 1): _person((520.0, 600.0), roi),  # someone else: kept
+            },
+        },
+        detections={},
+    )
+    kept = without_duplicates(evidence, min_presence=0.5)
+    assert set(kept.persons["a"]) == {0, (EXPECTED, 1)}
+    assert set(evidence.persons["a"]) == {0, (EXPECTED, 0), (EXPECTED, 1)}  # left as it was

@@ -48,6 +48,7 @@ from worker.vision.learned import (
     LearnedEvidence,
     LearnedSettings,
     ModelMissingError,
+    PersonEvidence,
     Roi,
     rois_from,
 )
@@ -76,6 +77,39 @@ def with_expected(
             for k, roi in enumerate(wanted):
                 have[(EXPECTED, k)] = roi
     return {cam: r for cam, r in out.items() if r}
+
+
+#: A person found in an expected ROI is someone the stage already has when their hip centres
+#: lie closer than this fraction of the ROI's side.
+DUPLICATE_FRACTION = 0.1
+
+
+def without_duplicates(evidence: FrameEvidence, min_presence: float) -> FrameEvidence:
+    """``evidence`` without the persons of expected ROIs whose hip centre (landmarks 23, 24)
+    lies within DUPLICATE_FRACTION of their ROI's side of a person the stage found otherwise
+    (pose presence at least ``min_presence``): the landmark model took someone already there."""
+    persons: dict[str, dict[Hashable, PersonEvidence]] = {}
+    for cam, by_key in evidence.persons.items():
+        others = [
+            e.landmarks[[23, 24]].mean(axis=0)
+            for k, e in by_key.items()
+            if not _is_expected(k) and e.score >= min_presence
+        ]
+        persons[cam] = {
+            k: e
+            for k, e in by_key.items()
+            if not _is_expected(k)
+            or all(
+                np.linalg.norm(e.landmarks[[23, 24]].mean(axis=0) - o)
+                >= DUPLICATE_FRACTION * e.roi.size
+                for o in others
+            )
+        }
+    return FrameEvidence(frame=evidence.frame, persons=persons, detections=evidence.detections)
+
+
+def _is_expected(key: Hashable) -> bool:
+    return isinstance(key, tuple) and len(key) == 2 and key[0] == EXPECTED
 
 
 def union_mask(soft: np.ndarray, threshold: float) -> np.ndarray:
@@ -194,6 +228,8 @@ class PersonMasks:
         if expected:
             rois = with_expected(rois or {}, expected, images)
         evidence = stage.frame((sequence, index), images, rois)
+        if expected:
+            evidence = without_duplicates(evidence, self.settings.min_presence)
         with self._lock:
             self._previous = (sequence, index, evidence)
         return {cam: max_soft_mask(evidence, cam, self.settings.min_presence) for cam in images}

@@ -25,9 +25,11 @@ from worker.vision.tracking.person_process import PersonProcesses
 from worker.vision.tracking.settings import TrackingSettings
 from worker.vision.tracking.tracker import FrameEstimate, PersonTracker
 
-#: A tracked person's expected ROI for the learned stage: the box of his projected joints,
-#: grown by this fraction of its size on every side (joints miss the head top, hands, feet).
-EXPECTED_BOX_GROWTH = 0.15
+#: A tracked person's expected ROI for the learned stage: centred on his projected pelvis (as
+#: MediaPipe's alignment centres on the hips), this times his projected joints' extent. A ROI
+#: centred on the joints' box instead (pulled up by raised arms) held the woman more than the
+#: man on Pose2Sim cam03, and the landmark model took her (docs/notes/learned.md).
+EXPECTED_ROI_SCALE = 1.25
 #: Checkpoint key prefix of the segmenter's appearance model (person keys are "<pid>/...").
 APPEARANCE_KEY = "_segmentation_appearance"
 
@@ -244,31 +246,12 @@ class SequenceTracker:
         ), estimates
 
     def _expected_rois(self) -> dict[str, list]:
-        """Camera -> the ROI of each tracked person at his current pose (his joints projected,
-        the box grown by EXPECTED_BOX_GROWTH per side, ``Roi.from_box``) in the views where
-        the last frame's learned persons had no one paired with him (``_keypoint_errors``)
-        and his pelvis projects into the image in front of the camera: where the learned
-        stage looks for him in the next frame (``Foreground.expect``)."""
-        from worker.vision.learned import Roi
-
-        out: dict[str, list] = {}
-        for pid in self.ids:
-            joints = self.templates[pid].skeleton.joint_positions(self.trackers[pid].theta)
-            for camera in self.cameras:
-                if camera.name in self._paired.get(pid, ()):
-                    continue
-                uv, depth = camera.project_with_depth(joints)
-                (px, py), z = uv[0], depth[0]
-                if (
-                    z <= 0
-                    or np.any(depth <= 0)
-                    or not (0 <= px < camera.width and 0 <= py < camera.height)
-                ):
-                    continue
-                lo, hi = uv.min(axis=0), uv.max(axis=0)
-                grow = EXPECTED_BOX_GROWTH * (hi - lo)
-                out.setdefault(camera.name, []).append(Roi.from_box((*(lo - grow), *(hi + grow))))
-        return out
+        """``expected_rois`` of the persons at their current pose, for the next frame."""
+        joints = {
+            pid: self.templates[pid].skeleton.joint_positions(self.trackers[pid].theta)
+            for pid in self.ids
+        }
+        return expected_rois(self.cameras, joints, self._paired)
 
     def _landmarks(self, i: int) -> dict[str, list[np.ndarray | None]]:
         """Per person, per view: his learned landmarks of frame i (33, 3) or None, paired
@@ -429,6 +412,33 @@ class SequenceTracker:
             },
             frames=frames,
         )
+
+
+def expected_rois(
+    cameras: Sequence, joints: dict[str, np.ndarray], paired: dict[str, set[str]]
+) -> dict[str, list]:
+    """Camera -> the ROI of each person (``joints``: pid -> (J, 3) m, his pose) in the views
+    where the last frame's learned persons had no one paired with him (``paired``: pid -> the
+    cameras where one was) and his pelvis projects into the image in front of the camera: an
+    upright square centred on his projected pelvis, EXPECTED_ROI_SCALE times the longer side
+    of his projected joints' box, where the learned stage looks for him in the next frame
+    (``Foreground.expect``)."""
+    from worker.vision.learned import Roi
+
+    out: dict[str, list] = {}
+    for pid, points in joints.items():
+        for camera in cameras:
+            if camera.name in paired.get(pid, ()):
+                continue
+            uv, depth = camera.project_with_depth(points)
+            px, py = uv[0]
+            if np.any(depth <= 0) or not (0 <= px < camera.width and 0 <= py < camera.height):
+                continue
+            side = float(np.max(uv.max(axis=0) - uv.min(axis=0)))
+            out.setdefault(camera.name, []).append(
+                Roi(float(px), float(py), EXPECTED_ROI_SCALE * side)
+            )
+    return out
 
 
 def compose_labels(silhouettes: Sequence[Sequence[np.ndarray]]) -> list[np.ndarray]:
