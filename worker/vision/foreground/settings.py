@@ -41,11 +41,13 @@ class LearnedMaskSettings(BaseModel):
         0.5, gt=0, lt=1, description="persons with a lower pose presence are left out"
     )
     rois_from_tracking: bool = Field(
-        True,
+        False,
         description="while tracking, a tracked person whom no person found in a view was "
         "paired with in the previous frame is looked for there again (landmark model, no "
         "detector) in the ROI his previous pose projects to; False: the stage's own ROIs "
-        "only (the previous frame's landmarks, the detector where a view lost everyone)",
+        "only (the previous frame's landmarks, the detector where a view lost everyone), the "
+        "default: on Pose2Sim it found the man again in cam03 but with landmarks about 100 px "
+        "off his joints, which pulled his pose off in the other views (docs/REAL_FOOTAGE.md)",
     )
 
 
