@@ -1,9 +1,10 @@
 """Benchmark: first-frame initialisation on a real studio frame, with mask IoU.
 
-Run: .venv/bin/python benchmarks/real_studio.py [--persons auto|N] [--in-process]
-     [--data DIR] [--work DIR] [--docs DIR] [--reuse]
-Writes ``docs/REAL_STUDIO.md`` and overlays ``docs/real_studio/<cam>_<mesh>.png``; prints the
-table; asserts nothing.
+Run: .venv/bin/python benchmarks/real_studio.py [--plates six|none] [--persons auto|N]
+     [--in-process] [--data DIR] [--work DIR] [--docs DIR] [--reuse]
+Writes its ``--plates`` mode's section of ``docs/REAL_STUDIO.md`` (the other mode's section
+and the notes below ``REPORT_NOTES`` are kept) and the overlays
+``docs/real_studio/plates_<mode>/<cam>_<mesh>.png``; prints the tables; asserts nothing.
 
 The data is ``zhu-lebin__trackmesh_gui`` (``../shared/testdata``, read in place, see
 SOURCES.md there): an EasyMocap calibration (``intri.yml`` 32 cameras, ``extri.yml`` 11), 11
@@ -11,12 +12,16 @@ views of one frame of one person (``train/<cam>_0001_00001.jpg``, 1923 x 1080: 3
 the 1920 x 1080 the intrinsics are estimated for) and empty-studio plates for six of those
 cameras (``train/<cam>.jpg``). No masks, no 3D ground truth. The script
 
-1. assembles a one-frame bundle in ``WORK/bundle``: the six cameras with a plate (the other
-   five views have no background at all: in a one-frame sequence the temporal background is the
-   frame itself, so their foreground would be empty and would carve the whole visual hull
-   away), their views as frame ``00001`` (the JPEG bytes as they are), the plates as
-   ``backgrounds/<cam>.png`` (decoded, lossless), ``calibration.json`` converted from the
-   EasyMocap pair by ``worker.vision.calibration.read_calibration`` and kept to those six cameras;
+1. assembles a one-frame bundle in ``WORK/bundle``: the views as frame ``00001`` (the JPEG
+   bytes as they are) and ``calibration.json`` converted from the EasyMocap pair by
+   ``worker.vision.calibration.read_calibration``, kept to the bundle's cameras. With
+   ``--plates six`` (the default) the six cameras with a plate, the plates as
+   ``backgrounds/<cam>.png`` (decoded, lossless); the other five views have no background at
+   all there (in a one-frame sequence the temporal background is the frame itself, so their
+   subtraction would be empty and would carve the whole visual hull away). With ``--plates
+   none`` every view with a calibration and no ``backgrounds/``: the default foreground
+   (``LearnedMaskSettings.mode`` ``without_plate``) is then the union of the persons' learned
+   masks in every view, which needs no plate;
 2. records what the size check says about the 3 px: ``load_bundle`` in-process and the
    service's 422 to an upload without ``size_mismatch``;
 3. initialises the persons (default ``persons: auto``): through the HTTP service (the default,
@@ -27,18 +32,26 @@ cameras (``train/<cam>.jpg``). No masks, no 3D ground truth. The script
 4. in every view projects the initialised mesh (``initialisation/templates/<pid>.glb``, posed
    at frame 0; with the service also the frame tracked from it, surfaces.npz + result.glb) with
    the calibration's lens model, fills its triangles (``real_footage.mesh_mask``) and compares
-   it with the foreground of background subtraction against the plate
-   (``worker.vision.foreground.subtraction.foreground_mask``, default ``SilhouetteSettings``): IoU,
-   precision (mesh pixels on the foreground) and recall (foreground pixels covered); the same
-   inside the person's cylinder (radius ``ROI_RADIUS_M`` about the centre the finder
-   returned, floor to stature + ``ROI_HEADROOM_M``), which leaves out what the plates differ
-   in far from the person.
+   it with the **learned mask** of the persons: the learned-evidence stage
+   (``worker.vision.learned``, BlazePose's segmentation, through ``Foreground.learned_evidence``
+   as ``real_footage.evaluate`` does) run on every view of the frame, the pixelwise maximum of
+   the soft masks of the persons it finds (``max_soft_mask``, pose presence at least
+   ``LearnedMaskSettings.min_presence``) above ``LearnedMaskSettings.threshold``: IoU,
+   precision (mesh pixels on the mask) and recall (mask pixels covered), and per person the
+   IoU with his own mask (``real_footage.pair_masks``). ``LEARNED_TARGET_IOU`` is the
+   acceptance figure, per view, in both modes;
+5. with the plates also the foreground of background subtraction against the plate
+   (``worker.vision.foreground.subtraction.foreground_mask``, default ``SilhouetteSettings``):
+   IoU, precision and recall; the same inside the person's cylinder (radius ``ROI_RADIUS_M``
+   about the centre the finder returned, floor to stature + ``ROI_HEADROOM_M``), which leaves
+   out what the plates differ in far from the person.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import sys
 import time
@@ -53,12 +66,22 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
 
-from real_footage import iou, machine, mesh_mask, result_faces, write_overlay  # noqa: E402
+from real_footage import (  # noqa: E402
+    REPORT_NOTES,
+    iou,
+    machine,
+    mesh_mask,
+    pair_masks,
+    result_faces,
+    write_overlay,
+)
 
 from worker.vision.bundle import Bundle, BundleError, load_bundle  # noqa: E402
 from worker.vision.calibration import Calibration, read_calibration, write_calibration_json  # noqa: E402
 from worker.vision.cameras import Camera  # noqa: E402
-from worker.vision.foreground.settings import SilhouetteSettings  # noqa: E402
+from worker.vision.foreground import Foreground  # noqa: E402
+from worker.vision.foreground.learned_masks import max_soft_mask  # noqa: E402
+from worker.vision.foreground.settings import LearnedMaskSettings, SilhouetteSettings  # noqa: E402
 from worker.vision.foreground.subtraction import foreground_mask  # noqa: E402
 
 DEFAULT_DATA = REPO_ROOT.parent / "shared/testdata/zhu-lebin__trackmesh_gui"
@@ -71,7 +94,15 @@ FRAME_ID = "00001"
 """Frame id of the one frame in the bundle (the source's frame number)."""
 
 TARGET_IOU = 0.8
-"""The acceptance target of the initialisation for the mean IoU over the views with plates."""
+"""The acceptance target of the initialisation for the mean IoU with the subtraction's
+foreground over the views with plates."""
+
+LEARNED_TARGET_IOU = 0.85
+"""The acceptance figure of the initialisation in every view: IoU of the projected mesh with
+the persons' learned mask, with the six plates and without them."""
+
+PLATES = ("six", "none")
+"""``--plates`` modes: the six cameras with their plates, or every view without a plate."""
 
 ROI_RADIUS_M = 0.6
 """Radius of the person's cylinder about his found centre, metres (arms hanging or a little
@@ -105,41 +136,50 @@ def source_files(data: Path) -> tuple[dict[str, Path], dict[str, Path]]:
     train = data / "train"
     views = {str(int(p.name[: -len(VIEW_SUFFIX)])): p for p in train.glob(f"*{VIEW_SUFFIX}")}
     plates = {str(int(p.stem)): p for p in train.glob("*.jpg") if p.stem.isdigit()}
-    if not views or not plates:
-        raise SystemExit(f"{train}: expected <cam>{VIEW_SUFFIX} views and <cam>.jpg plates")
+    if not views:
+        raise SystemExit(f"{train}: expected <cam>{VIEW_SUFFIX} views")
     return views, plates
 
 
-def plate_calibration(data: Path, cameras: set[str]) -> tuple[Calibration, list[str]]:
-    """The EasyMocap calibration in ``data`` kept to ``cameras``, and the reader's notes
-    (cameras it skipped, image sizes it had to estimate)."""
+def kept_calibration(data: Path, cameras: set[str]) -> tuple[Calibration, list[str], list[str]]:
+    """The EasyMocap calibration in ``data`` kept to those of ``cameras`` it calibrates, the
+    reader's notes (cameras it skipped, image sizes it had to estimate) and the cameras of
+    ``cameras`` it has no calibration for."""
     full = read_calibration(data)
     kept = tuple(c for c in full.cameras if c.name in cameras)
     missing = sorted(cameras - {c.name for c in kept})
-    if missing:
-        raise SystemExit(f"{data}: no calibration for the plate cameras {missing}")
     notes = list(full.warnings)
     if full.skipped:
         notes.append(f"cameras only in intri.yml, skipped: {', '.join(full.skipped)}")
-    return Calibration(kept, up=full.up), notes
+    if missing:
+        notes.append(f"views without a calibration, left out: {', '.join(missing)}")
+    return Calibration(kept, up=full.up), notes, missing
 
 
-def assemble_bundle(data: Path, bundle: Path) -> tuple[Calibration, list[str]]:
+def assemble_bundle(data: Path, bundle: Path, plates: str) -> tuple[Calibration, list[str]]:
     """Step 1 of the module docstring: ``bundle`` with calibration.json, cameras/<cam>/00001.jpg
-    and backgrounds/<cam>.png for the cameras with a plate. Returns (calibration, reader
-    notes)."""
-    views, plates = source_files(data)
-    cams = set(plates) & set(views)
-    cal, notes = plate_calibration(data, cams)
+    and, with ``plates`` "six", backgrounds/<cam>.png, for the cameras with a plate ("six") or
+    every calibrated view ("none"). Returns (calibration, reader notes)."""
+    views, plate_files = source_files(data)
+    if plates == "six":
+        if not plate_files:
+            raise SystemExit(f"{data / 'train'}: expected <cam>.jpg plates")
+        cams = set(plate_files) & set(views)
+    else:
+        cams = set(views)
+    cal, notes, missing = kept_calibration(data, cams)
+    if plates == "six" and missing:
+        raise SystemExit(f"{data}: no calibration for the plate cameras {missing}")
     bundle.mkdir(parents=True)
     write_calibration_json(cal, bundle)
     for cam in cal.names:
         folder = bundle / "cameras" / cam
         folder.mkdir(parents=True)
         shutil.copyfile(views[cam], folder / f"{FRAME_ID}.jpg")
-        (bundle / "backgrounds").mkdir(exist_ok=True)
-        with Image.open(plates[cam]) as plate:
-            plate.convert("RGB").save(bundle / "backgrounds" / f"{cam}.png")
+        if plates == "six":
+            (bundle / "backgrounds").mkdir(exist_ok=True)
+            with Image.open(plate_files[cam]) as plate:
+                plate.convert("RGB").save(bundle / "backgrounds" / f"{cam}.png")
     return cal, notes
 
 
@@ -173,6 +213,7 @@ class Run:
     tracking_s: float = 0.0
     download_s: float = 0.0
     attempts: int = 1
+    plates: str = "six"
 
 
 def persons_request(persons: str) -> str | int:
@@ -427,34 +468,122 @@ def score_view(
     return view, image, fg, track, mesh
 
 
+@dataclass
+class LearnedViewScores:
+    """One camera against the learned mask (step 4 of the module docstring): scores of the
+    initialised (and tracked) mesh, the persons the learned stage found in the view, the
+    mask's pixel count, per person the IoU with his own mask (0 where none was paired with
+    him) and the share of the legs' and the upper body's mesh pixels on the mask."""
+
+    cam: str
+    init: Scores
+    persons_found: int
+    mask_px: int
+    own_mask_iou: dict[str, float]
+    legs_precision: float
+    upper_precision: float
+    tracked: Scores | None = None
+
+
+def learned_masks(bundle: Bundle) -> tuple[dict[str, np.ndarray], dict[str, list[np.ndarray]]]:
+    """Frame 0's learned masks in every camera: ({camera: (H, W) bool, the union of the persons
+    found}, {camera: [(H, W) bool of each person found]}), soft masks above
+    ``LearnedMaskSettings.threshold``, persons of pose presence at least its ``min_presence``.
+    Mode ``fuse`` so that the cameras with a plate ask the stage too (the default mode asks it
+    only where there is no plate); the masks are the stage's whatever the mode."""
+    settings = LearnedMaskSettings(mode="fuse")
+    foreground = Foreground(bundle, SilhouetteSettings(learned=settings), given_masks=False)
+    evidence = foreground.learned_evidence(0)
+    if evidence is None:
+        raise SystemExit("no learned evidence: the model files are missing (make models)")
+    union, persons = {}, {}
+    for cam in bundle.cameras:
+        soft = max_soft_mask(evidence, cam, settings.min_presence)
+        shape = (bundle.calibration.camera(cam).height, bundle.calibration.camera(cam).width)
+        union[cam] = np.zeros(shape, bool) if soft is None else soft > settings.threshold
+        found = evidence.found(cam, settings.min_presence).values()
+        persons[cam] = [e.mask > settings.threshold for e in found]
+    return union, persons
+
+
+def score_learned_view(
+    camera: Camera,
+    mask: np.ndarray,
+    person_masks: list[np.ndarray],
+    meshes: dict,
+    tracked: dict | None,
+    leg_faces: dict,
+) -> tuple[LearnedViewScores, np.ndarray, np.ndarray | None]:
+    """Scores of one view against its learned mask (H, W) bool (the union; ``person_masks``:
+    each person's) and its (mesh mask, tracked mask or None) for the overlays. leg_faces:
+    {pid: (T,) bool}."""
+    mesh = union_mask(camera, meshes)
+    own = {pid: mesh_mask(camera, v, f) for pid, (v, f) in meshes.items()}
+    pairing = pair_masks(own, person_masks)
+    view = LearnedViewScores(
+        cam=camera.name,
+        init=Scores.of(mesh, mask),
+        persons_found=len(person_masks),
+        mask_px=int(np.count_nonzero(mask)),
+        own_mask_iou={
+            pid: iou(own[pid], person_masks[pairing[pid]]) if pid in pairing else 0.0 for pid in own
+        },
+        legs_precision=float("nan"),
+        upper_precision=float("nan"),
+    )
+    view.legs_precision, view.upper_precision = part_precisions(camera, meshes, leg_faces, mask)
+    track = None
+    if tracked:
+        track = union_mask(camera, tracked)
+        view.tracked = Scores.of(track, mask)
+    return view, mesh, track
+
+
 def evaluate(
     bundle: Bundle, meshes: dict, tracked: dict | None, record: dict, overlay_dir: Path
-) -> tuple[list[ViewScores], list[Path]]:
-    """Step 4 in every view with a plate; overlays ``<cam>_init.png`` (and
-    ``<cam>_tracked.png``). Returns (scores per view, overlay paths)."""
+) -> tuple[list[ViewScores], list[LearnedViewScores], list[Path]]:
+    """Steps 4 and 5: every view against its learned mask, overlays ``<cam>_learned_init.png``
+    (and ``<cam>_learned_tracked.png``); every view with a plate against the subtraction,
+    overlays ``<cam>_init.png`` (and ``<cam>_tracked.png``). Returns (subtraction scores per
+    view with a plate, learned-mask scores per view, overlay paths)."""
     roi_centres = [
         (np.asarray(p["centre_xy_m"], np.float64), float(p["height_m"]) + ROI_HEADROOM_M)
         for p in record["persons"].values()
     ]
     leg_faces = {pid: p["leg_faces"] for pid, p in record["persons"].items()}
-    views, overlays = [], []
+    t0 = time.monotonic()
+    learned, person_masks = learned_masks(bundle)
+    print(f"  learned masks of {len(learned)} views: {time.monotonic() - t0:.1f} s", flush=True)
+    views, learned_views, overlays = [], [], []
     for cam in bundle.cameras:
-        if bundle.background(cam) is None:
-            continue
-        view, image, fg, track, mesh = score_view(
-            bundle, cam, meshes, tracked, roi_centres, leg_faces
+        camera = bundle.calibration.camera(cam)
+        image = bundle.image(cam, 0)
+        lv, mesh, track = score_learned_view(
+            camera, learned[cam], person_masks[cam], meshes, tracked, leg_faces
         )
-        views.append(view)
-        overlays.append(overlay_dir / f"{cam}_init.png")
-        write_overlay(overlays[-1], image, fg, [mesh])
+        learned_views.append(lv)
+        overlays.append(overlay_dir / f"{cam}_learned_init.png")
+        write_overlay(overlays[-1], image, learned[cam], [mesh])
         if track is not None:
-            overlays.append(overlay_dir / f"{cam}_tracked.png")
-            write_overlay(overlays[-1], image, fg, [track])
-        print(
-            f"  {cam}: IoU {view.init.iou:.3f} (in the person's cylinder {view.init_roi.iou:.3f})",
-            flush=True,
-        )
-    return views, overlays
+            overlays.append(overlay_dir / f"{cam}_learned_tracked.png")
+            write_overlay(overlays[-1], image, learned[cam], [track])
+        line = f"  {cam}: IoU with the learned mask {lv.init.iou:.3f}"
+        if bundle.background(cam) is not None:
+            view, image, fg, track, mesh = score_view(
+                bundle, cam, meshes, tracked, roi_centres, leg_faces
+            )
+            views.append(view)
+            overlays.append(overlay_dir / f"{cam}_init.png")
+            write_overlay(overlays[-1], image, fg, [mesh])
+            if track is not None:
+                overlays.append(overlay_dir / f"{cam}_tracked.png")
+                write_overlay(overlays[-1], image, fg, [track])
+            line += (
+                f"; with the subtraction {view.init.iou:.3f} (in the person's cylinder "
+                f"{view.init_roi.iou:.3f})"
+            )
+        print(line, flush=True)
+    return views, learned_views, overlays
 
 
 # ---------------------------------------------------------------------- report
@@ -545,21 +674,120 @@ def verdict(views: list[ViewScores]) -> str:
     )
 
 
-def finder_note(bundle: Bundle) -> str:
+def learned_table(views: list[LearnedViewScores]) -> list[str]:
+    """Markdown rows: per view the initialised (and tracked) mesh against the learned mask,
+    whether its IoU reaches LEARNED_TARGET_IOU, the persons found, each person's IoU with his
+    own mask and the legs' / upper body's share on the mask."""
+    tracked = any(v.tracked is not None for v in views)
+    pids = sorted({p for v in views for p in v.own_mask_iou})
+    head = ["view", "IoU", f">= {LEARNED_TARGET_IOU}", "precision", "recall",
+            "persons found", "mask px", *(f"{p} IoU with own mask" for p in pids),
+            "legs on mask", "upper body on mask"]  # fmt: skip
+    if tracked:
+        head += ["tracked IoU", "tracked prec.", "tracked recall"]
+    rows = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+
+    def row(name, init, met, found, px, own, parts, track) -> str:
+        cells = [name, _cells(init)[0], met, *_cells(init)[1:], found, px, *own, *parts]
+        if tracked:
+            cells += _cells(track)
+        return "| " + " | ".join(cells) + " |"
+
+    for v in views:
+        rows.append(
+            row(
+                v.cam,
+                v.init,
+                "yes" if v.init.iou >= LEARNED_TARGET_IOU else "no",
+                str(v.persons_found),
+                str(v.mask_px),
+                [f"{v.own_mask_iou.get(p, 0.0):.3f}" for p in pids],
+                (f"{v.legs_precision:.3f}", f"{v.upper_precision:.3f}"),
+                v.tracked,
+            )
+        )
+    met = sum(v.init.iou >= LEARNED_TARGET_IOU for v in views)
+    rows.append(
+        row(
+            "**mean**",
+            _mean([v.init for v in views]),
+            f"{met} of {len(views)}",
+            "",
+            "",
+            [f"{np.mean([v.own_mask_iou.get(p, 0.0) for v in views]):.3f}" for p in pids],
+            tuple(f"{np.mean([getattr(v, k) for v in views]):.3f}" for k in PART_KEYS),
+            _mean([v.tracked for v in views]),
+        )
+    )
+    return rows
+
+
+def learned_verdict(views: list[LearnedViewScores]) -> str:
+    """The sentence on the acceptance figure: IoU >= LEARNED_TARGET_IOU in every view."""
+    m = _mean([v.init for v in views])
+    missed = [v for v in views if v.init.iou < LEARNED_TARGET_IOU]
+    lo = min(views, key=lambda v: v.init.iou)
+    hi = max(views, key=lambda v: v.init.iou)
+    if missed:
+        which = ", ".join(f"{v.cam} ({v.init.iou:.3f})" for v in missed)
+        said = f"it is missed in {len(missed)} of the {len(views)} views: {which}"
+    else:
+        said = f"it is met in all {len(views)} views"
+    return (
+        f"**IoU of the initialised mesh with the learned mask >= {LEARNED_TARGET_IOU} in every "
+        f"view: {said}.** Mean {m.iou:.3f} (precision {m.precision:.3f}, recall "
+        f"{m.recall:.3f}); lowest {lo.cam} ({lo.init.iou:.3f}), highest {hi.cam} "
+        f"({hi.init.iou:.3f})."
+    )
+
+
+def learned_paragraph(views: list[LearnedViewScores], record: dict, cameras: list[Camera]) -> str:
+    """'Against the learned mask', from the measured numbers: where the mesh and the mask
+    differ (too much or too little mesh, legs or upper body), the views without a person."""
+    m = _mean([v.init for v in views])
+    legs, upper = (float(np.mean([getattr(v, k) for v in views])) for k in PART_KEYS)
+    persons = list(record["persons"].values())
+    span = camera_span_deg(cameras, np.asarray(persons[0]["centre_xy_m"])) if persons else 0.0
+    counts = {v.cam: v.persons_found for v in views}
+    odd = {c: n for c, n in counts.items() if n != 1}
+    excess = "mesh outside the mask" if m.precision < m.recall else "mask the mesh leaves out"
+    lines = [
+        f"- Mean precision {m.precision:.3f}, recall {m.recall:.3f}: the larger error is "
+        f"{excess}. Of the pixels of the leg triangles {legs:.0%} lie on the mask, of the rest "
+        f"of the body {upper:.0%}.",
+        "- Persons the learned stage found per view: "
+        + (
+            "one in every view."
+            if not odd
+            else ", ".join(f"{c}: {n}" for c, n in odd.items()) + "; one in the others."
+        ),
+        f"- Seen from above, the {len(cameras)} cameras span {span:.0f} degrees about the person.",
+        f"- Persons initialised: {len(persons)}.",
+    ]
+    return "\n".join(lines)
+
+
+def finder_note(bundle: Bundle, why: str = "") -> str:
     """What ``find_persons`` alone makes of frame 0 with the count estimated (the merge of
-    close candidates in ``auto.initialise_persons`` comes after it)."""
-    from worker.vision.foreground import FIND_SILHOUETTE_SETTINGS, Foreground
+    close candidates in ``auto.initialise_persons`` comes after it); ``why``: what was seen to
+    split the person, in brackets after the distance."""
+    from worker.vision.foreground import FIND_SILHOUETTE_SETTINGS
     from worker.vision.initialisation.auto import MIN_PERSON_SEPARATION_M, _closest_pair_m
     from worker.vision.initialisation.find_persons import find_persons
 
-    found = find_persons(bundle.calibration, Foreground(bundle, FIND_SILHOUETTE_SETTINGS, given_masks=False).by_camera(0))
+    foreground = Foreground(bundle, FIND_SILHOUETTE_SETTINGS, given_masks=False)
+    found = find_persons(bundle.calibration, foreground.by_camera(0))
     if len(found) < 2:
         return f"The finder's own count estimate: {len(found)} person."
+    closest = _closest_pair_m(found)
+    merge = (
+        "closer than {} m, `persons: auto` merges them"
+        if closest < MIN_PERSON_SEPARATION_M
+        else "not closer than {} m, `persons: auto` keeps them apart"
+    ).format(f"MIN_PERSON_SEPARATION_M = {MIN_PERSON_SEPARATION_M}")
     return (
         f"The finder's own count estimate: {len(found)} candidates, the closest two "
-        f"{_closest_pair_m(found):.2f} m apart (the long trunk section fails the one-trunk "
-        f"radius test); closer than MIN_PERSON_SEPARATION_M = {MIN_PERSON_SEPARATION_M} m, "
-        "`persons: auto` merges them into one."
+        f"{closest:.2f} m apart{f' ({why})' if why else ''}; {merge}."
     )
 
 
@@ -609,25 +837,32 @@ def failure_paragraph(
     return "\n".join(lines)
 
 
-def write_report(
-    path: Path,
-    command: str,
-    run: Run,
-    views: list[ViewScores],
-    record: dict,
-    overlays: list[Path],
-    eval_s: float,
-    cameras: list[Camera],
-    tracked_note: str = "",
-    finder: str = "",
-) -> None:
-    """docs/REAL_STUDIO.md (module docstring), everything from the run's own records."""
+SECTION_MARK = "<!-- plates: {} -->"
+"""Opens a ``--plates`` mode's section of the report; a run rewrites its own section only."""
+
+
+def kept_sections(path: Path) -> tuple[dict[str, str], str]:
+    """({mode: its section, marker line included} of an existing report, the notes written by
+    hand after REPORT_NOTES); ({}, "") when there is no report."""
+    if not path.is_file():
+        return {}, ""
+    text = path.read_text()
+    body, _, notes = text.partition(REPORT_NOTES)
+    pattern = re.compile("^" + re.escape(SECTION_MARK).replace(r"\{\}", r"(\w+)") + "$", re.M)
+    marks = list(pattern.finditer(body))
+    ends = [m.start() for m in marks[1:]] + [len(body)]
+    sections = {
+        m.group(1): body[m.start() : e].rstrip() + "\n" for m, e in zip(marks, ends, strict=True)
+    }
+    return sections, notes
+
+
+def run_lines(run: Run, cal_cameras: list[str]) -> tuple[str, str]:
+    """(how the run went, its seconds) as the report's bullets say them."""
     if run.mode == "service":
         seconds = (
             f"upload {run.upload_s:.1f}, initialisation {run.initialising_s:.1f}, tracking of "
-            f"the frame {run.tracking_s:.1f}, download {run.download_s:.1f}, evaluation "
-            f"{eval_s:.1f} (wall clock seen by the client, polling every {POLL_S:.0f} s: the "
-            "frame's tracking can end between two polls)"
+            f"the frame {run.tracking_s:.1f}, download {run.download_s:.1f}"
         )
         if run.attempts > 1:
             seconds += (
@@ -638,19 +873,46 @@ def write_report(
         counted = "found and counted" if run.persons == "auto" else "the count given"
         how = (
             "through the HTTP service (`troupe serve --workers 1`, embedded Redis): the bundle "
-            "uploaded as a zip with `size_mismatch=crop`, a job with `persons: "
-            f"{persons_request(run.persons)!r}` ({counted}) and `options.tracking.processes: 1`; "
-            f"job `{run.job_id}` "
-            f"{run.state}. The initialised mesh is the job's `initialisation/templates/<pid>.glb` "
-            "(posed at frame 0); the tracked one is the job's frame 0 (`surfaces.npz`), "
-            "tracked from it."
+            f"({len(cal_cameras)} cameras) uploaded as a zip with `size_mismatch=crop`, a job "
+            f"with `persons: {persons_request(run.persons)!r}` ({counted}) and "
+            f"`options.tracking.processes: 1`; job `{run.job_id}` {run.state}. The initialised "
+            "mesh is the job's `initialisation/templates/<pid>.glb` (posed at frame 0); the "
+            "tracked one is the job's frame 0 (`surfaces.npz`), tracked from it."
         )
     else:
-        seconds = f"initialisation {run.initialising_s:.1f}, evaluation {eval_s:.1f}"
+        seconds = f"initialisation {run.initialising_s:.1f}"
         how = (
             "in-process: `worker.vision.initialisation.auto.initialise_bundle(..., persons="
             f"{run.persons!r}, size_mismatch='crop')`, the code the job's `initialising` "
             "stage calls, default settings, seed 0."
+        )
+    return how, seconds
+
+
+def write_report(
+    path: Path,
+    command: str,
+    run: Run,
+    views: list[ViewScores],
+    learned_views: list[LearnedViewScores],
+    record: dict,
+    overlays: list[Path],
+    eval_s: float,
+    cameras: list[Camera],
+    tracked_note: str = "",
+    finder: str = "",
+) -> None:
+    """docs/REAL_STUDIO.md (module docstring): this run's ``--plates`` section, everything from
+    the run's own records; the other mode's section and the notes by hand are kept. views:
+    the subtraction's scores (none without plates); learned_views: the learned mask's."""
+    sections, notes = kept_sections(path)
+    names = [c.name for c in cameras]
+    how, seconds = run_lines(run, names)
+    seconds += f", evaluation {eval_s:.1f} (the learned stage on every view included)"
+    if run.mode == "service":
+        seconds += (
+            f"; wall clock seen by the client, polling every {POLL_S:.0f} s: the frame's "
+            "tracking can end between two polls"
         )
     messages = [f"```\n{run.bundle_message}\n```"]
     if run.service_message:
@@ -661,55 +923,104 @@ def write_report(
     if run.sequence_warnings:
         warnings = "\n".join(f"  - {w}" for w in run.sequence_warnings)
         messages.append(f"With `size_mismatch=crop` the sequence's warnings:\n\n{warnings}")
-    notes = "\n".join(f"  - {n}" for n in run.calibration_notes)
-    images = "\n".join(f"![{p.stem}]({OVERLAY_DIR}/{p.name})" for p in overlays)
-    text = f"""# Real studio frame: first-frame initialisation (zhu-lebin/trackmesh_gui)
+    cal_notes = "\n".join(f"  - {n}" for n in run.calibration_notes)
+    folder = overlays[0].parent.name if overlays else f"plates_{run.plates}"
+    images = "\n".join(f"![{p.stem}]({OVERLAY_DIR}/{folder}/{p.name})" for p in overlays)
+    if run.plates == "six":
+        title = f"With the six plates (`--plates six`): cameras {', '.join(names)}"
+        data = (
+            f"the {len(names)} cameras with an empty-studio plate, the plates as "
+            "`backgrounds/<cam>.png`. The five views without a plate are left out: with one "
+            "frame the temporal background is the frame itself, so their subtraction would be "
+            "empty. The job's foreground (default `SilhouetteSettings`, learned masks in mode "
+            "`without_plate`) is the subtraction against the plate in every camera"
+        )
+    else:
+        title = f"Without plates (`--plates none`): cameras {', '.join(names)}"
+        data = (
+            f"the {len(names)} calibrated views, no `backgrounds/`. The job's foreground "
+            "(default `SilhouetteSettings`, learned masks in mode `without_plate`) is the union "
+            "of the persons' learned masks in every camera"
+        )
+    learned = LearnedMaskSettings()
+    learned_part = f"""### Against the learned mask
 
-Written by `{command}` (`.venv/bin/python` from the repository root); nothing here is typed
-by hand.
+Per view: the initialised mesh projected with the lens model, every triangle filled, against
+the learned mask of frame 0 (`worker.vision.learned`, BlazePose's segmentation, run here on
+every view through `Foreground.learned_evidence`): the pixelwise maximum of the soft masks of
+the persons found (pose presence >= {learned.min_presence}) above {learned.threshold}.
+Precision: share of the mesh pixels on the mask; recall: share of the mask the mesh covers.
+Own mask: the person's mesh against the mask paired with it (`real_footage.pair_masks`,
+Hungarian on IoU). The acceptance figure: IoU >= {LEARNED_TARGET_IOU} in every view.
+
+{chr(10).join(learned_table(learned_views))}
+
+{learned_verdict(learned_views)} {tracked_note}
+
+{learned_paragraph(learned_views, record, list(cameras))}
+"""
+    subtraction_part = ""
+    if views:
+        subtraction_part = f"""
+### Against the subtraction
+
+Per view: the same mesh against the foreground of background subtraction against the plate
+(`foreground_mask`, default `SilhouetteSettings`). "In cylinder": both masks cut to the
+projected outline of a vertical cylinder of radius {ROI_RADIUS_M} m about the person's found
+centre, floor to stature + {ROI_HEADROOM_M} m. "Foreground outside cylinder": share of the
+foreground pixels outside it.
+
+{chr(10).join(table(views))}
+
+{verdict(views)}
+
+Where it fails against the subtraction:
+
+{failure_paragraph(views, record, list(cameras), finder)}
+"""
+    finder_line = "" if views else f"\n{finder}\n"
+    tracked_names = (
+        ", `tracked` the job's frame 0" if any("_tracked" in p.name for p in overlays) else ""
+    )
+    sections[run.plates] = f"""{SECTION_MARK.format(run.plates)}
+## {title}
+
+Written by `{command}` (`.venv/bin/python` from the repository root).
 
 - Machine: {machine()}; shared with other work, so the seconds vary.
-- Data: `../shared/testdata/zhu-lebin__trackmesh_gui` (read in place): one frame, the
-  {len(views)} cameras with an empty-studio plate ({", ".join(v.cam for v in views)}), 1923 x
-  1080 views, EasyMocap calibration. The five views without a plate are left out: with one
-  frame the temporal background is the frame itself, so they would have an empty foreground.
+- Data: `../shared/testdata/zhu-lebin__trackmesh_gui` (read in place), EasyMocap
+  calibration, one frame, 1923 x 1080 views: {data}.
 - Calibration (`read_calibration` on the EasyMocap pair, kept to those cameras); the
   reader's notes:
-{notes}
+{cal_notes}
 - Run: {how}
 - Seconds: {seconds}.
 
-## The 3 px: what the size check says
+Persons found:
+{chr(10).join(persons_lines(record))}
+{finder_line}
+### The 3 px: what the size check says
 
 `load_bundle` on the bundle without `size_mismatch`:
 
 {(chr(10) * 2).join(messages)}
 
-## Scores
-
-Per view: the initialised mesh projected with the lens model, every triangle filled, against
-the foreground of background subtraction against the plate (`foreground_mask`, default
-`SilhouetteSettings`). Precision: share of the mesh pixels on the foreground; recall: share of
-the foreground the mesh covers. "In cylinder": both masks cut to the projected outline of a
-vertical cylinder of radius {ROI_RADIUS_M} m about the person's found centre, floor to stature
-+ {ROI_HEADROOM_M} m. "Foreground outside cylinder": share of the foreground pixels outside it.
-
-{chr(10).join(table(views))}
-
-{verdict(views)} {tracked_note}
-
-Persons found:
-{chr(10).join(persons_lines(record))}
-
-## Where it fails
-
-{failure_paragraph(views, record, list(cameras), finder)}
-
-Overlays (white: foreground outline; red, filled and outlined: the projected mesh; `_init`
-the initialised mesh{", `_tracked` the job's frame 0" if any("_tracked" in p.name for p in overlays) else ""}):
+{learned_part}{subtraction_part}
+Overlays (red, filled and outlined: the projected mesh; white outline: `_learned_` the learned
+mask, else the subtraction's foreground; `init` the initialised mesh{tracked_names}):
 
 {images}
 """
+    body = "\n".join(sections[m] for m in PLATES if m in sections)
+    text = f"""# Real studio frame: first-frame initialisation (zhu-lebin/trackmesh_gui)
+
+One section per `--plates` mode of `benchmarks/real_studio.py`, each written by its own run
+(which keeps the other's); nothing above the notes line is typed by hand. The acceptance
+figure: the person found from the one frame, and the IoU of the initialised mesh with his
+learned mask >= {LEARNED_TARGET_IOU} in every view, with and without the six plates.
+
+{body}
+{REPORT_NOTES}{notes}"""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
 
@@ -721,6 +1032,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--work", type=Path, default=DEFAULT_WORK, help="emptied first")
     parser.add_argument("--docs", type=Path, default=REPO_ROOT / "docs")
     parser.add_argument("--persons", default="auto", help="auto or a count")
+    parser.add_argument(
+        "--plates",
+        choices=PLATES,
+        default="six",
+        help="six: the cameras with a plate, with it; none: every view, no plate",
+    )
     parser.add_argument(
         "--in-process", action="store_true", help="initialise_bundle here, no service"
     )
@@ -736,7 +1053,7 @@ def initialise(args: argparse.Namespace, command: str) -> Run:
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
     bundle = work / "bundle"
-    _, notes = assemble_bundle(args.data, bundle)
+    _, notes = assemble_bundle(args.data, bundle, args.plates)
     run = Run(
         mode="in-process" if args.in_process else "service",
         persons=args.persons,
@@ -744,6 +1061,7 @@ def initialise(args: argparse.Namespace, command: str) -> Run:
         bundle_message=size_check_message(bundle),
         calibration_notes=notes,
         initialising_s=0.0,
+        plates=args.plates,
     )
     print(run.bundle_message, flush=True)
     if args.in_process:
@@ -762,6 +1080,8 @@ def main(argv: list[str] | None = None) -> int:
         recorded = json.loads((args.work / RUN_FILE).read_text())
         command = recorded.pop("command").strip() + f" (evaluated again with {command})"
         run = Run(**recorded)
+        if run.plates != args.plates:
+            raise SystemExit(f"{args.work} holds a --plates {run.plates} run, not {args.plates}")
     else:
         run = initialise(args, command)
     if run.state != "succeeded":
@@ -774,17 +1094,32 @@ def main(argv: list[str] | None = None) -> int:
     tracked_note = ""
     if tracked is not None:
         tracked, tracked_note = drop_if_same(tracked, meshes)
-    overlay_dir = args.docs / OVERLAY_DIR
+    overlay_dir = args.docs / OVERLAY_DIR / f"plates_{run.plates}"
     shutil.rmtree(overlay_dir, ignore_errors=True)
-    views, overlays = evaluate(bundle, meshes, tracked, record, overlay_dir)
+    views, learned, overlays = evaluate(bundle, meshes, tracked, record, overlay_dir)
     eval_s = time.monotonic() - t0
-    print("\n".join(table(views)))
-    print(verdict(views))
+    print("\n".join(learned_table(learned)))
+    print(learned_verdict(learned))
+    if views:
+        print("\n".join(table(views)))
+        print(verdict(views))
     report = args.docs / REPORT_NAME
     cameras = list(bundle.calibration.cameras)
-    finder = finder_note(bundle)
+    # What splits the person in two with the plates: seen in the plate run's hull.
+    why = "the long trunk section fails the one-trunk radius test" if views else ""
+    finder = finder_note(bundle, why)
     write_report(
-        report, command, run, views, record, overlays, eval_s, cameras, tracked_note, finder
+        report,
+        command,
+        run,
+        views,
+        learned,
+        record,
+        overlays,
+        eval_s,
+        cameras,
+        tracked_note,
+        finder,
     )
     print(f"wrote {report} and {len(overlays)} overlays; run kept in {args.work}")
     return 0
