@@ -1,10 +1,14 @@
 """Benchmark: first-frame initialisation on a real studio frame, with mask IoU.
 
 Run: .venv/bin/python benchmarks/real_studio.py [--plates six|none] [--persons auto|N]
-     [--in-process] [--data DIR] [--work DIR] [--docs DIR] [--reuse]
-Writes its ``--plates`` mode's section of ``docs/REAL_STUDIO.md`` (the other mode's section
-and the notes below ``REPORT_NOTES`` are kept) and the overlays
-``docs/real_studio/plates_<mode>/<cam>_<mesh>.png``; prints the tables; asserts nothing.
+     [--options JSON] [--section NAME] [--in-process] [--data DIR] [--work DIR] [--docs DIR]
+     [--reuse]
+Writes its section of ``docs/REAL_STUDIO.md`` (``--section``, by default the ``--plates``
+mode; the other sections and the notes below ``REPORT_NOTES`` are kept) and the overlays
+``docs/real_studio/plates_<section>/<cam>_<mesh>.png``; prints the tables; asserts nothing.
+``--options``: job options (JSON, as ``benchmarks/real_footage.py``'s), merged into the
+default ``{"tracking": {"processes": 1}}``; e.g. ``'{"tracking": {"silhouettes": {"learned":
+{"mode": "fuse"}}}}'`` or ``'{"initialisation": {"particles": 600}}'``.
 
 The data is ``zhu-lebin__trackmesh_gui`` (``../shared/testdata``, read in place, see
 SOURCES.md there): an EasyMocap calibration (``intri.yml`` 32 cameras, ``extri.yml`` 11), 11
@@ -52,6 +56,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import shlex
 import shutil
 import sys
 import time
@@ -83,6 +88,7 @@ from worker.vision.foreground import Foreground  # noqa: E402
 from worker.vision.foreground.learned_masks import max_soft_mask  # noqa: E402
 from worker.vision.foreground.settings import LearnedMaskSettings, SilhouetteSettings  # noqa: E402
 from worker.vision.foreground.subtraction import foreground_mask  # noqa: E402
+from worker.vision.tracking.settings import TrackingSettings  # noqa: E402
 
 DEFAULT_DATA = REPO_ROOT.parent / "shared/testdata/zhu-lebin__trackmesh_gui"
 """Not in the repository: its source states no licence (tests/testdata_files.py SHARED_ONLY)."""
@@ -214,6 +220,22 @@ class Run:
     download_s: float = 0.0
     attempts: int = 1
     plates: str = "six"
+    options: dict = field(default_factory=dict)
+    """The job's options beyond the default ``{"tracking": {"processes": 1}}`` (``--options``)."""
+    section: str = ""
+    """The report section the run writes ("": its ``plates`` mode)."""
+
+
+BASE_OPTIONS = {"tracking": {"processes": 1}}
+"""Job options of every run (one process: another benchmark may share the machine)."""
+
+
+def merged(base: dict, extra: dict) -> dict:
+    """``base`` with ``extra`` merged in, nested dicts merged key by key."""
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def persons_request(persons: str) -> str | int:
@@ -221,13 +243,28 @@ def persons_request(persons: str) -> str | int:
     return persons if persons == "auto" else int(persons)
 
 
-def run_in_process(bundle: Path, persons: str, work: Path) -> tuple[str, float]:
-    """Step 3 in-process: ``initialise_bundle`` with crop. Returns (out dir, seconds)."""
+def run_in_process(
+    bundle: Path, persons: str, work: Path, options: dict | None = None
+) -> tuple[str, float]:
+    """Step 3 in-process: ``initialise_bundle`` with crop, ``options`` read as the job reads
+    them (``initialisation`` and ``tracking.silhouettes.learned``). Returns (out dir,
+    seconds)."""
     from worker.vision.initialisation.auto import initialise_bundle
+    from worker.vision.initialisation.first_pose import FirstPoseSettings
 
+    options = options or {}
+    tracking = TrackingSettings.model_validate(options.get("tracking") or {})
     out = work / "initialisation"
     t0 = time.monotonic()
-    initialise_bundle(bundle, persons=persons_request(persons), out_dir=out, size_mismatch="crop")
+    initialise_bundle(
+        bundle,
+        persons=persons_request(persons),
+        out_dir=out,
+        size_mismatch="crop",
+        settings=FirstPoseSettings.model_validate(options.get("initialisation") or {}),
+        seed=tracking.seed,
+        learned=tracking.silhouettes.learned,
+    )
     return str(out), time.monotonic() - t0
 
 
@@ -280,8 +317,7 @@ def run_service(bundle: Path, persons: str, work: Path, run: Run) -> None:
             job = client.submit(
                 seq.id,
                 persons=persons_request(persons),
-                # One process: another benchmark may share the machine.
-                options={"tracking": {"processes": 1}},
+                options=merged(BASE_OPTIONS, run.options),
             )
             stages: dict[str, float] = {}
             started = time.monotonic()
@@ -483,6 +519,8 @@ class LearnedViewScores:
     legs_precision: float
     upper_precision: float
     tracked: Scores | None = None
+    job_foreground_iou: float = float("nan")
+    """IoU of the job's own frame-0 foreground (its ``silhouettes`` settings) with the mask."""
 
 
 def learned_masks(bundle: Bundle) -> tuple[dict[str, np.ndarray], dict[str, list[np.ndarray]]]:
@@ -540,7 +578,12 @@ def score_learned_view(
 
 
 def evaluate(
-    bundle: Bundle, meshes: dict, tracked: dict | None, record: dict, overlay_dir: Path
+    bundle: Bundle,
+    meshes: dict,
+    tracked: dict | None,
+    record: dict,
+    overlay_dir: Path,
+    silhouettes: SilhouetteSettings | None = None,
 ) -> tuple[list[ViewScores], list[LearnedViewScores], list[Path]]:
     """Steps 4 and 5: every view against its learned mask, overlays ``<cam>_learned_init.png``
     (and ``<cam>_learned_tracked.png``); every view with a plate against the subtraction,
@@ -554,6 +597,7 @@ def evaluate(
     t0 = time.monotonic()
     learned, person_masks = learned_masks(bundle)
     print(f"  learned masks of {len(learned)} views: {time.monotonic() - t0:.1f} s", flush=True)
+    job_fg = Foreground(bundle, silhouettes or SilhouetteSettings()).by_camera(0)
     views, learned_views, overlays = [], [], []
     for cam in bundle.cameras:
         camera = bundle.calibration.camera(cam)
@@ -561,6 +605,7 @@ def evaluate(
         lv, mesh, track = score_learned_view(
             camera, learned[cam], person_masks[cam], meshes, tracked, leg_faces
         )
+        lv.job_foreground_iou = iou(job_fg[cam], learned[cam])
         learned_views.append(lv)
         overlays.append(overlay_dir / f"{cam}_learned_init.png")
         write_overlay(overlays[-1], image, learned[cam], [mesh])
@@ -682,13 +727,16 @@ def learned_table(views: list[LearnedViewScores]) -> list[str]:
     pids = sorted({p for v in views for p in v.own_mask_iou})
     head = ["view", "IoU", f">= {LEARNED_TARGET_IOU}", "precision", "recall",
             "persons found", "mask px", *(f"{p} IoU with own mask" for p in pids),
-            "legs on mask", "upper body on mask"]  # fmt: skip
+            "legs on mask", "upper body on mask", "job's fg. IoU with mask"]  # fmt: skip
     if tracked:
         head += ["tracked IoU", "tracked prec.", "tracked recall"]
     rows = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    fg_iou = {v.cam: [v.job_foreground_iou] for v in views}
+    fg_iou["**mean**"] = [v.job_foreground_iou for v in views]
 
     def row(name, init, met, found, px, own, parts, track) -> str:
         cells = [name, _cells(init)[0], met, *_cells(init)[1:], found, px, *own, *parts]
+        cells.append(f"{np.mean(job):.3f}" if (job := fg_iou[name]) else "")
         if tracked:
             cells += _cells(track)
         return "| " + " | ".join(cells) + " |"
@@ -792,9 +840,11 @@ def finder_note(bundle: Bundle, why: str = "") -> str:
 
 
 def failure_paragraph(
-    views: list[ViewScores], record: dict, cameras: list[Camera], finder: str
+    views: list[ViewScores], record: dict, cameras: list[Camera], finder: str, fused: bool = False
 ) -> str:
-    """'Where it fails', from the measured numbers (which views, which error dominates)."""
+    """'Where it fails', from the measured numbers (which views, which error dominates).
+    fused: the job's foreground was the subtraction fused with the learned mask (mode
+    ``fuse``), not the subtraction scored here."""
     m = _mean([v.init for v in views])
     r = _mean([v.init_roi for v in views])
     worst = min(views, key=lambda v: v.init_roi.iou)
@@ -823,12 +873,20 @@ def failure_paragraph(
         "misses mostly below the hips: of the pixels of its leg triangles "
         f"{legs:.0%} are foreground, of the rest of the body {upper:.0%}. The light grey "
         "trousers on the light grey floor come out of the subtraction as background except "
-        "their dark side stripes, so the strict visual hull has no legs (the finder found the "
-        "person from the trunk) and the pose search had next to no leg silhouette to fit: the "
-        "legs' pose is the least constrained part, and what is left near them is the board's "
-        "difference and the toy. The white shirt on the white curtains has holes in some views "
-        "too. Recall below 1 inside the cylinder is that clutter next to the feet, which no "
-        "body explains.",
+        "their dark side stripes"
+        + (
+            ". The job did not fit this subtraction: with `fuse` its foreground was the "
+            "subtraction near the learned mask and the confident learned mask (column 'job's "
+            "fg. IoU with mask' of the learned-mask table), which holds the legs; the legs' "
+            "share here is the subtraction's holes, not the mesh's error."
+            if fused
+            else ", so the strict visual hull has no legs (the finder found the person from the "
+            "trunk) and the pose search had next to no leg silhouette to fit: the legs' pose is "
+            "the least constrained part, and what is left near them is the board's difference "
+            "and the toy."
+        )
+        + " The white shirt on the white curtains has holes in some views too. Recall below 1 "
+        "inside the cylinder is that clutter next to the feet, which no body explains.",
         f"- **Six cameras on one side.** Seen from above, the cameras with plates span "
         f"{span:.0f} degrees about the person: the visual hull is long in depth, which inflates "
         f"its volume (the girth of the sized template: {girth}). {finder}",
@@ -871,11 +929,16 @@ def run_lines(run: Run, cal_cameras: list[str]) -> tuple[str, str]:
                 "next generation reused the finished initialisation"
             )
         counted = "found and counted" if run.persons == "auto" else "the count given"
+        options = (
+            f"options `{json.dumps(merged(BASE_OPTIONS, run.options))}`"
+            if run.options
+            else "`options.tracking.processes: 1`"
+        )
         how = (
             "through the HTTP service (`troupe serve --workers 1`, embedded Redis): the bundle "
             f"({len(cal_cameras)} cameras) uploaded as a zip with `size_mismatch=crop`, a job "
             f"with `persons: {persons_request(run.persons)!r}` ({counted}) and "
-            f"`options.tracking.processes: 1`; job `{run.job_id}` {run.state}. The initialised "
+            f"{options}; job `{run.job_id}` {run.state}. The initialised "
             "mesh is the job's `initialisation/templates/<pid>.glb` (posed at frame 0); the "
             "tracked one is the job's frame 0 (`surfaces.npz`), tracked from it."
         )
@@ -884,7 +947,12 @@ def run_lines(run: Run, cal_cameras: list[str]) -> tuple[str, str]:
         how = (
             "in-process: `worker.vision.initialisation.auto.initialise_bundle(..., persons="
             f"{run.persons!r}, size_mismatch='crop')`, the code the job's `initialising` "
-            "stage calls, default settings, seed 0."
+            "stage calls, "
+            + (
+                f"the settings of the job options `{json.dumps(run.options)}`."
+                if run.options
+                else "default settings, seed 0."
+            )
         )
     return how, seconds
 
@@ -924,22 +992,35 @@ def write_report(
         warnings = "\n".join(f"  - {w}" for w in run.sequence_warnings)
         messages.append(f"With `size_mismatch=crop` the sequence's warnings:\n\n{warnings}")
     cal_notes = "\n".join(f"  - {n}" for n in run.calibration_notes)
-    folder = overlays[0].parent.name if overlays else f"plates_{run.plates}"
+    section = run.section or run.plates
+    folder = overlays[0].parent.name if overlays else f"plates_{section}"
     images = "\n".join(f"![{p.stem}]({OVERLAY_DIR}/{folder}/{p.name})" for p in overlays)
+    job_settings = TrackingSettings.model_validate(
+        merged(BASE_OPTIONS, run.options).get("tracking") or {}
+    )
+    mode = job_settings.silhouettes.learned.mode
+    defaults = "default" if job_settings.silhouettes == SilhouetteSettings() else "the job's"
+    with_options = f" with `--options '{json.dumps(run.options)}'`" if run.options else ""
     if run.plates == "six":
-        title = f"With the six plates (`--plates six`): cameras {', '.join(names)}"
+        title = f"With the six plates (`--plates six`{with_options}): cameras {', '.join(names)}"
+        rule = (
+            "the subtraction against the plate kept only near the person's learned mask, and "
+            "the confident learned mask (`fuse`)"
+            if mode == "fuse"
+            else "the subtraction against the plate"
+        )
         data = (
             f"the {len(names)} cameras with an empty-studio plate, the plates as "
             "`backgrounds/<cam>.png`. The five views without a plate are left out: with one "
             "frame the temporal background is the frame itself, so their subtraction would be "
-            "empty. The job's foreground (default `SilhouetteSettings`, learned masks in mode "
-            "`without_plate`) is the subtraction against the plate in every camera"
+            f"empty. The job's foreground ({defaults} `SilhouetteSettings`, learned masks in "
+            f"mode `{mode}`) is {rule} in every camera"
         )
     else:
-        title = f"Without plates (`--plates none`): cameras {', '.join(names)}"
+        title = f"Without plates (`--plates none`{with_options}): cameras {', '.join(names)}"
         data = (
             f"the {len(names)} calibrated views, no `backgrounds/`. The job's foreground "
-            "(default `SilhouetteSettings`, learned masks in mode `without_plate`) is the union "
+            f"({defaults} `SilhouetteSettings`, learned masks in mode `{mode}`) is the union "
             "of the persons' learned masks in every camera"
         )
     learned = LearnedMaskSettings()
@@ -951,7 +1032,9 @@ every view through `Foreground.learned_evidence`): the pixelwise maximum of the 
 the persons found (pose presence >= {learned.min_presence}) above {learned.threshold}.
 Precision: share of the mesh pixels on the mask; recall: share of the mask the mesh covers.
 Own mask: the person's mesh against the mask paired with it (`real_footage.pair_masks`,
-Hungarian on IoU). The acceptance figure: IoU >= {LEARNED_TARGET_IOU} in every view.
+Hungarian on IoU). "Job's fg.": the foreground the job fitted (frame 0, its `silhouettes`
+settings, `Foreground.by_camera`) against the same mask. The acceptance figure: IoU >=
+{LEARNED_TARGET_IOU} in every view.
 
 {chr(10).join(learned_table(learned_views))}
 
@@ -976,13 +1059,13 @@ foreground pixels outside it.
 
 Where it fails against the subtraction:
 
-{failure_paragraph(views, record, list(cameras), finder)}
+{failure_paragraph(views, record, list(cameras), finder, mode == "fuse")}
 """
     finder_line = "" if views else f"\n{finder}\n"
     tracked_names = (
         ", `tracked` the job's frame 0" if any("_tracked" in p.name for p in overlays) else ""
     )
-    sections[run.plates] = f"""{SECTION_MARK.format(run.plates)}
+    sections[section] = f"""{SECTION_MARK.format(section)}
 ## {title}
 
 Written by `{command}` (`.venv/bin/python` from the repository root).
@@ -1011,11 +1094,13 @@ mask, else the subtraction's foreground; `init` the initialised mesh{tracked_nam
 
 {images}
 """
-    body = "\n".join(sections[m] for m in PLATES if m in sections)
+    order = [m for m in PLATES if m in sections] + [m for m in sections if m not in PLATES]
+    body = "\n".join(sections[m] for m in order)
     text = f"""# Real studio frame: first-frame initialisation (zhu-lebin/trackmesh_gui)
 
-One section per `--plates` mode of `benchmarks/real_studio.py`, each written by its own run
-(which keeps the other's); nothing above the notes line is typed by hand. The acceptance
+One section per `--plates` mode of `benchmarks/real_studio.py` (and per `--section` of a run
+with job options), each written by its own run (which keeps the others); nothing above the
+notes line is typed by hand. The acceptance
 figure: the person found from the one frame, and the IoU of the initialised mesh with his
 learned mask >= {LEARNED_TARGET_IOU} in every view, with and without the six plates.
 
@@ -1037,6 +1122,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         choices=PLATES,
         default="six",
         help="six: the cameras with a plate, with it; none: every view, no plate",
+    )
+    parser.add_argument(
+        "--options", default="{}", help="job options, JSON (merged into the default)"
+    )
+    parser.add_argument(
+        "--section",
+        default="",
+        help="report section and overlay folder (a word; default: the --plates mode)",
     )
     parser.add_argument(
         "--in-process", action="store_true", help="initialise_bundle here, no service"
@@ -1062,10 +1155,12 @@ def initialise(args: argparse.Namespace, command: str) -> Run:
         calibration_notes=notes,
         initialising_s=0.0,
         plates=args.plates,
+        options=json.loads(args.options),
+        section=args.section,
     )
     print(run.bundle_message, flush=True)
     if args.in_process:
-        run.init_dir, run.initialising_s = run_in_process(bundle, args.persons, work)
+        run.init_dir, run.initialising_s = run_in_process(bundle, args.persons, work, run.options)
     else:
         run_service(bundle, args.persons, work, run)
     (work / RUN_FILE).write_text(json.dumps(asdict(run) | {"command": command}, indent=1))
@@ -1074,7 +1169,9 @@ def initialise(args: argparse.Namespace, command: str) -> Run:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    args_text = " ".join(argv if argv is not None else sys.argv[1:])
+    if args.section and not re.fullmatch(r"\w+", args.section):
+        raise SystemExit(f"--section {args.section!r}: one word (letters, digits, _)")
+    args_text = shlex.join(argv if argv is not None else sys.argv[1:])
     command = f"benchmarks/real_studio.py {args_text}".strip()
     if args.reuse:
         recorded = json.loads((args.work / RUN_FILE).read_text())
@@ -1082,6 +1179,8 @@ def main(argv: list[str] | None = None) -> int:
         run = Run(**recorded)
         if run.plates != args.plates:
             raise SystemExit(f"{args.work} holds a --plates {run.plates} run, not {args.plates}")
+        if args.section:
+            run.section = args.section
     else:
         run = initialise(args, command)
     if run.state != "succeeded":
@@ -1094,9 +1193,14 @@ def main(argv: list[str] | None = None) -> int:
     tracked_note = ""
     if tracked is not None:
         tracked, tracked_note = drop_if_same(tracked, meshes)
-    overlay_dir = args.docs / OVERLAY_DIR / f"plates_{run.plates}"
+    overlay_dir = args.docs / OVERLAY_DIR / f"plates_{run.section or run.plates}"
     shutil.rmtree(overlay_dir, ignore_errors=True)
-    views, learned, overlays = evaluate(bundle, meshes, tracked, record, overlay_dir)
+    job_settings = TrackingSettings.model_validate(
+        merged(BASE_OPTIONS, run.options).get("tracking") or {}
+    )
+    views, learned, overlays = evaluate(
+        bundle, meshes, tracked, record, overlay_dir, job_settings.silhouettes
+    )
     eval_s = time.monotonic() - t0
     print("\n".join(learned_table(learned)))
     print(learned_verdict(learned))
