@@ -34,6 +34,7 @@ XBOT_MESH = (28374, 49112)  # vertices, triangles of the two skinned meshes
 ANGLE_TOL_RAD = 1e-9  # mapped Xbot bones against the BVH bones' directions
 ROTATION_TOL = 1e-9  # rotation matrix entries
 JOINT_TOL_M = 1e-6  # ground-truth joints against the template written at frame 0
+SURFACE_TOL_M = 3e-3  # true vertices, tracking template at the true pose (measured < 1 mm)
 FLOOR_TOL_M = 1e-9
 WEIGHT_SUM_TOL = 1e-5  # float32 weights in the glb
 SIZE_TOL = 1e-9  # relative
@@ -176,3 +177,35 @@ def test_xbot_bundle_loads(xbot_bundle):
     # Different clothes: the persons' mean colours differ.
     c1, c2 = (load_template(bundle.templates[p]).colors for p in ("p1", "p2"))
     assert c1 is not None and c2 is not None and np.abs(c1.mean(0) - c2.mean(0)).max() > 0.05
+
+
+@pytest.mark.slow
+def test_tracking_template_reaches_the_ground_truth(xbot_bundle):
+    """The template the tracker builds from the bundle's glb (frame-0 reference, default frozen
+    DoF) posed at the ground truth's frame-1 angles lands on the ground truth's joints and
+    vertices: no mismatch of skinning, joint axes, frozen DoF or scale between the two."""
+    from worker.vision.body.skeleton import ROOT_DOF
+    from worker.vision.body.twists import exp_twist, log_twist
+    from worker.vision.tracking.rig_dof import tracking_template
+    from worker.vision.tracking.settings import RigSettings
+
+    poses = np.load(xbot_bundle / "ground_truth" / "poses.npz")
+    vertices = np.load(xbot_bundle / "ground_truth" / "vertices.npz")
+    gt = json.loads((xbot_bundle / "ground_truth" / "joints.json").read_text())
+    for pid in ("p1", "p2"):
+        path = xbot_bundle / "templates" / f"{pid}.glb"
+        full = load_template(path, name=pid).skeleton  # every DoF, as the ground truth's Theta
+        t = tracking_template(path, pid, RigSettings())
+        sk, th = t.skeleton, poses[pid]
+        assert sk.n_dof < full.n_dof  # fingers, eyes, toes, collars frozen
+        theta = np.zeros(sk.n_dof)
+        root = exp_twist(th[1][:ROOT_DOF]) @ np.linalg.inv(exp_twist(th[0][:ROOT_DOF]))
+        theta[:ROOT_DOF] = log_twist(root)
+        for j, joint in enumerate(sk.joints):
+            if joint.n_dof:
+                sl = full.dof_slices[full.index[joint.name]]
+                theta[sk.dof_slices[j]] = th[1][sl] - th[0][sl]
+        true = np.asarray(gt["persons"][pid]["positions"][1])
+        assert np.abs(sk.joint_positions(theta) - true).max() < JOINT_TOL_M
+        surface = np.linalg.norm(t.pose(theta) - vertices[pid][1], axis=1)
+        assert surface.max() < SURFACE_TOL_M
