@@ -91,6 +91,8 @@ PERSON_RGB = ((255, 64, 64), (64, 160, 255), (64, 220, 64), (255, 200, 0))
 FILL_ALPHA = 0.35
 """Opacity of a person's mesh fill in the overlays."""
 
+STATS_FILE = "stats.json"
+"""The per-frame scores of every view, in the --work folder (``ViewStats`` as JSON)."""
 RUN_FILE = "run.json"
 """What the service run recorded in the work folder (timings, job, frames, command)."""
 
@@ -330,6 +332,8 @@ class ViewStats:
     swaps: int = 0
     """Frames where a person's paired learned mask continues another person's mask of the
     previous frame (``identity_swaps``)."""
+    swap_frames: list[int] = field(default_factory=list)
+    """Those frames' indices."""
 
 
 def silhouette_settings(tracks: dict) -> SilhouetteSettings:
@@ -383,6 +387,7 @@ def evaluate(
     """IoU tables and overlays (module docstring, step 3). Returns (stats per camera,
     person ids, overlay paths)."""
     from worker.vision.foreground import Foreground
+    from worker.vision.learned.joint_map import landmark_joints
     from worker.vision.tracking.sequence import expected_rois
 
     tracks = json.loads((results / "tracks.json").read_text())
@@ -392,6 +397,7 @@ def evaluate(
         surfaces = {k: npz[k] for k in npz.files}
     faces = result_faces(results / "result.glb")
     pids = sorted(surfaces)
+    names = {p: tracks["persons"][p]["joint_names"] for p in pids}  # "joints" is keyed by name
     n = min(s.shape[0] for s in surfaces.values())
     stats = {
         cam: ViewStats([], [], [], {p: [] for p in pids}, {p: [] for p in pids})
@@ -406,9 +412,10 @@ def evaluate(
     for i in range(n):  # frames outermost: the learned stage runs once per frame
         if i > 0:  # where the tracker had the stage look for persons it lost (as the job did)
             before = tracks["frames"][i - 1]["persons"]
-            joints = {p: np.array(list(before[p]["joints"].values())) for p in pids}
+            joints = {p: np.array([before[p]["joints"][n] for n in names[p]]) for p in pids}
             paired = {p: set(before[p].get("keypoint_errors_px", {})) for p in pids}
-            foreground.expect(i, expected_rois(bundle.calibration.cameras, joints, paired))
+            maps = {p: landmark_joints(names[p]) for p in pids}
+            foreground.expect(i, expected_rois(bundle.calibration.cameras, joints, paired, maps))
         evidence = foreground.learned_evidence(i)
         for cam in bundle.cameras:
             camera = bundle.calibration.camera(cam)
@@ -438,7 +445,9 @@ def evaluate(
                     s.person_own_mask_iou[p].append(
                         iou(meshes[p], masks[k]) if k is not None else 0.0
                     )
-                s.swaps += identity_swaps(previous[cam], (pairing, masks))
+                if identity_swaps(previous[cam], (pairing, masks)):
+                    s.swaps += 1
+                    s.swap_frames.append(i)
                 previous[cam] = (pairing, masks)
             if i in overlay_frames:
                 path = overlay_dir / f"{cam}_f{bundle.frames[i]}.png"
@@ -447,7 +456,10 @@ def evaluate(
         if i % 10 == 9 or i == n - 1:
             print(f"  evaluated {i + 1}/{n} frames", flush=True)
     for cam in bundle.cameras:
-        print(f"  {cam}: mean IoU {np.mean(stats[cam].iou):.3f} over {n} frames", flush=True)
+        swapped = f", identity swaps at frames {stats[cam].swap_frames}" if stats[cam].swaps else ""
+        print(
+            f"  {cam}: mean IoU {np.mean(stats[cam].iou):.3f} over {n} frames{swapped}", flush=True
+        )
     return stats, pids, overlays
 
 
@@ -678,6 +690,8 @@ def main(argv: list[str] | None = None) -> int:
     t1 = time.monotonic()
     bundle = load_bundle(bundle_dir, read_calibration(calibration))
     stats, pids, overlays = evaluate(bundle, run.results, overlay_frames, overlay_dir)
+    per_frame = {cam: asdict(v) for cam, v in stats.items()}
+    (work / STATS_FILE).write_text(json.dumps(per_frame, indent=1))
     viewer_shots = copy_viewer_shots(run.viewer, overlay_dir)
     tracks = json.loads((run.results / "tracks.json").read_text())
     bound = hull_bound(bundle, silhouette_settings(tracks), overlay_frames)

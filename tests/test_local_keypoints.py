@@ -11,8 +11,9 @@ from body_scenes import body_ring, posed
 from worker.vision.body.human_template import human_template
 from worker.vision.learned import LANDMARK_INDEX, FrameEvidence, PersonEvidence, Roi
 from worker.vision.learned.joint_map import landmark_joints
+from worker.vision.learned.landmarks import swapped_sides
 from worker.vision.render import RenderMesh, SceneRenderer
-from worker.vision.tracking.keypoint_errors import assign_landmarks, swapped_sides
+from worker.vision.tracking.keypoint_errors import assign_landmarks
 from worker.vision.tracking.local_optimisation import local_optimisation
 from worker.vision.tracking.observations import observe
 from worker.vision.tracking.settings import TrackingSettings

@@ -22,9 +22,11 @@ a bundle after frame i - 1 takes its ROIs from frame i - 1's landmarks (the land
 only); the first frame asked, and a view whose persons were lost, run the tiled detector.
 While tracking, a tracked person the stage lost in a view (no person it found there was
 paired with him in the previous frame: a kick, arms raised across the face) is looked for
-again in the ROI his previous pose projects to (``expected``, from the tracker), and a view
-with expected ROIs runs no detector. Measured on Pose2Sim cam03: the man lost at frame 40, his
-projected ROI gives him a pose presence of 0.90-1.00 at frames 50-80. A person who enters a
+again in the ROI his previous pose projects to (``expected``, from the tracker, with where
+his landmarks should lie), and a view with expected ROIs runs no detector. Whom the landmark
+model finds there is kept only if he is the one expected (``checked_expected``: not someone
+the stage has already, and his landmarks near the projected joints): in a crop that holds
+two persons the model may take the other one, or a mixture of both. A person who enters a
 view later is not picked up while the others there are tracked.
 
 Missing model files are not an error here: ``PersonMasks.frame`` logs one warning that names
@@ -36,6 +38,7 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Hashable, Mapping, Sequence
+from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
@@ -52,6 +55,7 @@ from worker.vision.learned import (
     Roi,
     rois_from,
 )
+from worker.vision.learned.landmarks import swapped_sides
 
 log = logging.getLogger(__name__)
 
@@ -63,53 +67,140 @@ SoftMasks = dict[str, np.ndarray | None]
 EXPECTED = "expected"
 
 
+def expected_key(frame: int, k: int) -> tuple[str, int, int]:
+    """The stage's key of the k-th person expected in a view at frame ``frame``; he keeps it
+    in the frames after, tracked by the stage from his own landmarks."""
+    return (EXPECTED, frame, k)
+
+
+@dataclass(frozen=True)
+class ExpectedPerson:
+    """Where the tracker expects a person the learned stage lost in a view.
+
+    roi: the ROI his pose projects to (``tracking.sequence.expected_rois``). landmarks:
+    (33, 2) px, where his BlazePose landmarks would lie (his projected joints), NaN for the
+    landmarks his rig has no joint for.
+    """
+
+    roi: Roi
+    landmarks: np.ndarray
+
+
 def with_expected(
     rois: Mapping[str, Mapping[Hashable, Roi]],
-    expected: Mapping[str, Sequence[Roi]],
+    expected: Mapping[str, Sequence[ExpectedPerson]],
     images: Mapping[str, np.ndarray],
+    frame: int,
 ) -> dict[str, dict[Hashable, Roi]]:
-    """The stage's ROIs (camera -> person key -> Roi) with the expected ROIs of the cameras in
-    ``images`` added under ``(EXPECTED, k)``."""
+    """The stage's ROIs (camera -> person key -> Roi) with the ROIs of the persons expected
+    at frame ``frame`` in the cameras of ``images`` added under ``expected_key(frame, k)``."""
     out = {cam: dict(r) for cam, r in rois.items()}
     for cam, wanted in expected.items():
         if cam in images and wanted:
             have = out.setdefault(cam, {})
-            for k, roi in enumerate(wanted):
-                have[(EXPECTED, k)] = roi
+            for k, person in enumerate(wanted):
+                have[expected_key(frame, k)] = person.roi
     return {cam: r for cam, r in out.items() if r}
 
 
-#: A person found in an expected ROI is someone the stage already has when their hip centres
-#: lie closer than this fraction of the ROI's side.
+#: Two persons of a view are one when their hip centres lie closer than this fraction of the
+#: smaller ROI's side and their landmarks too (median, either labeling): a person found in an
+#: expected ROI who is already there, or two of the stage's tracks that drifted onto the same
+#: person (on Pose2Sim cam03 the man's track moved onto the woman behind him).
 DUPLICATE_FRACTION = 0.1
+#: A person found in an expected ROI is the one expected only when the median distance of his
+#: landmarks from where the expected person's would lie (either labeling: BlazePose mirrors
+#: some back views) is at most this fraction of the ROI's side. Pose2Sim cam03 (the man, ROI
+#: sides 1000-1150 px at 1088 x 1920): 14-34 px where the model found him, 40-250 px where it
+#: took the woman behind him or a mixture of the two (docs/notes/learned.md).
+MATCH_FRACTION = 0.05
 
 
-def without_duplicates(evidence: FrameEvidence, min_presence: float) -> FrameEvidence:
-    """``evidence`` without the persons of expected ROIs whose hip centre (landmarks 23, 24)
-    lies within DUPLICATE_FRACTION of their ROI's side of a person the stage found otherwise
-    (pose presence at least ``min_presence``): the landmark model took someone already there."""
+def landmark_mismatch(found: PersonEvidence, where: np.ndarray, min_visibility: float) -> float:
+    """Median px distance between ``found``'s landmarks of visibility at least
+    ``min_visibility`` and ``where`` (33, 2) px (NaN: no expectation), the smaller of his
+    labels as given and mirrored; inf when no landmark is both seen and expected."""
+    best = float("inf")
+    for marks, seen in (
+        (found.landmarks, found.visibility),
+        (swapped_sides(found.landmarks), swapped_sides(found.visibility)),
+    ):
+        use = (np.asarray(seen) >= min_visibility) & np.isfinite(where).all(axis=1)
+        if use.any():
+            d = np.linalg.norm(np.asarray(marks)[use, :2] - where[use], axis=1)
+            best = min(best, float(np.median(d)))
+    return best
+
+
+def same_person(a: PersonEvidence, b: PersonEvidence) -> bool:
+    """Whether two persons the stage found in a view are one (DUPLICATE_FRACTION): hip
+    centres (landmarks 23, 24) and landmarks (all 33, median) within that fraction of the
+    smaller ROI's side."""
+    bound = DUPLICATE_FRACTION * min(a.roi.size, b.roi.size)
+    hips = np.linalg.norm(a.landmarks[[23, 24]].mean(axis=0) - b.landmarks[[23, 24]].mean(axis=0))
+    if hips >= bound:
+        return False
+    return landmark_mismatch(a, np.asarray(b.landmarks)[:, :2], min_visibility=0.0) < bound
+
+
+def checked_expected(
+    evidence: FrameEvidence,
+    expected: Mapping[str, Sequence[ExpectedPerson]],
+    frame: int,
+    min_presence: float,
+    min_visibility: float = 0.5,
+) -> FrameEvidence:
+    """``evidence`` without the persons found in the ROIs expected at frame ``frame`` (keys
+    ``expected_key(frame, k)``, k the index into ``expected[cam]``) who are not the expected
+    person: those who are someone the stage found otherwise (``same_person``, pose presence
+    at least ``min_presence``) and those whose landmarks lie farther than MATCH_FRACTION of
+    the ROI's side from the expected ones (``landmark_mismatch``; not tested where no
+    landmark is expected, a rig without their joints)."""
     persons: dict[str, dict[Hashable, PersonEvidence]] = {}
     for cam, by_key in evidence.persons.items():
-        others = [
-            e.landmarks[[23, 24]].mean(axis=0)
-            for k, e in by_key.items()
-            if not _is_expected(k) and e.score >= min_presence
-        ]
+        new = {expected_key(frame, k): e for k, e in enumerate(expected.get(cam, ()))}
+        others = [e for k, e in by_key.items() if k not in new and e.score >= min_presence]
         persons[cam] = {
-            k: e
-            for k, e in by_key.items()
-            if not _is_expected(k)
-            or all(
-                np.linalg.norm(e.landmarks[[23, 24]].mean(axis=0) - o)
-                >= DUPLICATE_FRACTION * e.roi.size
-                for o in others
-            )
+            key: found
+            for key, found in by_key.items()
+            if key not in new or _is_the_expected(found, new[key], others, min_visibility)
         }
     return FrameEvidence(frame=evidence.frame, persons=persons, detections=evidence.detections)
 
 
-def _is_expected(key: Hashable) -> bool:
-    return isinstance(key, tuple) and len(key) == 2 and key[0] == EXPECTED
+def _is_the_expected(
+    found: PersonEvidence,
+    wanted: ExpectedPerson,
+    others: Sequence[PersonEvidence],
+    min_visibility: float,
+) -> bool:
+    """``checked_expected``'s test of a person found in ``wanted``'s ROI."""
+    if any(same_person(found, o) for o in others):
+        return False
+    if not np.isfinite(wanted.landmarks).any():
+        return True  # a rig without the landmarks' joints: nothing to judge him by
+    mismatch = landmark_mismatch(found, wanted.landmarks, min_visibility)
+    return mismatch <= MATCH_FRACTION * found.roi.size
+
+
+def without_converged(evidence: FrameEvidence, min_presence: float) -> FrameEvidence:
+    """``evidence`` with one person kept of each group the stage found twice in a view
+    (``same_person``; persons of pose presence at least ``min_presence``): the one of higher
+    presence, the first key on a tie. Two of the stage's tracks that drifted onto one person
+    would otherwise give the tracker that person's landmarks for both of the tracked persons
+    they are paired with."""
+    persons: dict[str, dict[Hashable, PersonEvidence]] = {}
+    for cam, by_key in evidence.persons.items():
+        order = sorted(by_key, key=lambda k: -by_key[k].score)  # stable: first key on a tie
+        kept: list[Hashable] = []
+        for key in order:
+            e = by_key[key]
+            if e.score >= min_presence and any(same_person(e, by_key[k]) for k in kept):
+                continue
+            if e.score >= min_presence:
+                kept.append(key)
+        persons[cam] = {k: e for k, e in by_key.items() if k in kept or e.score < min_presence}
+    return FrameEvidence(frame=evidence.frame, persons=persons, detections=evidence.detections)
 
 
 def union_mask(soft: np.ndarray, threshold: float) -> np.ndarray:
@@ -210,11 +301,11 @@ class PersonMasks:
         sequence: Hashable,
         index: int,
         images: Mapping[str, np.ndarray],
-        expected: Mapping[str, Sequence[Roi]] | None = None,
+        expected: Mapping[str, Sequence[ExpectedPerson]] | None = None,
     ) -> SoftMasks:
         """Frame ``index`` of ``sequence`` (any key naming the footage): camera -> maximum soft
         mask (H, W) float32 of the persons found, or None. ``images``: camera -> RGB uint8
-        (H, W, 3). ``expected``: camera -> the ROIs where tracked persons are expected (module
+        (H, W, 3). ``expected``: camera -> the tracked persons expected there (module
         docstring), or None. Without the models every camera gets None."""
         stage = self._get_stage()
         if stage is None:
@@ -226,10 +317,11 @@ class PersonMasks:
             tracked = rois_from(previous[2], min_presence=self.settings.min_presence)
             rois = {cam: r for cam, r in tracked.items() if r and cam in images}
         if expected:
-            rois = with_expected(rois or {}, expected, images)
+            rois = with_expected(rois or {}, expected, images, index)
         evidence = stage.frame((sequence, index), images, rois)
         if expected:
-            evidence = without_duplicates(evidence, self.settings.min_presence)
+            evidence = checked_expected(evidence, expected, index, self.settings.min_presence)
+        evidence = without_converged(evidence, self.settings.min_presence)
         with self._lock:
             self._previous = (sequence, index, evidence)
         return {cam: max_soft_mask(evidence, cam, self.settings.min_presence) for cam in images}

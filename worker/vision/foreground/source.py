@@ -25,6 +25,7 @@ import numpy as np
 from worker.vision.bundle import Bundle
 from worker.vision.foreground.background import DEFAULT_BACKGROUND_SAMPLES, background_plate
 from worker.vision.foreground.learned_masks import (
+    ExpectedPerson,
     PersonMasks,
     SoftMasks,
     fuse_with_subtraction,
@@ -32,7 +33,7 @@ from worker.vision.foreground.learned_masks import (
 )
 from worker.vision.foreground.settings import SilhouetteSettings
 from worker.vision.foreground.subtraction import foreground_mask
-from worker.vision.learned import FrameEvidence, Roi
+from worker.vision.learned import FrameEvidence
 
 #: (bundle, camera) -> (H, W, 3) uint8 background of that camera.
 BackgroundOf = Callable[[Bundle, str], np.ndarray]
@@ -73,7 +74,7 @@ class Foreground:
         self._learned: tuple[int, SoftMasks] | None = None
         self._images: dict[tuple[str, int], np.ndarray] = {}  # the learned frame's images
         self._evidence: FrameEvidence | None = None  # the learned frame's evidence
-        self._expected: tuple[int, dict[str, list[Roi]]] | None = None  # tracked persons' ROIs
+        self._expected: tuple[int, dict[str, list[ExpectedPerson]]] | None = None
 
     def background(self, cam: str) -> np.ndarray:
         """Camera ``cam``'s background, (H, W, 3) uint8 RGB (kept for the object's life)."""
@@ -144,13 +145,14 @@ class Foreground:
         self._images = {(cam, i): image for cam, image in images.items()}
         return soft
 
-    def expect(self, i: int, rois: dict[str, list[Roi]]) -> None:
+    def expect(self, i: int, persons: dict[str, list[ExpectedPerson]]) -> None:
         """Where tracked persons the learned stage lost are expected in frame ``i``: camera ->
-        ROIs (their previous pose projected), where the stage looks for them again
-        (``learned_masks.with_expected``; ``settings.learned.rois_from_tracking``). Call
-        before frame ``i``'s foreground is asked for."""
+        their ROIs and landmarks (their previous pose projected), where the stage looks for
+        them again and checks that it found them (``learned_masks.with_expected``,
+        ``checked_expected``; ``settings.learned.rois_from_tracking``). Call before frame
+        ``i``'s foreground is asked for."""
         if self.settings.learned.rois_from_tracking:
-            self._expected = (i, rois)
+            self._expected = (i, persons)
 
     @property
     def person_masks(self) -> PersonMasks:

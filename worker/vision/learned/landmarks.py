@@ -85,6 +85,18 @@ LANDMARK_NAMES: tuple[str, ...] = (
 )
 LANDMARK_INDEX: dict[str, int] = {name: i for i, name in enumerate(LANDMARK_NAMES)}
 
+#: Each landmark's other-side twin (the nose is its own): BlazePose's labels of a person seen
+#: from behind are sometimes mirrored.
+SIDE_SWAP: tuple[int, ...] = tuple(
+    LANDMARK_INDEX[n.replace("left", "@").replace("right", "left").replace("@", "right")]
+    for n in LANDMARK_NAMES
+)
+
+
+def swapped_sides(values: np.ndarray) -> np.ndarray:
+    """Per-landmark values (33, ...) with left and right exchanged."""
+    return np.asarray(values)[list(SIDE_SWAP)]
+
 
 @dataclass(frozen=True, eq=False)
 class PersonEvidence:

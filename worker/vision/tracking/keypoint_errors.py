@@ -22,20 +22,11 @@ from scipy.optimize import linear_sum_assignment
 
 from worker.vision.cameras import Camera
 from worker.vision.learned import FrameEvidence, PersonEvidence
+from worker.vision.learned.landmarks import swapped_sides
 
-#: BlazePose index of each landmark's other-side twin (the nose is its own).
-SIDE_SWAP = np.array(
-    [0, 4, 5, 6, 1, 2, 3, 8, 7, 10, 9] + [k + 1 if k % 2 else k - 1 for k in range(11, 33)]
-)
 #: A pairing whose median distance exceeds this fraction of the image diagonal is no pairing
 #: (the stage found someone else, e.g. a bystander, and missed the tracked person).
 MAX_PAIR_FRACTION = 0.25
-
-
-def swapped_sides(landmarks: np.ndarray) -> np.ndarray:
-    """The same landmarks (33, ...) with left and right exchanged (BlazePose's labels of a
-    person seen from behind are sometimes mirrored)."""
-    return np.asarray(landmarks)[SIDE_SWAP]
 
 
 def _median_distance(

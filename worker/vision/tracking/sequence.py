@@ -25,11 +25,13 @@ from worker.vision.tracking.person_process import PersonProcesses
 from worker.vision.tracking.settings import TrackingSettings
 from worker.vision.tracking.tracker import FrameEstimate, PersonTracker
 
-#: A tracked person's expected ROI for the learned stage: centred on his projected pelvis (as
-#: MediaPipe's alignment centres on the hips), this times his projected joints' extent. A ROI
-#: centred on the joints' box instead (pulled up by raised arms) held the woman more than the
-#: man on Pose2Sim cam03, and the landmark model took her (docs/notes/learned.md).
-EXPECTED_ROI_SCALE = 1.25
+#: A tracked person's expected ROI for the learned stage is built as MediaPipe builds its own
+#: from the alignment points: centred on his projected hip centre, turned towards his projected
+#: shoulders, the circle about the hips this times the farthest projected joint (the head top,
+#: hands and feet reach past the joints). An upright ROI centred on the pelvis (1.25 times the
+#: joints' extent) held the man leaning in a kick on Pose2Sim cam03 badly and the landmark
+#: model took the woman behind him (docs/notes/learned.md).
+EXPECTED_ROI_MARGIN = 1.1
 #: Checkpoint key prefix of the segmenter's appearance model (person keys are "<pid>/...").
 APPEARANCE_KEY = "_segmentation_appearance"
 
@@ -247,11 +249,14 @@ class SequenceTracker:
 
     def _expected_rois(self) -> dict[str, list]:
         """``expected_rois`` of the persons at their current pose, for the next frame."""
+        from worker.vision.learned.joint_map import landmark_joints
+
+        skeletons = {pid: self.templates[pid].skeleton for pid in self.ids}
         joints = {
-            pid: self.templates[pid].skeleton.joint_positions(self.trackers[pid].theta)
-            for pid in self.ids
+            pid: sk.joint_positions(self.trackers[pid].theta) for pid, sk in skeletons.items()
         }
-        return expected_rois(self.cameras, joints, self._paired)
+        maps = {pid: landmark_joints(sk.names) for pid, sk in skeletons.items()}
+        return expected_rois(self.cameras, joints, self._paired, maps)
 
     def _landmarks(self, i: int) -> dict[str, list[np.ndarray | None]]:
         """Per person, per view: his learned landmarks of frame i (33, 3) or None, paired
@@ -415,29 +420,47 @@ class SequenceTracker:
 
 
 def expected_rois(
-    cameras: Sequence, joints: dict[str, np.ndarray], paired: dict[str, set[str]]
+    cameras: Sequence,
+    joints: dict[str, np.ndarray],
+    paired: dict[str, set[str]],
+    joint_maps: dict[str, dict[int, int]],
 ) -> dict[str, list]:
-    """Camera -> the ROI of each person (``joints``: pid -> (J, 3) m, his pose) in the views
-    where the last frame's learned persons had no one paired with him (``paired``: pid -> the
-    cameras where one was) and his pelvis projects into the image in front of the camera: an
-    upright square centred on his projected pelvis, EXPECTED_ROI_SCALE times the longer side
-    of his projected joints' box, where the learned stage looks for him in the next frame
-    (``Foreground.expect``)."""
+    """Camera -> the persons expected there (``learned_masks.ExpectedPerson``), for each
+    person (``joints``: pid -> (J, 3) m, his pose) in the views where the last frame's learned
+    persons had no one paired with him (``paired``: pid -> the cameras where one was) and his
+    hip centre projects into the image with every joint in front of the camera: where the
+    learned stage looks for him in the next frame (``Foreground.expect``).
+
+    ``joint_maps``: pid -> BlazePose landmark -> joint index (``learned.joint_map``). The ROI
+    is ``Roi.from_alignment`` of his projected hip centre (landmarks 23, 24; joint 0 where the
+    rig has no hips) and a point towards his shoulders (11, 12; straight up without them) at
+    EXPECTED_ROI_MARGIN times his farthest projected joint; the expected landmarks are his
+    projected joints, NaN where the rig has none.
+    """
+    from worker.vision.foreground.learned_masks import ExpectedPerson
     from worker.vision.learned import Roi
 
     out: dict[str, list] = {}
     for pid, points in joints.items():
+        of = joint_maps.get(pid, {})
         for camera in cameras:
             if camera.name in paired.get(pid, ()):
                 continue
             uv, depth = camera.project_with_depth(points)
-            px, py = uv[0]
-            if np.any(depth <= 0) or not (0 <= px < camera.width and 0 <= py < camera.height):
+            if np.any(depth <= 0):
                 continue
-            side = float(np.max(uv.max(axis=0) - uv.min(axis=0)))
-            out.setdefault(camera.name, []).append(
-                Roi(float(px), float(py), EXPECTED_ROI_SCALE * side)
-            )
+            hip = uv[[of[23], of[24]]].mean(axis=0) if {23, 24} <= set(of) else uv[0]
+            if not (0 <= hip[0] < camera.width and 0 <= hip[1] < camera.height):
+                continue
+            up = uv[[of[11], of[12]]].mean(axis=0) - hip if {11, 12} <= set(of) else (0, -1)
+            norm = float(np.hypot(*up))
+            direction = np.asarray(up) / norm if norm > 0 else np.array([0.0, -1.0])
+            radius = EXPECTED_ROI_MARGIN * float(np.max(np.linalg.norm(uv - hip, axis=1)))
+            landmarks = np.full((33, 2), np.nan)
+            for k, j in of.items():
+                landmarks[k] = uv[j]
+            roi = Roi.from_alignment(hip, hip + radius * direction)
+            out.setdefault(camera.name, []).append(ExpectedPerson(roi, landmarks))
     return out
 
 
