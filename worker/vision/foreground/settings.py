@@ -41,13 +41,14 @@ class LearnedMaskSettings(BaseModel):
         0.5, gt=0, lt=1, description="persons with a lower pose presence are left out"
     )
     rois_from_tracking: bool = Field(
-        False,
+        True,
         description="while tracking, a tracked person whom no person found in a view was "
         "paired with in the previous frame is looked for there again (landmark model, no "
-        "detector) in the ROI his previous pose projects to; False: the stage's own ROIs "
-        "only (the previous frame's landmarks, the detector where a view lost everyone), the "
-        "default: on Pose2Sim it found the man again in cam03 but with landmarks about 100 px "
-        "off his joints, which pulled his pose off in the other views (docs/REAL_FOOTAGE.md)",
+        "detector) in the ROI his previous pose projects to, and kept only if his landmarks "
+        "lie where that pose projects them (learned_masks.checked_expected); False: the "
+        "stage's own ROIs only (the previous frame's landmarks, the detector where a view "
+        "lost everyone). On Pose2Sim it keeps the man in cam03 from frame 40, where the "
+        "stage loses him (docs/REAL_FOOTAGE.md)",
     )
 
 
