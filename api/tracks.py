@@ -48,6 +48,11 @@ class PersonFrame(BaseModel):
     )
     global_optimisation: bool = Field(False, description="whether Sec. 4.1.2 ran this frame")
     global_dofs: int = Field(0, ge=0, description="h, the dimension of the global search space")
+    local_notes: list[str] = Field(
+        default_factory=list,
+        description="notes of the local optimisation (Sec. 4.1.1): why it stopped early, or "
+        "that its first iteration was retried with the later iterations' texture weight",
+    )
     refinement_residual_px: float | None = Field(
         None, description="mean contour distance after surface refinement, pixels"
     )

@@ -34,6 +34,7 @@ from worker.vision.tracking.local_optimisation import (
 )
 from worker.vision.tracking.observations import observe
 from worker.vision.tracking.prediction import PredictionError, fit_autoregression, predict_pose
+from worker.vision.tracking.profiles import profile
 from worker.vision.tracking.settings import TrackingSettings
 
 # Tolerances and scene sizes, all in one place.
@@ -456,6 +457,67 @@ def test_texture_speeds_up_the_first_iteration(textured_pair):
     assert runs["texture"].texture_inliers > SIFT_CORRECT_SHARE * len(textured_pair["matches"])
     after = _joint_error_mm(skeleton, runs["texture"].theta, theta_b)
     assert after.mean() < JOINT_ERROR_MM
+
+
+WRONG_MATCHES_PER_VIEW = 100
+WRONG_MATCH_PX = 35.0  # inside the first iteration's 40 px gate, outside the later 6 px
+
+
+def _wrong_texture(template, theta, cameras, seed: int = 0) -> Correspondences:
+    """Texture matches that point far away: per view WRONG_MATCHES_PER_VIEW random vertices,
+    each matched to its projection at ``theta`` moved WRONG_MATCH_PX in a random direction."""
+    rng = np.random.default_rng(seed)
+    posed = template.pose(theta)
+    vertex, camera, pixel = [], [], []
+    for c, cam in enumerate(cameras):
+        v = rng.choice(len(posed), WRONG_MATCHES_PER_VIEW, replace=False)
+        angle = rng.uniform(0.0, 2.0 * np.pi, len(v))
+        offset = WRONG_MATCH_PX * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+        vertex.append(v)
+        camera.append(np.full(len(v), c))
+        pixel.append(cam.project(posed[v]) + offset)
+    n = WRONG_MATCHES_PER_VIEW * len(cameras)
+    return Correspondences(
+        np.concatenate(vertex), np.concatenate(camera), np.concatenate(pixel), np.full(n, TEXTURE)
+    )
+
+
+def test_rejected_texture_led_first_iteration_is_retried_with_alpha_after(template, scene):
+    """Wrong SIFT matches with alpha_first = 2 make every halving of the first step raise the
+    energy (docs/notes/rigs.md, Xbot p2 frame 3). Without the retry the pose stays at the
+    start (56 mm off); retried with alpha_after it converges (measured 3.6 mm, 5 iterations)."""
+    skeleton = template.skeleton
+    cameras = [o.camera for o in scene["observations"]]
+    texture = _wrong_texture(template, scene["theta0"], cameras)
+    runs = {}
+    for retry in (False, True):
+        settings = TrackingSettings()
+        local = settings.local.model_copy(update={"retry_first_with_alpha_after": retry})
+        runs[retry] = local_optimisation(
+            template,
+            scene["theta0"],
+            scene["observations"],
+            theta_prediction=scene["theta0"],
+            texture=texture,
+            settings=settings.model_copy(update={"local": local}),
+        )
+    plain, retried = runs[False], runs[True]
+    assert plain.iterations == 0
+    assert np.array_equal(plain.theta, scene["theta0"])
+    assert plain.notes == ["iteration 0: no step lowered the energy, stopped"]
+    assert not any("retried" in note for note in plain.notes)
+    assert retried.iterations >= 2
+    assert "retried with alpha 0.1" in retried.notes[0]
+    assert np.all(np.diff(retried.energies) <= 0.0), retried.energies
+    assert retried.energies[-1] < ENERGY_DROP * retried.energies[0]
+    after = _joint_error_mm(skeleton, retried.theta, scene["theta_true"])
+    assert after.mean() < JOINT_ERROR_MM, f"mean joint error {after.mean():.2f} mm"
+    assert after.max() < JOINT_ERROR_MAX_MM, f"worst joint error {after.max():.2f} mm"
+
+
+def test_paper_profile_does_not_retry_the_first_iteration():
+    assert TrackingSettings().local.retry_first_with_alpha_after
+    assert not profile("paper").tracking.local.retry_first_with_alpha_after
 
 
 def test_correspondences_table_keeps_rows_together():

@@ -41,7 +41,12 @@ Per iteration (settings.local):
 
 Step control. A step is accepted when neither the iteration's objective nor the contour energy
 (mean squared point-to-ray distance, mm^2, eq. (5)) rises at the new pose; otherwise it is
-halved, up to ``MAX_STEP_HALVINGS`` times, and then the optimisation stops.
+halved, up to ``MAX_STEP_HALVINGS`` times, and then the optimisation stops. Not in the paper:
+when this happens in the first iteration and ``retry_first_with_alpha_after`` is set (the
+default; off in the ``paper`` profile), that iteration is tried once more with alpha =
+``alpha_after`` (same texture gate), so wrong SIFT matches leading the first step do not end
+the frame at the previous pose; a note in LocalResult.notes says so (measurements:
+docs/notes/rigs.md).
 """
 
 from __future__ import annotations
@@ -103,7 +108,8 @@ class LocalResult:
     vertices: (V, 3) float64, metres, the surface posed at ``theta`` (DQS).
     iterations: Gauss-Newton iterations whose step was accepted.
     texture_inliers: texture correspondences within ``texture_outlier_px`` at the final pose.
-    notes: why the iterations stopped early, if they did.
+    notes: why the iterations stopped early, if they did, and whether the first iteration was
+        retried with ``alpha_after`` (``retry_first_with_alpha_after``).
     """
 
     theta: np.ndarray
@@ -620,6 +626,16 @@ def local_optimisation(
         objectives.append(current)
         delta = _gauss_newton_delta(problem, state, inliers, alpha, beta, prediction)
         new_state = _line_search(problem, state, delta, inliers, alpha, beta, current)
+        if new_state is None and it == 0 and local.retry_first_with_alpha_after:
+            alpha = local.alpha_after
+            notes.append(
+                f"iteration 0: no step lowered the energy with alpha {local.alpha_first:g}, "
+                f"retried with alpha {alpha:g}"
+            )
+            current = _objective(problem, state, inliers, alpha, beta)
+            objectives[-1] = current
+            delta = _gauss_newton_delta(problem, state, inliers, alpha, beta, prediction)
+            new_state = _line_search(problem, state, delta, inliers, alpha, beta, current)
         if new_state is None:
             notes.append(f"iteration {it}: no step lowered the energy, stopped")
             break

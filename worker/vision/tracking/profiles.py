@@ -19,7 +19,9 @@ setting controls switched off. The settings the two profiles set differently (de
   ``silhouettes.learned.mode`` "without_plate" -> "off" (learned person masks as the foreground
   of views without a plate, ``worker.vision.foreground.learned_masks``);
   ``local.keypoint_weight`` 0.5 -> 0 (the learned landmarks as joint rows of eq. (3),
-  ``worker.vision.tracking.keypoint_rows``); ``global.keypoint_weight`` 100 -> 0 and
+  ``worker.vision.tracking.keypoint_rows``); ``local.retry_first_with_alpha_after`` True ->
+  False (a rejected first iteration retried with alpha = 0.1, ``worker.vision.tracking.
+  local_optimisation``); ``global.keypoint_weight`` 100 -> 0 and
   ``global.keypoint_misalignment_body`` 0.1 -> None, ``global.keypoint_test_replaces_contour``
   True -> False (the landmarks in eq. (9)'s fitness and
   beside eq. (5)'s test, ``worker.vision.tracking.keypoint_energy``);
@@ -102,6 +104,7 @@ def _paper() -> Profile:
                     "max_contour_points_per_view": PAPER_ALL_CONTOUR_POINTS,
                     "contour_render_side_px": None,  # full image resolution
                     "keypoint_weight": 0.0,  # no learned landmarks in eq. (3)
+                    "retry_first_with_alpha_after": False,  # eq. (4)'s alpha = 2.0 only
                 }
             ),
             "refinement": default.refinement.model_copy(update={"displacement": "free"}),

@@ -327,6 +327,7 @@ class SequenceTracker:
             },
             global_optimisation=est.global_ran,
             global_dofs=est.global_dofs,
+            local_notes=est.local_notes,
             refinement_residual_px=est.refinement_residual_px,
             seconds=est.seconds,
         )

@@ -29,6 +29,13 @@ class LocalOptimisationSettings(BaseModel):
     iterations: int = Field(8, ge=1, description="Gauss-Newton iterations of eq. (4) per frame")
     alpha_first: float = Field(2.0, description="sum w^T = alpha sum w^C in the first iteration")
     alpha_after: float = Field(0.1, description="the same ratio in later iterations")
+    retry_first_with_alpha_after: bool = Field(
+        True,
+        description="when no step of the first iteration (texture weight alpha_first) lowers "
+        "the energy, retry that iteration once with alpha_after before stopping: a texture-led "
+        "first step can be wrong when the SIFT matches are (docs/notes/rigs.md); False stops "
+        "at once (the paper)",
+    )
     beta: float = Field(
         0.05, ge=0, description="weight of the regulariser beta*theta_j = beta*theta_hat_j, m/rad"
     )

@@ -50,7 +50,8 @@ class FrameEstimate:
     carried_vertices: (V, 3) the surface that initiates the next frame, V = lambda V^r +
     (1 - lambda) V^p (Sec. 4.2, last paragraph; = vertices without refinement).
     joints: (J, 3) joint positions, metres. limb_energies_mm2: (J,) E_m of eq. (5) after the
-    local optimisation (NaN where a limb had no contour correspondence).
+    local optimisation (NaN where a limb had no contour correspondence). local_notes: the
+    local optimisation's LocalResult.notes (why it stopped early, a retried first iteration).
     """
 
     theta: np.ndarray
@@ -62,6 +63,7 @@ class FrameEstimate:
     global_dofs: int = 0
     refinement_residual_px: float | None = None
     stage_seconds: dict[str, float] = field(default_factory=dict)
+    local_notes: list[str] = field(default_factory=list)
 
     @property
     def seconds(self) -> float:
@@ -195,9 +197,11 @@ class PersonTracker:
 
         n_joints = self.template.skeleton.n_joints
         energies = np.full(n_joints, np.nan)
+        local_notes: list[str] = []
         if run_local:
             local = self._local_optimisation(obs, prediction, texture)
             theta = local.theta
+            local_notes = list(local.notes)
             lap("local")
             keypoints = self._keypoint_energy(local.theta, obs)
             energies, dofs = self._misaligned_limbs(local, obs, keypoints)
@@ -234,6 +238,7 @@ class PersonTracker:
             global_dofs=h,
             refinement_residual_px=residual,
             stage_seconds=times,
+            local_notes=local_notes,
         )
 
     # ----------------------------------------------------------------- steps of Algorithm 1
