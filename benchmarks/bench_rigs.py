@@ -2,7 +2,8 @@
 
 Run: .venv/bin/python benchmarks/bench_rigs.py [--rig {bvh,xbot}] [--frames N] [--cameras C]
      [--size PX] [--work DIR] [--sift-min-inside X] [--sift-relative X] [--unfreeze]
-     [--unexplained] [--occlusion {labels,depth,render}] [--occlusion-margin M] [--json FILE]
+     [--no-retry] [--unexplained] [--occlusion {labels,depth,render}] [--occlusion-margin M]
+     [--json FILE]
 
 Synthesises ``troupe synth --rig RIG --motion salsa --persons 2 --cameras C --width PX
 --height PX --frames N --sensor-noise 2 --distortion-k1 -0.08`` (the CMU salsa pair,
@@ -63,6 +64,8 @@ def settings_of(args: argparse.Namespace) -> TrackingSettings:
             if v is not None
         }
     )
+    if args.no_retry:
+        local = local.model_copy(update={"retry_first_with_alpha_after": False})
     if args.ar:
         local = local.model_copy(
             update={"autoregression_coefficients": tuple(float(a) for a in args.ar.split(","))}
@@ -134,6 +137,11 @@ def main() -> None:
     ap.add_argument("--sift-min-inside", type=float, default=None)
     ap.add_argument("--sift-relative", type=float, default=None)
     ap.add_argument("--unfreeze", action="store_true", help="optimise every joint of the rig")
+    ap.add_argument(
+        "--no-retry",
+        action="store_true",
+        help="local.retry_first_with_alpha_after False (a rejected first iteration stops)",
+    )
     ap.add_argument(
         "--ar",
         default=None,
