@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python benchmarks/bench_rigs.py [--rig {bvh,xbot}] [--frames N] [--cameras C]
      [--size PX] [--work DIR] [--sift-min-inside X] [--sift-relative X] [--unfreeze]
-     [--no-retry] [--unexplained] [--occlusion {labels,depth,render}] [--occlusion-margin M]
+     [--no-retry] [--alpha-first A] [--unexplained] [--occlusion {labels,depth,render}] [--occlusion-margin M]
      [--json FILE]
 
 Synthesises ``troupe synth --rig RIG --motion salsa --persons 2 --cameras C --width PX
@@ -60,6 +60,7 @@ def settings_of(args: argparse.Namespace) -> TrackingSettings:
             for k, v in (
                 ("sift_min_inside_sizes", args.sift_min_inside),
                 ("sift_min_inside_relative", args.sift_relative),
+                ("alpha_first", args.alpha_first),
             )
             if v is not None
         }
@@ -141,6 +142,12 @@ def main() -> None:
         "--no-retry",
         action="store_true",
         help="local.retry_first_with_alpha_after False (a rejected first iteration stops)",
+    )
+    ap.add_argument(
+        "--alpha-first",
+        type=float,
+        default=None,
+        help="local.alpha_first: the texture weight of the first iteration (default 2.0)",
     )
     ap.add_argument(
         "--ar",
