@@ -195,9 +195,7 @@ def without_converged(evidence: FrameEvidence, min_presence: float) -> FrameEvid
         kept: list[Hashable] = []
         for key in order:
             e = by_key[key]
-            if e.score >= min_presence and any(same_person(e, by_key[k]) for k in kept):
-                continue
-            if e.score >= min_presence:
+            if e.score >= min_presence and not any(same_person(e, by_key[k]) for k in kept):
                 kept.append(key)
         persons[cam] = {k: e for k, e in by_key.items() if k in kept or e.score < min_presence}
     return FrameEvidence(frame=evidence.frame, persons=persons, detections=evidence.detections)

@@ -622,20 +622,15 @@ def local_optimisation(
         if len(state.contour) == 0 and not inliers.any():
             notes.append(f"iteration {it}: no correspondences")
             break
-        current = _objective(problem, state, inliers, alpha, beta)
-        objectives.append(current)
-        delta = _gauss_newton_delta(problem, state, inliers, alpha, beta, prediction)
-        new_state = _line_search(problem, state, delta, inliers, alpha, beta, current)
+        current, new_state = _step(problem, state, inliers, alpha, beta, prediction)
         if new_state is None and it == 0 and local.retry_first_with_alpha_after:
             alpha = local.alpha_after
             notes.append(
                 f"iteration 0: no step lowered the energy with alpha {local.alpha_first:g}, "
                 f"retried with alpha {alpha:g}"
             )
-            current = _objective(problem, state, inliers, alpha, beta)
-            objectives[-1] = current
-            delta = _gauss_newton_delta(problem, state, inliers, alpha, beta, prediction)
-            new_state = _line_search(problem, state, delta, inliers, alpha, beta, current)
+            current, new_state = _step(problem, state, inliers, alpha, beta, prediction)
+        objectives.append(current)
         if new_state is None:
             notes.append(f"iteration {it}: no step lowered the energy, stopped")
             break
@@ -643,6 +638,21 @@ def local_optimisation(
         energies.append(state.contour_energy_mm2)
         accepted += 1
     return _result(problem, state, energies, objectives, notes, accepted, settings)
+
+
+def _step(
+    problem: _Problem,
+    state: _State,
+    inliers: np.ndarray,
+    alpha: float,
+    beta: float,
+    prediction: np.ndarray,
+) -> tuple[float, _State | None]:
+    """One Gauss-Newton iteration at ``state`` with texture weight ``alpha``: the objective
+    there and the state the line search accepts (None when no step lowers the energy)."""
+    current = _objective(problem, state, inliers, alpha, beta)
+    delta = _gauss_newton_delta(problem, state, inliers, alpha, beta, prediction)
+    return current, _line_search(problem, state, delta, inliers, alpha, beta, current)
 
 
 def _result(
