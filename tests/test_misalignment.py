@@ -20,6 +20,7 @@ from worker.vision.tracking.misalignment import (
     MisalignmentError,
     detect_misalignment,
     label_limbs,
+    labelling_dof,
     limb_energies,
     projection_dof,
 )
@@ -90,6 +91,38 @@ def test_a_three_dof_joint_labels_nothing_else(template):
         misaligned = np.zeros(skeleton.n_joints, dtype=bool)
         misaligned[skeleton.index[joint]] = True
         assert np.array_equal(label_limbs(skeleton, misaligned), misaligned)
+
+
+def _ball_joint_arm():
+    """A rig's arm: every joint a 3-DoF ball joint (SecondLife names), a finger frozen."""
+    from worker.vision.body.skeleton import Joint, Skeleton
+
+    xyz, none = np.eye(3), np.zeros((0, 3))
+    rows = [("hip", -1, xyz), ("chest", 0, xyz), ("lShldr", 1, xyz), ("lForeArm", 2, xyz),
+            ("lHand", 3, xyz), ("lIndex1", 4, none)]  # fmt: skip
+    return Skeleton(
+        [Joint(n, p, np.array([0.0, 0.1 * k, 1.0]), axes=a) for k, (n, p, a) in enumerate(rows)]
+    )
+
+
+def test_a_rigs_hand_labels_its_arm_with_the_body_dof():
+    skeleton = _ball_joint_arm()
+    assert labelling_dof(skeleton).tolist() == [3, 3, 3, 3, 3, 0]
+    assert labelling_dof(skeleton, body=True).tolist() == [3, 3, 3, 1, 2, 0]
+    for hand in ("lHand", "lIndex1"):  # the frozen finger walks to the hand in both rules
+        misaligned = np.zeros(skeleton.n_joints, dtype=bool)
+        misaligned[skeleton.index[hand]] = True
+        own = {skeleton.names[j] for j in np.flatnonzero(label_limbs(skeleton, misaligned))}
+        body = label_limbs(skeleton, misaligned, labelling_dof(skeleton, body=True))
+        assert own == {hand, "lHand"}
+        assert {skeleton.names[j] for j in np.flatnonzero(body)} == {
+            hand, "lHand", "lForeArm", "lShldr"
+        }  # fmt: skip
+
+
+def test_the_body_dof_rule_leaves_the_built_in_human_alone(template):
+    skeleton = template.skeleton
+    assert np.array_equal(labelling_dof(skeleton, body=True), labelling_dof(skeleton))
 
 
 def test_projection_keeps_the_labelled_dof(template):

@@ -16,7 +16,7 @@ from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 from worker.vision.synth.bvh import read_bvh
 from worker.vision.synth.bvh_rig import bvh_skeleton, bvh_thetas
 from worker.vision.synth.retarget import AXES_TO_Z_UP
-from worker.vision.tracking.rig_dof import freeze_joints, frozen_joints
+from worker.vision.tracking.rig_dof import freeze_joints, frozen_joints, limb_bones
 from worker.vision.tracking.settings import RigSettings
 
 BVH_DIR = Path("beemsoft__webxr-handtracking-playground/public/shared/bvh")
@@ -104,6 +104,22 @@ def test_frozen_rig_dof(rig_bundle):
     assert unfrozen is t and t.skeleton.n_dof == 6 + 3 * (BVH_JOINTS - 1)
 
 
+@pytest.mark.slow
+def test_frozen_joints_count_for_their_parent_limb(rig_bundle):
+    t = freeze_joints(load_template(rig_bundle / "templates" / "p1.glb", name="p1"), RigSettings())
+    names = t.skeleton.names
+    frozen = set(t.metadata["frozen_joints"])
+    bones = limb_bones(t)
+    assert bones.shape == t.dominant_bone.shape
+    # No vertex is left on a frozen limb; the others keep their own.
+    assert not {names[b] for b in np.unique(bones)} & frozen
+    kept = np.array([names[b] not in frozen for b in t.dominant_bone])
+    assert np.array_equal(bones[kept], t.dominant_bone[kept])
+    # A finger's vertices (two frozen joints deep) count for the hand.
+    finger = t.dominant_bone == names.index("lIndex2")
+    assert finger.any() and np.all(bones[finger] == names.index("lHand"))
+
+
 def test_built_in_template_keeps_its_dof():
     from worker.vision.body.human_template import BodyShape, human_template
 
@@ -111,3 +127,4 @@ def test_built_in_template_keeps_its_dof():
     assert frozen_joints(t, RigSettings()) == []
     assert freeze_joints(t, RigSettings()) is t
     assert t.skeleton.n_dof == 39
+    assert limb_bones(t) is t.dominant_bone or np.array_equal(limb_bones(t), t.dominant_bone)

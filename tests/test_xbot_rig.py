@@ -11,7 +11,7 @@ import pytest
 from testdata_files import find_testdata
 
 from worker.vision.body.gltf_template import load_template
-from worker.vision.body.rig_joints import is_scored, joint_kind
+from worker.vision.body.rig_joints import body_dof, is_scored, joint_kind
 from worker.vision.bundle import load_bundle
 from worker.vision.synth.bundle_writer import SynthOptions, synthesize
 from worker.vision.synth.bvh_rig import bvh_skeleton, bvh_thetas
@@ -79,6 +79,18 @@ def test_mixamo_joint_kinds():
     for bare in body:
         assert joint_kind(_name(bare)) is None, bare
     assert not is_scored(_name("LeftHandIndex1")) and is_scored(_name("LeftHand"))
+
+
+def test_mixamo_body_dof():
+    # The labelling walk of eq. (5) counts these with the body's DoF (elbow and knee hinges,
+    # wrist and ankle two axes); the thigh (UpLeg), the upper arm and the fingers keep theirs.
+    dof = {"LeftForeArm": 1, "RightLeg": 1, "LeftHand": 2, "RightFoot": 2}
+    for bare, n in dof.items():
+        assert body_dof(_name(bare)) == n, bare
+    for bare in ("LeftUpLeg", "LeftArm", "Spine", "LeftHandIndex1", "LeftToeBase"):
+        assert body_dof(_name(bare)) is None, bare
+    for name, n in {"lForeArm": 1, "rShin": 1, "lHand": 2, "rFoot": 2, "lThigh": None}.items():
+        assert body_dof(name) == n, name  # the SecondLife skeleton of the CMU clips
 
 
 def test_xbot_template(xbot):

@@ -28,6 +28,19 @@ UNSCORED_KINDS = ("fingers", "eyes")
 
 _PATTERNS = {kind: re.compile(p, re.IGNORECASE) for kind, p in JOINT_KINDS.items()}
 
+#: Rig joints the body moves with fewer axes than a rig's ball joint gives them, and that
+#: number: the elbow and the knee are hinges, the wrist and the ankle have two axes (Troupe's
+#: built-in human, worker.vision.body.human_skeleton, has exactly these DoF). SecondLife
+#: lForeArm / lShin / lHand / lFoot, Mixamo LeftForeArm / LeftLeg (not LeftUpLeg) / LeftHand /
+#: LeftFoot; regular expressions, searched case-insensitively.
+BODY_DOF: tuple[tuple[str, int], ...] = (
+    (r"forearm$|lowerarm$|elbow", 1),
+    (r"shin$|(?<!up)leg$|calf$|knee", 1),
+    (r"hand$|wrist", 2),
+    (r"foot$|ankle", 2),
+)
+_BODY_DOF = tuple((re.compile(p, re.IGNORECASE), n) for p, n in BODY_DOF)
+
 
 def joint_kind(name: str) -> str | None:
     """The kind of joint ``name`` (a key of JOINT_KINDS), or None for a body joint."""
@@ -40,3 +53,11 @@ def joint_kind(name: str) -> str | None:
 def is_scored(name: str) -> bool:
     """Whether joint ``name`` counts in the headline joint error (not a finger or an eye)."""
     return joint_kind(name) not in UNSCORED_KINDS
+
+
+def body_dof(name: str) -> int | None:
+    """The DoF the body moves joint ``name`` with where BODY_DOF names it, else None."""
+    for pattern, n in _BODY_DOF:
+        if pattern.search(name):
+            return n
+    return None

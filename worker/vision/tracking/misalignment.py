@@ -16,7 +16,11 @@ stays small exactly when it should be large. A limb with E_m above E_bar
 kinematic chain is then walked towards the root: when the joint of a labelled limb has fewer
 than three DoF (elbow, knee, wrist, ...), its parent limb is labelled too, and so on from the
 parent (a wrong shank may come from a thigh rotated about its own axis; Fig. 3 (c, d)). The
-root joint counts as having the six DoF of the global twist.
+root joint counts as having the six DoF of the global twist. A rig gives the elbow, knee, wrist
+and ankle 3-DoF ball joints where the body has 1 or 2 axes; with
+``settings.global_.label_through_body_hinges`` (default; not the paper profile) the walk counts
+them with the body's DoF (``labelling_dof``), so that a rig's lost hand labels its arm as the
+built-in human's does.
 
 Coverage test (an addition to the paper, off by default: ``settings.global_.
 coverage_threshold_mm2``, None; it ran the global optimisation more often without lowering the
@@ -31,6 +35,9 @@ its closest compatible projected outline vertex, and
 
 over the pixels matched to vertices of limb m, the same point-to-ray distance as eq. (5). A
 limb with C_m above the threshold is misaligned as well.
+
+Joints the rig settings froze (``worker.vision.tracking.rig_dof``) are no limbs of their own
+here: their vertices count for the nearest ancestor that kept its DoF (``limb_bones``).
 
 With several persons, outline vertices within ``local.occlusion_margin_px`` of another
 person's pixels have no correspondence (``contour_correspondences``; docs/notes/profiles.md).
@@ -49,6 +56,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from worker.vision.body.rig_joints import body_dof
 from worker.vision.body.skeleton import ROOT_DOF, Skeleton
 from worker.vision.body.template import BodyTemplate
 from worker.vision.tracking.correspondences import (
@@ -62,6 +70,7 @@ from worker.vision.tracking.correspondences import (
 )
 from worker.vision.tracking.local_optimisation import MM_PER_M, point_to_ray_residuals
 from worker.vision.tracking.observations import ViewObservation
+from worker.vision.tracking.rig_dof import limb_bones
 from worker.vision.tracking.settings import GlobalOptimisationSettings
 
 #: A joint with fewer DoF than this passes the label on to its parent limb (paper: "less than
@@ -218,18 +227,42 @@ def coverage_energies(
     return energies, counts
 
 
-def label_limbs(skeleton: Skeleton, misaligned: np.ndarray) -> np.ndarray:
+def labelling_dof(skeleton: Skeleton, body: bool = False) -> np.ndarray:
+    """The DoF count per joint that the labelling walk of Fig. 3 tests against three.
+
+    body False: each joint's own DoF (the paper). body True: a rig joint that the body moves
+    with fewer axes (worker.vision.body.rig_joints.BODY_DOF: elbow, knee, wrist, ankle) counts
+    with those, although the rig gives it a 3-DoF ball joint: a rig's misaligned hand then
+    labels its forearm and upper arm as the built-in human's does (its wrist and elbow have 2
+    and 1 DoF), since the hand's own rotation cannot move the wrist back. Joints with no DoF
+    of their own (frozen) count as 0 either way. Returns (J,) int64.
+    """
+    own = np.array([j.n_dof for j in skeleton.joints], dtype=np.int64)
+    if not body:
+        return own
+    anatomical = [body_dof(j.name) for j in skeleton.joints]
+    return np.array(
+        [n if a is None else min(n, a) for n, a in zip(own, anatomical, strict=True)],
+        dtype=np.int64,
+    )
+
+
+def label_limbs(
+    skeleton: Skeleton, misaligned: np.ndarray, dof: np.ndarray | None = None
+) -> np.ndarray:
     """Misaligned limbs plus the parents reached through joints with < 3 DoF (module
-    docstring). misaligned: (J,) bool. Returns (J,) bool."""
+    docstring). misaligned: (J,) bool. dof: (J,) int64, the DoF per joint the walk tests
+    (``labelling_dof``); None: each joint's own. Returns (J,) bool."""
     misaligned = np.asarray(misaligned, dtype=bool)
     if misaligned.shape != (skeleton.n_joints,):
         raise MisalignmentError(
             f"misaligned: expected shape ({skeleton.n_joints},), got {misaligned.shape}"
         )
+    dof = labelling_dof(skeleton) if dof is None else np.asarray(dof, dtype=np.int64)
     labelled = misaligned.copy()
     for m in np.flatnonzero(misaligned):
         j = int(m)
-        while j > 0 and skeleton.joints[j].n_dof < FULL_JOINT_DOF:
+        while j > 0 and dof[j] < FULL_JOINT_DOF:
             j = int(skeleton.parents[j])
             labelled[j] = True
     return labelled
@@ -273,8 +306,9 @@ def detect_misalignment(
     """
     settings = GlobalOptimisationSettings() if settings is None else settings
     skeleton = template.skeleton
+    bones = limb_bones(template)
     energies, counts = limb_energies(
-        skeleton.n_joints, vertices, template.dominant_bone, correspondences, observations
+        skeleton.n_joints, vertices, bones, correspondences, observations
     )
     misaligned = np.nan_to_num(energies, nan=0.0) > settings.misalignment_threshold_mm2
     if not contour_test:
@@ -285,7 +319,7 @@ def detect_misalignment(
             skeleton.n_joints,
             np.asarray(vertices, dtype=np.float64),
             template.faces,
-            template.dominant_bone,
+            bones,
             outline,
             observations,
             settings.misalignment_search_px,
@@ -293,7 +327,9 @@ def detect_misalignment(
         misaligned |= np.nan_to_num(coverage, nan=0.0) > settings.coverage_threshold_mm2
     if keypoint_misaligned is not None:
         misaligned |= np.asarray(keypoint_misaligned, dtype=bool)
-    labelled = label_limbs(skeleton, misaligned)
+    labelled = label_limbs(
+        skeleton, misaligned, labelling_dof(skeleton, settings.label_through_body_hinges)
+    )
     whole = bool(labelled.mean() > settings.whole_space_fraction)
     if whole:
         dof = np.arange(skeleton.n_dof, dtype=np.int64)

@@ -25,6 +25,9 @@ setting controls switched off. The settings the two profiles set differently (de
   ``global.keypoint_misalignment_body`` 0.1 -> None, ``global.keypoint_test_replaces_contour``
   True -> False (the landmarks in eq. (9)'s fitness and
   beside eq. (5)'s test, ``worker.vision.tracking.keypoint_energy``);
+  ``global.label_through_body_hinges`` True -> False (a rig's elbow, knee, wrist and ankle
+  counted with the body's DoF in Fig. 3's labelling walk, ``worker.vision.tracking.
+  misalignment``; the built-in human is labelled the same either way);
 * segmentation: ``prior.grid_px`` 48 -> PAPER_FULL_RESOLUTION_PX, ``prior.proxy_faces``
   3000 -> 0, ``prior.roi_margin_px`` 12 -> PAPER_NO_CROP_MARGIN_PX,
   ``prior.contour_depth_scale`` 0.5 -> 1.0 (the shape prior of eq. (18)-(22) and the depth
@@ -97,6 +100,7 @@ def _paper() -> Profile:
                     "keypoint_weight": 0.0,  # no learned landmarks in eq. (9)
                     "keypoint_misalignment_body": None,  # eq. (5) alone
                     "keypoint_test_replaces_contour": False,
+                    "label_through_body_hinges": False,  # each joint's own DoF (Fig. 3)
                 }
             ),
             "local": default.local.model_copy(

@@ -49,3 +49,25 @@ def tracking_template(path, name: str, settings: RigSettings) -> BodyTemplate:
     from worker.vision.body.gltf_template import load_template
 
     return freeze_joints(load_template(path, name=name), settings)
+
+
+def limb_bones(template: BodyTemplate) -> np.ndarray:
+    """The dominant bone m_i of every vertex with the frozen joints folded into their parents.
+
+    A joint that :func:`freeze_joints` froze moves rigidly with its parent, so for the
+    misalignment test of eq. (5) its vertices belong to the nearest ancestor that kept its DoF
+    (a finger's to the hand): a frozen limb has no DoF of its own to correct, and tested alone
+    its few thin contour correspondences (fingers at a few pixels wide) flag it in most frames.
+    Returns (V,) int64 joint indices; ``template.dominant_bone`` itself when nothing is frozen.
+    """
+    frozen = set(template.metadata.get("frozen_joints") or ())
+    bones = np.asarray(template.dominant_bone, dtype=np.int64)
+    if not frozen:
+        return bones
+    skeleton = template.skeleton
+    owner = np.arange(skeleton.n_joints, dtype=np.int64)
+    for j in range(skeleton.n_joints):  # parents precede children
+        p = int(skeleton.parents[j])
+        if p >= 0 and skeleton.names[j] in frozen:
+            owner[j] = owner[p]
+    return owner[bones]

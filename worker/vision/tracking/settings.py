@@ -123,6 +123,14 @@ class GlobalOptimisationSettings(BaseModel):
         "correspondences (and its large error) instead of losing them to the local "
         "optimisation's contour_search_px",
     )
+    label_through_body_hinges: bool = Field(
+        True,
+        description="the labelling walk of Fig. 3 (a misaligned limb labels its parent while "
+        "its joint has fewer than three DoF) counts a rig's elbow, knee, wrist and ankle with "
+        "the body's 1, 1, 2, 2 DoF, not the rig's 3 (worker.vision.body.rig_joints.BODY_DOF); "
+        "Troupe's built-in human has exactly those DoF, so only rigs see a difference; False: "
+        "each joint's own DoF (the paper)",
+    )
     coverage_threshold_mm2: float | None = Field(
         None,
         gt=0,
