@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python benchmarks/bench_rigs.py [--rig {bvh,xbot}] [--frames N] [--cameras C]
      [--size PX] [--work DIR] [--sift-min-inside X] [--sift-relative X] [--unfreeze]
-     [--no-retry] [--alpha-first A] [--unexplained] [--occlusion {labels,depth,render}] [--occlusion-margin M]
+     [--no-retry] [--alpha-first A] [--no-hinges] [--unexplained] [--occlusion {labels,depth,render}] [--occlusion-margin M]
      [--json FILE]
 
 Synthesises ``troupe synth --rig RIG --motion salsa --persons 2 --cameras C --width PX
@@ -76,7 +76,7 @@ def settings_of(args: argparse.Namespace) -> TrackingSettings:
         update["rig"] = default.rig.model_copy(update={"frozen": ()})
     if args.unexplained:
         update["unexplained"] = default.unexplained.model_copy(update={"enabled": True})
-    occlusion = {
+    global_update = {
         k: v
         for k, v in (
             ("occlusion", args.occlusion),
@@ -84,8 +84,10 @@ def settings_of(args: argparse.Namespace) -> TrackingSettings:
         )
         if v is not None
     }
-    if occlusion:
-        update["global_"] = default.global_.model_copy(update=occlusion)
+    if args.no_hinges:
+        global_update["label_through_body_hinges"] = False
+    if global_update:
+        update["global_"] = default.global_.model_copy(update=global_update)
     return default.model_copy(update=update)
 
 
@@ -165,6 +167,12 @@ def main() -> None:
     )
     ap.add_argument(
         "--occlusion-margin", type=float, default=None, help="global.occlusion_depth_margin_m"
+    )
+    ap.add_argument(
+        "--no-hinges",
+        action="store_true",
+        help="global.label_through_body_hinges False: the labelling walk counts each rig "
+        "joint's own DoF (the paper)",
     )
     ap.add_argument("--tag", default="default", help="name of the tracking run's folder")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
