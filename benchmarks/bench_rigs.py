@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python benchmarks/bench_rigs.py [--rig {bvh,xbot}] [--frames N] [--cameras C]
      [--size PX] [--work DIR] [--sift-min-inside X] [--sift-relative X] [--unfreeze]
-     [--no-retry] [--alpha-first A] [--no-hinges] [--unexplained] [--occlusion {labels,depth,render}] [--occlusion-margin M]
+     [--no-retry] [--alpha-first A] [--no-hinges] [--options JSON] [--unexplained] [--occlusion {labels,depth,render}] [--occlusion-margin M]
      [--json FILE]
 
 Synthesises ``troupe synth --rig RIG --motion salsa --persons 2 --cameras C --width PX
@@ -53,7 +53,8 @@ ARMS = re.compile(r"forearm$|hand$", re.IGNORECASE)
 
 
 def settings_of(args: argparse.Namespace) -> TrackingSettings:
-    default = TrackingSettings()
+    # --options first (a partial TrackingSettings document), the single flags on top
+    default = TrackingSettings.model_validate(json.loads(args.options or "{}"))
     local = default.local.model_copy(
         update={
             k: v
@@ -173,6 +174,12 @@ def main() -> None:
         action="store_true",
         help="global.label_through_body_hinges False: the labelling walk counts each rig "
         "joint's own DoF (the paper)",
+    )
+    ap.add_argument(
+        "--options",
+        default=None,
+        help='tracking settings as JSON, e.g. \'{"global": {"render_scale": 0.5}}\' (the flags '
+        "above apply on top)",
     )
     ap.add_argument("--tag", default="default", help="name of the tracking run's folder")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
