@@ -31,6 +31,7 @@ from worker.vision.render import RenderMesh, SceneRenderer
 from worker.vision.tracking.global_optimisation import (
     GlobalOptimisationError,
     annealing_beta,
+    energy_render_scale,
     global_optimisation,
     isa_select,
     particle_count,
@@ -559,13 +560,37 @@ def test_recovers_the_root_translation(scene):
     assert np.linalg.norm(shift) < ROOT_ERROR_M
 
 
+def test_render_scale_grows_for_small_persons():
+    from worker.vision.cameras import Camera
+
+    K = np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 319.5], [0.0, 0.0, 1.0]])
+    camera = Camera.look_at("c", 640, 640, K, [0.0, -4.0, 1.0], [0.0, 0.0, 1.0])
+
+    def view(height_px):
+        sil = np.zeros((640, 640), dtype=bool)
+        sil[10 : 10 + height_px, 300:340] = True
+        return observe(camera, sil)
+
+    settings = GlobalOptimisationSettings()  # render_scale 0.25, render_min_body_px 120
+    # A 600 px person keeps the render scale; a 300 px one (a 640 x 640 view) gets 0.4; the
+    # median over the views decides; nothing goes above full resolution.
+    assert energy_render_scale([view(600)], settings) == settings.render_scale
+    assert energy_render_scale([view(300)], settings) == pytest.approx(0.4)
+    assert energy_render_scale([view(300), view(600), view(600)], settings) == 0.25
+    assert energy_render_scale([view(60)], settings) == 1.0
+    off = settings.model_copy(update={"render_min_body_px": None})
+    assert energy_render_scale([view(300)], off) == settings.render_scale
+
+
 def test_deterministic_by_seed(scene):
     template, skeleton, truth = scene["template"], scene["skeleton"], scene["truth"]
     dofs = joint_dofs(skeleton, "elbow_r", "wrist_r")
     local = truth.copy()
     local[dofs] += 0.3
     local = skeleton.clamp(local)
-    settings = GlobalOptimisationSettings(render_scale=0.5, iterations=4, max_particles=40)
+    settings = GlobalOptimisationSettings(
+        render_scale=0.5, render_min_body_px=None, iterations=4, max_particles=40
+    )
 
     def run(seed):
         return global_optimisation(

@@ -269,6 +269,25 @@ def _checked_inputs(
     return theta_local, theta_prediction, dofs
 
 
+def energy_render_scale(
+    observations: Sequence[ViewObservation], settings: GlobalOptimisationSettings
+) -> float:
+    """The render scale of E_S: ``settings.render_scale``, raised (up to 1) so that the
+    median height of the person's silhouettes (pixels, over the views that see him) is at
+    least ``settings.render_min_body_px`` grid pixels."""
+    scale = settings.render_scale
+    if settings.render_min_body_px is None:
+        return scale
+    heights = []
+    for obs in observations:
+        rows = np.flatnonzero(obs.silhouette.any(axis=1))
+        if rows.size:
+            heights.append(rows[-1] - rows[0] + 1)
+    if not heights:
+        return scale
+    return float(min(1.0, max(scale, settings.render_min_body_px / float(np.median(heights)))))
+
+
 def _silhouette_energy(
     template: BodyTemplate,
     observations: Sequence[ViewObservation],
@@ -295,7 +314,7 @@ def _silhouette_energy(
         moving_dofs=dofs,
         theta_prediction=theta_prediction,
         lambda_f=settings.lambda_f,
-        render_scale=settings.render_scale,
+        render_scale=energy_render_scale(observations, settings),
         roi_margin_fraction=settings.roi_margin_fraction,
         mesh=mesh,
         mesh_vertices=settings.energy_mesh_vertices,

@@ -28,6 +28,8 @@ setting controls switched off. The settings the two profiles set differently (de
   ``global.label_through_body_hinges`` True -> False (a rig's elbow, knee, wrist and ankle
   counted with the body's DoF in Fig. 3's labelling walk, ``worker.vision.tracking.
   misalignment``; the built-in human is labelled the same either way);
+  ``global.render_min_body_px`` 120 -> None (E_S's grid raised above render_scale until the
+  person is 120 grid pixels tall; at render_scale 1.0 it never binds);
 * segmentation: ``prior.grid_px`` 48 -> PAPER_FULL_RESOLUTION_PX, ``prior.proxy_faces``
   3000 -> 0, ``prior.roi_margin_px`` 12 -> PAPER_NO_CROP_MARGIN_PX,
   ``prior.contour_depth_scale`` 0.5 -> 1.0 (the shape prior of eq. (18)-(22) and the depth
@@ -101,6 +103,7 @@ def _paper() -> Profile:
                     "keypoint_misalignment_body": None,  # eq. (5) alone
                     "keypoint_test_replaces_contour": False,
                     "label_through_body_hinges": False,  # each joint's own DoF (Fig. 3)
+                    "render_min_body_px": None,  # render_scale 1.0 already
                 }
             ),
             "local": default.local.model_copy(

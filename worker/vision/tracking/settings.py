@@ -161,6 +161,14 @@ class GlobalOptimisationSettings(BaseModel):
         le=1,
         description="resolution of the silhouette renders of E_S, fraction of full",
     )
+    render_min_body_px: float | None = Field(
+        120.0,
+        gt=0,
+        description="E_S's render resolution is raised above render_scale (up to full) until "
+        "the person's silhouette is this many grid pixels tall (median over the views), so "
+        "that a forearm keeps a few grid pixels in small views (640 x 640); None: "
+        "render_scale alone",
+    )
     energy_mesh_vertices: int | None = Field(
         1000,
         ge=4,
