@@ -105,14 +105,17 @@ def _interrupt(signum, frame) -> None:  # noqa: ANN001 - signal-handler signatur
 
 
 def _serve_until_interrupted(service: subprocess.Popen) -> None:
-    """Wait until SIGINT / SIGTERM reaches this process, or the service exits by itself."""
-    previous = signal.signal(signal.SIGTERM, _interrupt)
+    """Wait until SIGINT / SIGTERM reaches this process, or the service exits by itself.
+    SIGINT is caught here even where it came in ignored (a shell starts background jobs with
+    SIGINT ignored, and Python then leaves it so): Ctrl-C is how the demo stops."""
+    previous = {s: signal.signal(s, _interrupt) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         service.wait()
     except KeyboardInterrupt:
         print("stopping the service", flush=True)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def run_demo(
