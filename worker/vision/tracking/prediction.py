@@ -24,7 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from worker.vision.body.skeleton import ROOT_DOF
+from worker.vision.body.skeleton import ROOT_DOF, Skeleton
 from worker.vision.body.twists import exp_twist, log_twist
 
 #: Default AR coefficients (a1, a2, a3): constant-acceleration extrapolation.
@@ -83,6 +83,43 @@ def predict_pose(
     out = np.einsum("k,kd->d", a, recent)
     if np.isclose(a.sum(), 1.0):
         out[:ROOT_DOF] = _predict_root(h[-a.size :, :ROOT_DOF], a)
+    return out
+
+
+def without_gimbal_drift(
+    skeleton: Skeleton, theta_last: np.ndarray, prediction: np.ndarray, rcond: float
+) -> np.ndarray:
+    """The prediction with the angle changes that do not rotate any 3-DoF joint removed.
+
+    A joint of three revolute axes (a rig's ball joint, the built-in human's spine, neck,
+    shoulders and hips) in gimbal lock has two axes nearly aligned: turning one by +a and the
+    other by -a leaves the joint's rotation as it was, so the silhouettes say nothing about
+    that combination, and the AR prediction above extrapolates whatever drift it has
+    (quadratically, for constant acceleration) until the angles reach thousands of radians
+    and the rest of the pose follows. Per such joint, with J (3, 3) its world rotation axes at
+    ``theta_last`` (``Skeleton.posed_dof_lines``: the angular-velocity Jacobian), the change
+    d = prediction - theta_last is projected onto the right singular vectors of J whose
+    singular value is above ``rcond`` times the largest: the part of d that rotates the joint
+    is kept, the null-space part (zero rotation to first order) is dropped. Away from gimbal
+    lock every singular value passes and the prediction is unchanged.
+
+    theta_last, prediction: (D,) float64. rcond: relative singular-value cut, (0, 1).
+    Returns (D,) float64.
+    """
+    out = np.asarray(prediction, dtype=np.float64).copy()
+    last = np.asarray(theta_last, dtype=np.float64)
+    axes, _ = skeleton.posed_dof_lines(last)
+    for j, joint in enumerate(skeleton.joints):
+        if joint.n_dof != 3:
+            continue
+        dofs = skeleton.dof_slices[j]
+        jac = axes[dofs.start - ROOT_DOF : dofs.stop - ROOT_DOF].T
+        _, sv, vt = np.linalg.svd(jac)
+        keep = sv > rcond * sv[0]
+        if keep.all():
+            continue
+        v = vt[keep]
+        out[dofs] = last[dofs] + v.T @ (v @ (out[dofs] - last[dofs]))
     return out
 
 

@@ -28,6 +28,8 @@ setting controls switched off. The settings the two profiles set differently (de
   ``global.label_through_body_hinges`` True -> False (a rig's elbow, knee, wrist and ankle
   counted with the body's DoF in Fig. 3's labelling walk, ``worker.vision.tracking.
   misalignment``; the built-in human is labelled the same either way);
+  ``local.prediction_gimbal_rcond`` 0.2 -> None (the AR prediction's null-space angle changes
+  of a 3-DoF joint in gimbal lock dropped, ``worker.vision.tracking.prediction``);
   ``global.render_min_body_px`` 120 -> None (E_S's grid raised above render_scale until the
   person is 120 grid pixels tall; at render_scale 1.0 it never binds);
 * segmentation: ``prior.grid_px`` 48 -> PAPER_FULL_RESOLUTION_PX, ``prior.proxy_faces``
@@ -112,6 +114,7 @@ def _paper() -> Profile:
                     "contour_render_side_px": None,  # full image resolution
                     "keypoint_weight": 0.0,  # no learned landmarks in eq. (3)
                     "retry_first_with_alpha_after": False,  # eq. (4)'s alpha = 2.0 only
+                    "prediction_gimbal_rcond": None,  # the AR prediction as it is
                 }
             ),
             "refinement": default.refinement.model_copy(update={"displacement": "free"}),

@@ -42,6 +42,16 @@ class LocalOptimisationSettings(BaseModel):
     autoregression_coefficients: tuple[float, float, float] = Field(
         (3.0, -3.0, 1.0), description="3rd-order AR prediction theta_hat = a1 t-1 + a2 t-2 + a3 t-3"
     )
+    prediction_gimbal_rcond: float | None = Field(
+        0.2,
+        gt=0,
+        lt=1,
+        description="the AR prediction's angle changes of a 3-DoF joint in gimbal lock that do "
+        "not rotate it are dropped (singular values of its axes below this fraction of the "
+        "largest; worker.vision.tracking.prediction.without_gimbal_drift): a rig's ball joint "
+        "otherwise drifts along that direction to thousands of radians; None: the AR "
+        "prediction as it is (the paper)",
+    )
     contour_search_px: float = Field(
         40.0, gt=0, description="largest model-to-image contour distance accepted, pixels"
     )

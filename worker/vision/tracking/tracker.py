@@ -173,7 +173,7 @@ class PersonTracker:
         """Estimate frame t+1 from its images (H, W, 3) uint8 and this person's silhouettes
         (H, W) bool, one per camera (occluded: pixels of other persons, or None; landmarks:
         his learned 2D landmarks (33, 3) x, y px and visibility, or None, per camera)."""
-        from worker.vision.tracking.prediction import predict_pose
+        from worker.vision.tracking.prediction import predict_pose, without_gimbal_drift
 
         s = self.settings
         times: dict[str, float] = {}
@@ -189,6 +189,13 @@ class PersonTracker:
         prediction = predict_pose(
             self.history[-HISTORY_LENGTH:], s.local.autoregression_coefficients
         )
+        if s.local.prediction_gimbal_rcond is not None and len(self.history) > 1:
+            prediction = without_gimbal_drift(
+                self.template.skeleton,
+                self.history[-1],
+                prediction,
+                s.local.prediction_gimbal_rcond,
+            )
         lap("observations")
 
         run_local = s.pipeline != "global"
