@@ -13,12 +13,13 @@ Rows:
 Each row gives wall seconds per frame and the process's CPU seconds per frame (all threads),
 which depend less on what else the machine runs.
 
-Run: .venv/bin/python benchmarks/bench_learned.py [--frames N] [--workers W]
+Run: .venv/bin/python benchmarks/bench_learned.py [--frames N] [--workers W] [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import statistics
@@ -67,6 +68,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=11, help="frames read (1 detect + N-1 track)")
     parser.add_argument("--workers", type=int, default=2, help="threads of the stage's pool")
+    parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
     args = parser.parse_args()
 
     frames = read_frames(args.frames)
@@ -111,6 +113,18 @@ def main() -> None:
         )
     print("cpu s/frame: CPU seconds of this process (all threads); on an idle machine the wall")
     print("time is about cpu / min(cores, pool threads)")
+    if args.json:
+        rows = {"detect": {"persons": persons, "frames": 1, "s_per_frame": detect_s,
+                           "cpu_s_per_frame": detect_cpu}}  # fmt: skip
+        if track_s:
+            rows["track"] = {
+                "persons": tracked, "frames": len(track_s),
+                "s_per_frame": statistics.median(track_s),
+                "cpu_s_per_frame": statistics.median(track_cpu),
+            }  # fmt: skip
+        doc = {"cameras": len(frames[0]), "workers": args.workers,
+               "load_average": os.getloadavg()[0], "rows": rows}  # fmt: skip
+        args.json.write_text(json.dumps(doc, indent=2))
 
 
 if __name__ == "__main__":

@@ -23,7 +23,8 @@ PROFILES_CAMERAS, PROFILES_FRAMES = 6, 3
 class SuiteConfig:
     """Sizes of every section.
 
-    ablation_args / segmentation_args: arguments of bench_ablation.py / bench_segmentation.py.
+    ablation_args / segmentation_args / learned_args: arguments of bench_ablation.py /
+    bench_segmentation.py / bench_learned.py.
     samples: n of Fig. 13. pair: the two-person bundle of Fig. 12 (and the stage table).
     profiles: the two-person bundle of the default-against-paper profile comparison, at the
     paper's resolution (the default's shortcuts only pay off on bodies larger than their
@@ -49,6 +50,7 @@ class SuiteConfig:
     service: BundleSpec
     service_jobs: int
     worker_counts: tuple[int, ...]
+    learned_args: tuple[str, ...] = ("--frames", "11")
 
 
 def _sweep(base: BundleSpec, **values: list) -> tuple[BundleSpec, ...]:
@@ -128,4 +130,5 @@ def quick() -> SuiteConfig:
         service=BundleSpec(persons=1, cameras=4, width=200, height=200, frames=2, seed=SUITE_SEED),
         service_jobs=2,
         worker_counts=(1, 2),
+        learned_args=("--frames", "3"),
     )  # fmt: skip

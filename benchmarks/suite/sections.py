@@ -517,6 +517,40 @@ def workers(ctx: Context) -> Section:
     return sec
 
 
+# ---------------------------------------------------------------------- learned
+#: Seconds per frame of the learned stage for 2 persons x 8 cameras (the target it is judged on).
+LEARNED_TARGET_S = 0.6
+
+
+def learned(ctx: Context) -> Section:
+    sec = ctx.section("learned", "The learned-evidence stage (BlazePose via LiteRT)")
+    with tempfile.TemporaryDirectory(dir=ctx.work) as tmp:
+        res = run_script("bench_learned.py", list(ctx.config.learned_args), Path(tmp) / "l.json")
+    rows = res.data["rows"]
+    sec.text(
+        "Pose2Sim Demo_MultiPerson (tests/data), its 4 real 1088 x 1920 views each used twice: "
+        f"{res.data['cameras']} cameras x 2 performers, a pool of {res.data['workers']} threads. "
+        "`detect`: frame 0, the tiled detector in every view and the landmark model in every "
+        "detection's ROI; `track`: the later frames, ROIs from the previous landmarks, the "
+        "landmark model per person per view (the steady state while tracking). Every mask is "
+        f"pasted into the full image. Target: track <= {LEARNED_TARGET_S} s per frame."
+    )
+    sec.table(
+        "Seconds per frame of the learned stage",
+        ("row", "persons found", "frames", "wall s/frame (median)", "CPU s/frame", "target"),
+        [
+            (name, r["persons"], r["frames"], _f(r["s_per_frame"], 3),
+             _f(r["cpu_s_per_frame"], 3),
+             f"<= {LEARNED_TARGET_S}: {'met' if r['s_per_frame'] <= LEARNED_TARGET_S else 'not met'}"
+             if name == "track" else "")
+            for name, r in rows.items()
+        ],
+        command=res.command,
+    )  # fmt: skip
+    sec.data = res.data
+    return sec
+
+
 #: Section key -> function, in report order.
 SECTIONS: dict[str, Callable[[Context], Section]] = {
     "ablation": ablation,
@@ -527,6 +561,7 @@ SECTIONS: dict[str, Callable[[Context], Section]] = {
     "stages": stages,
     "scaling": scaling,
     "workers": workers,
+    "learned": learned,
 }
 
 
