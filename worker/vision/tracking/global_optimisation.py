@@ -45,6 +45,7 @@ from typing import Literal
 
 import numpy as np
 
+from worker.vision.body.skeleton import ROOT_DOF, Skeleton
 from worker.vision.body.template import BodyTemplate
 from worker.vision.render import RenderMesh
 from worker.vision.tracking.keypoint_energy import KeypointEnergy
@@ -388,6 +389,45 @@ def _initial_particles(
     return np.clip(x, low, high)
 
 
+def _diffuse_one_joint(
+    x: np.ndarray,
+    x_extra: np.ndarray | None,
+    skeleton: Skeleton,
+    dofs: np.ndarray,
+    std_rad: float,
+    fraction: float,
+    low: np.ndarray,
+    high: np.ndarray,
+    rng: np.random.Generator,
+) -> None:
+    """In place: ``fraction`` of the inner initial particles x (N, h) (those not started
+    around a hypothesis x_extra) get N(0, std_rad^2) more on the angles of one labelled
+    joint, drawn per particle (root DoF excepted), then clipped to [low, high] (h,).
+
+    A limb the local optimisation lost lies well away from the local optimum and the
+    prediction (a hand 300 mm off is an elbow angle of about 1 rad), beyond
+    ``diffusion_rad``; a diffusion that wide on all h DoF at once leaves too few particles
+    near any one limb's answer when several limbs are labelled."""
+    n, _ = x.shape
+    revolute = dofs >= ROOT_DOF
+    if x_extra is not None and len(x_extra):
+        return  # the reaching poses already start particles far away
+    if n <= 2 or not revolute.any() or fraction <= 0:
+        return
+    owner = np.full(dofs.size, -1)
+    owner[revolute] = skeleton.dof_joint[dofs[revolute] - ROOT_DOF]
+    joints = np.unique(owner[revolute])
+    inner = np.arange(1, n - 1)
+    m = int(round(fraction * inner.size))
+    if m == 0:
+        return
+    rows = inner[np.linspace(0, inner.size - 1, m).round().astype(np.int64)]
+    chosen = joints[rng.integers(joints.size, size=m)]
+    mask = owner[None, :] == chosen[:, None]  # (m, h)
+    x[rows] += np.where(mask, rng.normal(size=mask.shape) * std_rad, 0.0)
+    x[rows] = np.clip(x[rows], low, high)
+
+
 def _anneal(
     energy: _Objective,
     x: np.ndarray,
@@ -519,6 +559,11 @@ def global_optimisation(
     x = _initial_particles(
         x_local, x_hat, n, diffusion, low, high, rng, x_extra, hypothesis_fraction
     )
+    if settings.joint_diffusion_rad is not None:
+        _diffuse_one_joint(
+            x, x_extra, skeleton, dofs, settings.joint_diffusion_rad,
+            settings.joint_diffusion_fraction, low, high, rng,
+        )  # fmt: skip
     run = _anneal(energy, x, x_local, settings.iterations, low, high, floor_std, rng)
 
     out_x, out_e, out_s = _final_estimate(run, energy, estimate, low, high)

@@ -32,6 +32,8 @@ setting controls switched off. The settings the two profiles set differently (de
   of a 3-DoF joint in gimbal lock dropped, ``worker.vision.tracking.prediction``);
   ``global.render_min_body_px`` 120 -> None (E_S's grid raised above render_scale until the
   person is 120 grid pixels tall; at render_scale 1.0 it never binds);
+  ``global.local_after_global`` True -> False (the local optimisation of eq. (4) run again
+  from the global optimisation's result, ``worker.vision.tracking.tracker``);
 * segmentation: ``prior.grid_px`` 48 -> PAPER_FULL_RESOLUTION_PX, ``prior.proxy_faces``
   3000 -> 0, ``prior.roi_margin_px`` 12 -> PAPER_NO_CROP_MARGIN_PX,
   ``prior.contour_depth_scale`` 0.5 -> 1.0 (the shape prior of eq. (18)-(22) and the depth
@@ -106,6 +108,7 @@ def _paper() -> Profile:
                     "keypoint_test_replaces_contour": False,
                     "label_through_body_hinges": False,  # each joint's own DoF (Fig. 3)
                     "render_min_body_px": None,  # render_scale 1.0 already
+                    "local_after_global": False,  # Algorithm 1 ends with eq. (6)
                 }
             ),
             "local": default.local.model_copy(

@@ -148,6 +148,14 @@ class GlobalOptimisationSettings(BaseModel):
         "outline lies this far from it, mean squared, mm^2 (the coverage test of "
         "misalignment.py, not in the paper; e.g. 400); None, the default: eq. (5) only",
     )
+    local_after_global: bool = Field(
+        True,
+        description="after a global optimisation, the local optimisation of eq. (4) runs "
+        "once more from its result, on the contour correspondences (and learned landmarks), "
+        "regularised towards that result: the best particle lies in the right basin but "
+        "not at its minimum, and the limbs outside the labelled DoF (a twisted chest under "
+        "a lost arm) can follow (not in the paper's Algorithm 1; False: the paper)",
+    )
     iterations: int = Field(15, ge=1, description="annealing iterations")
     particles_per_dof: int = Field(20, ge=1, description="particles = this * h")
     max_particles: int = Field(300, ge=1, description="upper bound on the particle count")
@@ -164,6 +172,22 @@ class GlobalOptimisationSettings(BaseModel):
         gt=0,
         description="std of the initial Gaussian diffusion of the angles, rad (the paper's "
         "'Gaussian kernel', its width not given)",
+    )
+    joint_diffusion_rad: float | None = Field(
+        None,
+        gt=0,
+        description="std of a wider initial diffusion, rad, given to ONE labelled joint's "
+        "angles (a joint drawn at random per particle, the root excepted) in "
+        "joint_diffusion_fraction of the inner particles, the others at diffusion_rad: a lost "
+        "limb lies far from both the local optimum and the prediction, and a wide diffusion "
+        "of all h DoF at once spreads the particles too thin (not in the paper; e.g. 0.5); "
+        "None, the default: diffusion_rad for all",
+    )
+    joint_diffusion_fraction: float = Field(
+        0.5,
+        ge=0,
+        le=1,
+        description="share of the inner initial particles that get joint_diffusion_rad",
     )
     render_scale: float = Field(
         0.25,

@@ -2,7 +2,8 @@
 
     prediction (3rd-order autoregression) -> local optimisation (Sec. 4.1.1, eq. (3)-(4))
     -> misalignment test (eq. (5)) -> global optimisation of the labelled limbs if needed
-    (Sec. 4.1.2, eq. (6)-(9)) -> skinning (eq. (1)) -> surface refinement (Sec. 4.2,
+    (Sec. 4.1.2, eq. (6)-(9)) [-> local optimisation again from its result, on the contours:
+    ``global.local_after_global``, not in the paper] -> skinning (eq. (1)) -> surface refinement (Sec. 4.2,
     eq. (10)-(11)) -> V = lambda V^r + (1 - lambda) V^p carried to the next frame.
 
 The refined surface is carried between frames in the template's reference pose: the
@@ -224,6 +225,10 @@ class PersonTracker:
             theta, prediction, dofs, obs, hypotheses, keypoints
         )
         lap("global")
+        if global_ran and run_local and s.global_.local_after_global:
+            theta, notes = self._local_after_global(obs, theta)
+            local_notes += notes
+            lap("local")
 
         vertices_p = self.template.pose(theta, method=self._skinning, vertices=self.surface_ref)
         lap("skinning")
@@ -327,6 +332,26 @@ class PersonTracker:
             settings=self.settings,
             surface=self.surface_ref,
         )
+
+    def _local_after_global(
+        self, obs: list[ViewObservation], theta_global: np.ndarray
+    ) -> tuple[np.ndarray, list[str]]:
+        """Eq. (4) once more, from the global optimisation's pose theta_global (D,) and
+        regularised towards it, on the contours alone: the SIFT matches pulled the first local
+        optimum away, and the ISA's best particle is in the right basin but not at its
+        minimum (measured: docs/notes/rigs.md). Returns (theta (D,), notes)."""
+        from worker.vision.tracking.local_optimisation import local_optimisation
+
+        result = local_optimisation(
+            self.template,
+            theta_global,
+            obs,
+            theta_prediction=theta_global,
+            texture=None,
+            settings=self.settings,
+            surface=self.surface_ref,
+        )
+        return result.theta, [f"after global: {note}" for note in result.notes]
 
     def _keypoint_energy(self, theta: np.ndarray, obs: list[ViewObservation]):
         """The learned landmarks' E_K and keypoint test at the local optimum theta (D,)
