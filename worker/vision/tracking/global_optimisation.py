@@ -408,10 +408,10 @@ def _diffuse_one_joint(
     prediction (a hand 300 mm off is an elbow angle of about 1 rad), beyond
     ``diffusion_rad``; a diffusion that wide on all h DoF at once leaves too few particles
     near any one limb's answer when several limbs are labelled."""
-    n, _ = x.shape
-    revolute = dofs >= ROOT_DOF
     if x_extra is not None and len(x_extra):
         return  # the reaching poses already start particles far away
+    n = x.shape[0]
+    revolute = dofs >= ROOT_DOF
     if n <= 2 or not revolute.any() or fraction <= 0:
         return
     owner = np.full(dofs.size, -1)

@@ -3,8 +3,9 @@
     prediction (3rd-order autoregression) -> local optimisation (Sec. 4.1.1, eq. (3)-(4))
     -> misalignment test (eq. (5)) -> global optimisation of the labelled limbs if needed
     (Sec. 4.1.2, eq. (6)-(9)) [-> local optimisation again from its result, on the contours:
-    ``global.local_after_global``, not in the paper] -> skinning (eq. (1)) -> surface refinement (Sec. 4.2,
-    eq. (10)-(11)) -> V = lambda V^r + (1 - lambda) V^p carried to the next frame.
+    ``global.local_after_global``, not in the paper] -> skinning (eq. (1)) -> surface
+    refinement (Sec. 4.2, eq. (10)-(11)) -> V = lambda V^r + (1 - lambda) V^p carried to the
+    next frame.
 
 The refined surface is carried between frames in the template's reference pose: the
 refinement offset of every vertex is rotated back by its dominant bone (so skinning the carried
@@ -318,14 +319,21 @@ class PersonTracker:
             features_t1 = None
         return texture, features_t1
 
-    def _local_optimisation(self, obs: list[ViewObservation], prediction: np.ndarray, texture):
-        """Local pose optimisation from Theta^t towards frame t+1 (Sec. 4.1.1, eq. (3)-(4)),
-        on the carried surface; prediction: (D,) the autoregressive pose."""
+    def _local_optimisation(
+        self,
+        obs: list[ViewObservation],
+        prediction: np.ndarray,
+        texture,
+        start: np.ndarray | None = None,
+    ):
+        """Local pose optimisation towards frame t+1 (Sec. 4.1.1, eq. (3)-(4)) from ``start``
+        (D,) (None: Theta^t), on the carried surface; prediction: (D,) the pose the
+        regulariser pulls towards (the autoregressive one)."""
         from worker.vision.tracking.local_optimisation import local_optimisation
 
         return local_optimisation(
             self.template,
-            self.theta,
+            self.theta if start is None else start,
             obs,
             theta_prediction=prediction,
             texture=texture,
@@ -340,17 +348,7 @@ class PersonTracker:
         regularised towards it, on the contours alone: the SIFT matches pulled the first local
         optimum away, and the ISA's best particle is in the right basin but not at its
         minimum (measured: docs/notes/rigs.md). Returns (theta (D,), notes)."""
-        from worker.vision.tracking.local_optimisation import local_optimisation
-
-        result = local_optimisation(
-            self.template,
-            theta_global,
-            obs,
-            theta_prediction=theta_global,
-            texture=None,
-            settings=self.settings,
-            surface=self.surface_ref,
-        )
+        result = self._local_optimisation(obs, theta_global, None, start=theta_global)
         return result.theta, [f"after global: {note}" for note in result.notes]
 
     def _keypoint_energy(self, theta: np.ndarray, obs: list[ViewObservation]):
